@@ -1,0 +1,74 @@
+"""The ``samalm`` command. Each sub-command lives in its own module, imported lazily.
+
+A command module exposes ``configure_parser(parser)`` and ``run(args) -> int``. Errors that are
+the user's (bad config, bad flag) print one line and exit with status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from samalm.errors import ConfigError, SamalmError
+from samalm.logs import configure_logging
+
+# name -> (module, help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "up": ("samalm.runtime.up", "run router, LLM, simulator and robots on this machine"),
+    "router": ("samalm.runtime.router_role", "run a Zenoh router"),
+    "sim": ("samalm.runtime.sim_role", "run the simulator process"),
+    "robot": ("samalm.runtime.robot_role", "run one robot process"),
+    "llm": ("samalm.llm.cli", "serve the embedded model, or the fake test server"),
+    "eval": ("samalm.eval.cli_eval", "run a method on fixed test cases (Table I)"),
+    "table": ("samalm.eval.cli_table", "print the Table I layout from eval folders"),
+    "render": ("samalm.sim.render_cli", "render an episode record as GIF or PNG"),
+    "sim-bench": ("samalm.sim.bench", "milliseconds per simulator step"),
+    "bench": ("samalm.bench_cli", "runtime benchmarks (step, overhead, latency, sweep, llm)"),
+    "config": ("samalm.config_cli", "print or validate a configuration"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="samalm", description=__doc__.splitlines()[0])
+    parser.add_argument("--log-level", default=None, help="debug, info, warning (default)")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text)
+        p.set_defaults(_module=module)
+        try:
+            importlib.import_module(module).configure_parser(p)
+        except ModuleNotFoundError as exc:
+            if exc.name != module:
+                raise
+            p.set_defaults(_missing=True)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_logging(args.log_level)
+    if getattr(args, "_missing", False):
+        print(f"samalm {args.command}: not available in this build", file=sys.stderr)
+        return 2
+    module = importlib.import_module(args._module)
+    try:
+        return int(module.run(args) or 0)
+    except ConfigError as exc:
+        print(f"samalm {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except SamalmError as exc:
+        print(f"samalm {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

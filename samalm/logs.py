@@ -1,0 +1,48 @@
+"""structlog set-up: JSON lines when stderr is not a terminal, coloured console otherwise."""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+
+import structlog
+
+__all__ = ["configure_logging", "get_logger"]
+
+_SECRET_WORDS = ("api_key", "password", "authorization", "token")
+
+
+def _redact(_logger: object, _name: str, event: dict) -> dict:
+    # API keys come from the environment and must never reach a log line.
+    for key in list(event):
+        if any(w in key.lower() for w in _SECRET_WORDS):
+            event[key] = "***"
+    return event
+
+
+def configure_logging(level: str | None = None, json: bool | None = None) -> None:
+    level = (level or os.environ.get("SAMALM_LOG_LEVEL", "warning")).upper()
+    if json is None:
+        json = not sys.stderr.isatty()
+    renderer = (
+        structlog.processors.JSONRenderer() if json else structlog.dev.ConsoleRenderer(colors=True)
+    )
+    structlog.configure(
+        processors=[
+            structlog.contextvars.merge_contextvars,
+            structlog.processors.add_log_level,
+            structlog.processors.TimeStamper(fmt="iso", utc=True),
+            _redact,
+            renderer,
+        ],
+        wrapper_class=structlog.make_filtering_bound_logger(
+            logging.getLevelNamesMapping().get(level, logging.WARNING)
+        ),
+        logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
+        cache_logger_on_first_use=True,
+    )
+
+
+def get_logger(name: str) -> structlog.typing.FilteringBoundLogger:
+    return structlog.get_logger(name)
