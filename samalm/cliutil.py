@@ -10,7 +10,9 @@ __all__ = ["add_config_args", "config_from_args"]
 
 
 def add_config_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--preset", default="default", help="fov90_h5_r3, fov360_h5_r3, fov360_h10_r5")
+    parser.add_argument(
+        "--preset", default="default", help="fov90_h5_r3, fov360_h5_r3, fov360_h10_r5"
+    )
     parser.add_argument("--config", default=None, help="TOML file merged over the preset")
     parser.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
