@@ -1,0 +1,115 @@
+"""Configuration: presets load, and every invalid value is a one-line error naming its key."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from samalm.config import PRESETS, ROBOT_TYPES, load_config
+from samalm.errors import ConfigError
+
+
+@pytest.mark.parametrize(
+    ("preset", "fov", "humans", "robots"),
+    [("fov90_h5_r3", 90.0, 5, 3), ("fov360_h5_r3", 360.0, 5, 3), ("fov360_h10_r5", 360.0, 10, 5)],
+)
+def test_table1_presets(preset: str, fov: float, humans: int, robots: int) -> None:
+    cfg = load_config(preset)
+    assert (cfg.name, cfg.sim.fov_deg, cfg.sim.humans, cfg.sim.robots) == (
+        preset, fov, humans, robots,
+    )
+    assert cfg.sim.dt == 0.25 and cfg.sim.robot_radius == 0.3  # CrowdNav defaults
+
+
+def test_presets_listed() -> None:
+    assert set(PRESETS) == {"fov90_h5_r3", "fov360_h5_r3", "fov360_h10_r5"}
+
+
+def test_robot_types_follow_paper() -> None:
+    assert {k: (t.v_pref, t.rho_pref) for k, t in ROBOT_TYPES.items()} == {
+        "mobile": (1.25, 0.45), "dog": (1.0, 0.3), "drone": (1.5, 0.85),
+    }
+
+
+@pytest.mark.parametrize(
+    ("override", "key"),
+    [
+        ("sim.fov_deg=0", "sim.fov_deg"),
+        ("sim.fov_deg=360.5", "sim.fov_deg"),
+        ("sim.robots=0", "sim.robots"),
+        ("sim.dt=0", "sim.dt"),
+        ("sim.dt=-0.1", "sim.dt"),
+        ("sim.human_radius=-0.3", "sim.human_radius"),
+        ("sim.robot_radius=0", "sim.robot_radius"),
+        ("sim.humans=-1", "sim.humans"),
+        ("sim.nonsense=1", "sim.nonsense"),
+        ("nonsense=1", "nonsense"),
+        ("sim.humans='five'", "sim.humans"),
+        ("sim.robot_types=['tank']", "sim.robot_types"),
+        ("critic.z_th=101", "critic.z_th"),
+        ("critic.kappa=0", "critic.kappa"),
+        ("runtime.decision_period=0", "runtime.decision_period"),
+        ("runtime.step_deadline_s=0", "runtime.step_deadline_s"),
+        ("llm.base_url='ftp://x'", "llm.base_url"),
+        ("method='magic'", "method"),
+        ("profile='faithful'", "shield"),  # only bad together with the next line
+    ],
+)
+def test_invalid_values_name_the_key(override: str, key: str) -> None:
+    extra = ["shield='orca'"] if override.startswith("profile") else []
+    with pytest.raises(ConfigError) as info:
+        load_config("fov90_h5_r3", overrides=[override, *extra])
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith(key) or f"`$.{key}`" in message or key in message
+
+
+def test_toml_file_merges_over_preset(tmp_path) -> None:
+    path = tmp_path / "run.toml"
+    path.write_text('[sim]\nhumans = 7\n[critic]\nz_th = 80.0\n')
+    cfg = load_config("fov360_h10_r5", path)
+    assert (cfg.sim.humans, cfg.sim.robots, cfg.critic.z_th) == (7, 5, 80.0)
+
+
+def test_bad_toml_file_is_one_line(tmp_path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[sim\nhumans = ")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config("default", path)
+    with pytest.raises(ConfigError, match="file not found"):
+        load_config("default", tmp_path / "missing.toml")
+
+
+def test_unknown_preset() -> None:
+    with pytest.raises(ConfigError, match="unknown preset"):
+        load_config("fov45")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["config", "--preset", "fov90_h5_r3", "--set", "sim.fov_deg=400"],
+        ["config", "--preset", "nope"],
+        ["config", "--set", "sim.robots=0"],
+        ["config", "--set", "garbage-without-equals"],
+        ["config", "--no-such-flag"],
+    ],
+)
+def test_cli_rejects_bad_input_with_status_2(argv: list[str]) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "samalm.cli", *argv], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_cli_prints_valid_config() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "samalm.cli", "config", "--preset", "fov360_h10_r5"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert '"humans": 10' in proc.stdout
