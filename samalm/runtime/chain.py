@@ -1,0 +1,69 @@
+"""Chain order, pure: who leads, who forwards to whom (DESIGN.md, "One control step").
+
+The leader is the lowest alive robot id; the others follow by greedy nearest neighbour starting
+at the leader (each next robot is the one nearest to the previous, ties by lower id). Every
+robot computes the same order from the same roster, so no message is needed to agree on it.
+Bundles travel *up* (towards the leader, index 0); re-queries and decisions travel *down*.
+
+>>> order = chain_order({0: (0.0, 0.0), 1: (5.0, 0.0), 2: (1.0, 0.0)}, alive={0, 1, 2})
+>>> order
+[0, 2, 1]
+>>> parent(order, 1), child(order, 0), child(order, 1)
+(2, 2, None)
+>>> chain_order({0: (0.0, 0.0), 1: (5.0, 0.0), 2: (1.0, 0.0)}, alive={1, 2})
+[1, 2]
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+
+__all__ = ["below", "chain_order", "child", "depth", "leader_of", "parent"]
+
+
+def leader_of(alive: Iterable[int]) -> int | None:
+    ids = list(alive)
+    return min(ids) if ids else None
+
+
+def chain_order(positions: Mapping[int, tuple[float, float]], alive: Iterable[int]) -> list[int]:
+    """Leader first, then greedy nearest neighbour; robots without a position are left out."""
+    ids = sorted(i for i in set(alive) if i in positions)
+    if not ids:
+        return []
+    order = [ids[0]]
+    remaining = set(ids[1:])
+    while remaining:
+        cx, cy = positions[order[-1]]
+        nxt = min(remaining, key=lambda j: (math.hypot(positions[j][0] - cx,
+                                                       positions[j][1] - cy), j))
+        order.append(nxt)
+        remaining.discard(nxt)
+    return order
+
+
+def parent(order: list[int], robot: int) -> int | None:
+    """The next robot up (towards the leader); None for the leader or a robot not in the chain."""
+    if robot not in order:
+        return None
+    i = order.index(robot)
+    return order[i - 1] if i > 0 else None
+
+
+def child(order: list[int], robot: int) -> int | None:
+    """The next robot down; None for the tail or a robot not in the chain."""
+    if robot not in order:
+        return None
+    i = order.index(robot)
+    return order[i + 1] if i + 1 < len(order) else None
+
+
+def depth(order: list[int], robot: int) -> int:
+    """Hops from the leader (0 for the leader); len(order) for a robot not in the chain."""
+    return order.index(robot) if robot in order else len(order)
+
+
+def below(order: list[int], robot: int) -> list[int]:
+    """The robots whose bundles reach the leader through ``robot`` (itself included)."""
+    return order[order.index(robot):] if robot in order else []

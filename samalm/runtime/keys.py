@@ -1,0 +1,86 @@
+"""The key-expression schema of one run namespace (DESIGN.md, "Processes").
+
+Every key of a run lives under ``samalm/<run>/``, so many runs (parallel evaluation episodes,
+several teams) share one router without seeing each other::
+
+    samalm/<run>/sim/obs/<robot>        Observation for one robot          sim -> robot
+    samalm/<run>/sim/state              full state per step (viewers)      sim -> *
+    samalm/<run>/sim/trace              the step's DecisionTrace           leader -> sim
+    samalm/<run>/robot/<robot>/cmd      final velocity for this step       robot -> sim
+    samalm/<run>/chain/<robot>          chain messages addressed to robot  robot -> robot
+    samalm/<run>/alive/<role>/<id>      liveliness tokens                  (sim, robot)
+    samalm/<run>/episode/<n>/result     episode outcome and metrics        sim -> *
+
+>>> k = Keys("demo")
+>>> k.cmd(2)
+'samalm/demo/robot/2/cmd'
+>>> k.robot_from_key(k.cmd(2), k.cmd_prefix, "/cmd")
+2
+"""
+
+from __future__ import annotations
+
+import re
+
+from samalm.errors import ConfigError
+
+__all__ = ["ROOT", "Keys", "validate_run"]
+
+ROOT = "samalm"
+_RUN_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+
+
+def validate_run(run: str) -> str:
+    """A run namespace is one key chunk: letters, digits, ``_ . -`` (no ``/ * $ ?``)."""
+    if not _RUN_RE.match(run):
+        raise ConfigError(f"--run: namespace {run!r} must match [A-Za-z0-9_.-]{{1,64}}")
+    return run
+
+
+class Keys:
+    """All keys of one run namespace."""
+
+    def __init__(self, run: str) -> None:
+        self.run = validate_run(run)
+        self.base = f"{ROOT}/{run}"
+        self.obs_prefix = f"{self.base}/sim/obs/"
+        self.cmd_prefix = f"{self.base}/robot/"
+        self.chain_prefix = f"{self.base}/chain/"
+        self.state = f"{self.base}/sim/state"
+        self.trace = f"{self.base}/sim/trace"
+        self.cmd_all = f"{self.base}/robot/*/cmd"
+        self.alive_all = f"{self.base}/alive/**"
+        self.alive_robots = f"{self.base}/alive/robot/*"
+        self.alive_sim = f"{self.base}/alive/sim/*"
+        self.results = f"{self.base}/episode/*/result"
+
+    def obs(self, robot: int) -> str:
+        return f"{self.obs_prefix}{robot}"
+
+    def cmd(self, robot: int) -> str:
+        return f"{self.cmd_prefix}{robot}/cmd"
+
+    def chain(self, robot: int) -> str:
+        return f"{self.chain_prefix}{robot}"
+
+    def alive(self, role: str, ident: int | str) -> str:
+        return f"{self.base}/alive/{role}/{ident}"
+
+    def result(self, episode: int) -> str:
+        return f"{self.base}/episode/{episode}/result"
+
+    @staticmethod
+    def robot_from_key(key: str, prefix: str, suffix: str = "") -> int | None:
+        """The robot id in ``<prefix><id><suffix>``, or None when the key does not fit."""
+        if not key.startswith(prefix) or not key.endswith(suffix):
+            return None
+        middle = key[len(prefix) : len(key) - len(suffix)]
+        return int(middle) if middle.isdigit() and len(middle) < 7 else None
+
+    def alive_from_key(self, key: str) -> tuple[str, str] | None:
+        """``(role, id)`` of a liveliness key of this run, else None."""
+        prefix = f"{self.base}/alive/"
+        if not key.startswith(prefix):
+            return None
+        parts = key[len(prefix) :].split("/")
+        return (parts[0], parts[1]) if len(parts) == 2 else None

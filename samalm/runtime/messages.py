@@ -1,0 +1,225 @@
+"""Wire messages of the runtime: versioned msgspec Structs, MessagePack, strict decoding.
+
+Every payload is one member of the tagged union :data:`Message` (tag field ``t``) carrying the
+protocol version ``v``. :class:`Codec` decodes with ``forbid_unknown_fields`` and drops (and
+counts, by reason) whatever does not fit, so a bad message never raises out of a handler:
+
+* ``oversized``  payload longer than :data:`MAX_BYTES`
+* ``malformed``  not MessagePack, unknown tag, wrong types, unknown fields
+* ``version``    a well-formed envelope with another protocol version
+* ``kind``       a valid message of a type the key does not carry
+* ``sender``     the key and the payload disagree about who sent it (see the roles)
+
+>>> c = Codec()
+>>> m = c.decode(c.encode(CmdMsg(step=3, robot=1, action=Velocity(0.5, 0.0))), (CmdMsg,))
+>>> m.robot, m.action
+(1, Velocity(vx=0.5, vy=0.0))
+>>> c.decode(b"\\x00garbage", (CmdMsg,)) is None, c.dropped["malformed"]
+(True, 1)
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+import msgspec
+
+from samalm.state import Observation, Velocity
+
+__all__ = [
+    "MAX_BYTES",
+    "VERSION",
+    "BundleMsg",
+    "CmdMsg",
+    "Codec",
+    "DecisionMsg",
+    "Entry",
+    "FeedbackWire",
+    "Hop",
+    "Message",
+    "ObsMsg",
+    "RequeryMsg",
+    "ResultMsg",
+    "StateMsg",
+    "TeamMember",
+    "TraceMsg",
+]
+
+VERSION = 1
+MAX_BYTES = 4 * 1024 * 1024  # a bundle of 50 robots with prompts stays far below this
+
+
+class _Base(msgspec.Struct, tag_field="t", forbid_unknown_fields=True, frozen=True, kw_only=True):
+    v: int = VERSION
+
+
+class TeamMember(msgspec.Struct, frozen=True, forbid_unknown_fields=True, array_like=True):
+    """One navigating robot of the team roster (the chain is computed from these positions)."""
+
+    id: int
+    px: float
+    py: float
+
+
+class ObsMsg(_Base, tag="obs"):
+    """sim -> robot: the observation of one step, plus the roster of navigating robots."""
+
+    episode: int
+    step: int
+    obs: Observation
+    team: tuple[TeamMember, ...]
+    step_deadline_s: float  # the time budget of this step, measured from receipt
+
+
+class CmdMsg(_Base, tag="cmd"):
+    """robot -> sim: the velocity robot ``robot`` executes at ``step``."""
+
+    step: int
+    robot: int
+    action: Velocity
+    source: str = "decision"  # decision | hold | own_proposal | fallback:<kind> | shield
+
+
+class Hop(msgspec.Struct, frozen=True, forbid_unknown_fields=True, array_like=True):
+    """One chain hop: ``src`` sent a message of ``what`` (bundle/requery/decision) to ``dst``."""
+
+    what: str
+    round: int
+    src: int
+    dst: int
+    wall: float  # time.time() at the sender, for per-hop latency in traces
+
+
+class Entry(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """One robot's contribution to a round: its proposal and local critique."""
+
+    robot: int
+    round: int
+    obs: Observation | None = None  # sent in round 0 only: the leader's global critic needs it
+    text: str = ""  # world-model text T_i (round 0; the centralized leader prompts with it)
+    action: Velocity | None = None  # None: no proposal (centralized, or the actor failed hard)
+    score: float | None = None
+    reason: str = ""
+    penalties: list[Any] = []
+    suggested: Velocity | None = None
+    meta: dict[str, Any] = {}  # prompt, answer, fallback_used, error_kind, latency_s, tokens
+
+
+class BundleMsg(_Base, tag="bundle"):
+    """robot -> its parent: the entries of this robot and everyone below it in the chain."""
+
+    step: int
+    round: int
+    sender: int
+    entries: tuple[Entry, ...]
+    hops: tuple[Hop, ...]
+
+
+class FeedbackWire(msgspec.Struct, frozen=True, forbid_unknown_fields=True, array_like=True):
+    """D_i = [R_i, R̄] for a re-queried robot."""
+
+    local_reason: str
+    global_reason: str
+
+
+class RequeryMsg(_Base, tag="requery"):
+    """leader -> down the chain: round ``round``; robots named in ``feedback`` propose again."""
+
+    step: int
+    round: int
+    sender: int
+    chain: tuple[int, ...]
+    feedback: dict[int, FeedbackWire]
+    hops: tuple[Hop, ...]
+
+
+class DecisionMsg(_Base, tag="decision"):
+    """leader -> down the chain: the committed joint action of this step."""
+
+    step: int
+    sender: int
+    leader: int
+    chain: tuple[int, ...]
+    actions: dict[int, Velocity]
+    hops: tuple[Hop, ...]
+
+
+class TraceMsg(_Base, tag="trace"):
+    """leader -> sim: the DecisionTrace of one step (stored in the episode record)."""
+
+    step: int
+    sender: int
+    trace: dict[str, Any]
+
+
+class StateMsg(_Base, tag="state"):
+    """sim -> *: the ground truth after a step (for viewers and recorders)."""
+
+    episode: int
+    step: int
+    time: float
+    done: bool
+    robots: tuple[TeamMember, ...]
+    humans: tuple[TeamMember, ...]
+    events: list[dict[str, Any]] = []
+
+
+class ResultMsg(_Base, tag="result"):
+    """sim -> *: the episode outcome; robots exit when they see it."""
+
+    episode: int
+    status: str
+    metrics: dict[str, Any]
+    record: str  # path of the record file written by the sim ("" if none)
+    error: str = ""
+
+
+Message = (
+    ObsMsg | CmdMsg | BundleMsg | RequeryMsg | DecisionMsg | TraceMsg | StateMsg | ResultMsg
+)
+
+
+class _Envelope(msgspec.Struct):
+    # Lenient view used only to tell a wrong version from garbage.
+    v: int = -1
+
+
+class Codec:
+    """Reusable encoder/decoder with drop counters (one per process)."""
+
+    def __init__(self, max_bytes: int = MAX_BYTES) -> None:
+        self.max_bytes = max_bytes
+        self.dropped: Counter[str] = Counter()
+        self._enc = msgspec.msgpack.Encoder()
+        self._dec = msgspec.msgpack.Decoder(Message)
+        self._env = msgspec.msgpack.Decoder(_Envelope)
+
+    def encode(self, msg: Message) -> bytes:
+        return self._enc.encode(msg)
+
+    def decode(self, payload: bytes, kinds: tuple[type, ...]) -> Any:
+        """The message, or None after counting why it was dropped."""
+        if len(payload) > self.max_bytes:
+            self.dropped["oversized"] += 1
+            return None
+        try:
+            msg = self._dec.decode(payload)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            try:
+                v = self._env.decode(payload).v
+            except (msgspec.DecodeError, msgspec.ValidationError):
+                v = -1
+            self.dropped["version" if v not in (-1, VERSION) else "malformed"] += 1
+            return None
+        if msg.v != VERSION:
+            self.dropped["version"] += 1
+            return None
+        if not isinstance(msg, kinds):
+            self.dropped["kind"] += 1
+            return None
+        return msg
+
+    def drop(self, reason: str) -> None:
+        """Count a message a role rejected after decoding (e.g. ``sender``)."""
+        self.dropped[reason] += 1

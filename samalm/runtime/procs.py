@@ -1,0 +1,136 @@
+"""Child processes and signals: start roles as subprocesses, stop them (SIGTERM, then SIGKILL).
+
+Only processes started here are ever signalled, each by its own PID (and its own process
+group, so a role's own children go with it).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+__all__ = [
+    "Child",
+    "free_port",
+    "install_stop_signals",
+    "samalm_argv",
+    "start_child",
+    "stop_children",
+    "wait_port",
+]
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (bind port 0)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(host: str, port: int, timeout_s: float) -> bool:
+    """True once ``host:port`` accepts a TCP connection."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            with socket.create_connection((host, port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
+def samalm_argv(*args: str) -> list[str]:
+    """``python -m samalm.cli ...`` with this interpreter (works without the console script)."""
+    return [sys.executable, "-m", "samalm.cli", *args]
+
+
+class Child:
+    """A started subprocess with a name, its log file and stop helpers."""
+
+    def __init__(self, name: str, proc: subprocess.Popen[bytes], log_path: Path | None) -> None:
+        self.name = name
+        self.proc = proc
+        self.log_path = log_path
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def signal(self, sig: int) -> None:
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    async def wait(self, timeout_s: float | None = None) -> int | None:
+        """The exit status, or None if still running after ``timeout_s``."""
+        end = None if timeout_s is None else time.monotonic() + timeout_s
+        while self.proc.poll() is None:
+            if end is not None and time.monotonic() >= end:
+                return None
+            await asyncio.sleep(0.02)
+        return self.proc.returncode
+
+    def log_tail(self, n: int = 20) -> str:
+        if self.log_path is None or not self.log_path.exists():
+            return ""
+        lines = self.log_path.read_text(errors="replace").splitlines()
+        return "\n".join(lines[-n:])
+
+
+def start_child(
+    name: str,
+    argv: Sequence[str],
+    *,
+    log_path: Path | None = None,
+    env: dict[str, str] | None = None,
+) -> Child:
+    """Start ``argv`` in its own process group, stdout+stderr to ``log_path`` (or discarded)."""
+    full_env = dict(os.environ)
+    full_env.setdefault("PYTHONUNBUFFERED", "1")
+    if env:
+        full_env.update(env)
+    out = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
+    try:
+        proc = subprocess.Popen(
+            list(argv), stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env=full_env, start_new_session=True,
+        )
+    finally:
+        if log_path:
+            out.close()  # type: ignore[union-attr]
+    return Child(name, proc, log_path)
+
+
+async def stop_children(children: Sequence[Child], grace_s: float = 3.0) -> None:
+    """SIGTERM every child still running, SIGKILL those left after ``grace_s``; reap all."""
+    for c in children:
+        c.signal(signal.SIGTERM)
+    end = time.monotonic() + grace_s
+    for c in children:
+        await c.wait(max(0.0, end - time.monotonic()))
+    for c in children:
+        if c.alive():
+            c.signal(signal.SIGKILL)
+    for c in children:
+        await c.wait(2.0)
+
+
+def install_stop_signals(loop: asyncio.AbstractEventLoop, stop: asyncio.Event) -> None:
+    """SIGTERM and SIGINT set ``stop`` (a role then finishes its ``finally`` blocks)."""
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError):  # not the main thread
+            pass

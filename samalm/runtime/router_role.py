@@ -1,0 +1,65 @@
+"""``samalm router``: a Zenoh router (zenoh-python in router mode; no zenohd ships on PyPI).
+
+Flags: ``--listen EP`` (repeatable; env ``SAMALM_LISTEN``; default ``tcp/127.0.0.1:7447``),
+``--connect EP`` to join other routers (multi-host; env ``SAMALM_CONNECT``), plus the config
+flags (``[zenoh]`` TLS/user settings). Exits 0 on SIGTERM or SIGINT after closing the session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import threading
+
+import msgspec
+
+from samalm.config import ZenohConfig
+from samalm.errors import ConfigError
+from samalm.runtime.transport import Transport, zenoh_settings
+
+__all__ = ["configure_parser", "run"]
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    from samalm.cliutil import add_config_args
+
+    add_config_args(parser)
+    parser.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                        help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
+    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                        help="another router to connect to (repeatable)")
+
+
+def router_settings(args: argparse.Namespace) -> ZenohConfig:
+    from samalm.cliutil import config_from_args
+
+    cfg = config_from_args(args)
+    listen = [p for v in args.listen for p in v.split(",") if p]
+    connect = [p for v in args.connect for p in v.split(",") if p]
+    z = zenoh_settings(cfg.zenoh, mode="router", connect=connect or None, listen=listen or None)
+    # A router connects only where told (flag or SAMALM_CONNECT), never to the client default.
+    if not connect and not os.environ.get("SAMALM_CONNECT"):
+        z = msgspec.structs.replace(z, connect=[])
+    if not z.listen:
+        z = msgspec.structs.replace(z, listen=["tcp/127.0.0.1:7447"])
+    return z
+
+
+def run(args: argparse.Namespace) -> int:
+    z = router_settings(args)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        session = Transport.open_blocking(z)
+    except Exception as exc:
+        raise ConfigError(f"cannot start router on {', '.join(z.listen)}: {exc}") from None
+    try:
+        print(f"samalm router: listening on {', '.join(z.listen)}", file=sys.stderr, flush=True)
+        while not stop.wait(0.5):
+            pass
+    finally:
+        session.close()
+    return 0

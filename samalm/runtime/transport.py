@@ -1,0 +1,254 @@
+"""The only module that imports zenoh: session configuration, pub/sub, liveliness, asyncio bridge.
+
+Zenoh has no asyncio API. Its callbacks run on zenoh's own threads; :class:`Transport` copies
+each sample's key and bytes there (``payload.to_bytes()``: msgspec cannot read ``ZBytes``) and
+hands them to the event loop with ``call_soon_threadsafe``, batched so that at most one wake-up
+is in flight (DESIGN.md: ~40k msg/s against ~10k with one call per sample). Handlers then run on
+the loop thread, one after another, never on a zenoh thread; an exception in a handler is
+counted (``errors``) and logged, never lost silently inside zenoh.
+
+Sessions (DESIGN.md, "Known facts"):
+
+* multicast scouting is off and ``scouting.delay`` is 0 (else opening takes 500 ms);
+* endpoints are always explicit (the defaults listen on every interface);
+* a client sets ``connect.timeout_ms`` so that it waits for a router that is not up yet;
+* a peer behind a router gets its own listen endpoint (``tcp/127.0.0.1:0``), or peers deliver
+  nothing to each other;
+* :meth:`Transport.close` must run (``finally``/``async with``): an open session hangs
+  interpreter exit.
+
+Environment variables (read by :func:`zenoh_settings`, overridden by command-line flags):
+``SAMALM_CONNECT`` (comma-separated endpoints), ``SAMALM_LISTEN`` (comma-separated),
+``SAMALM_ZENOH_MODE`` (client|peer|router), and the password named by ``zenoh.password_env``
+(default ``SAMALM_ZENOH_PASSWORD``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import threading
+from collections import Counter, deque
+from collections.abc import Callable
+from typing import Any
+
+import msgspec
+import zenoh
+
+from samalm.config import ZenohConfig
+from samalm.errors import ConfigError, TransportError
+from samalm.logs import get_logger
+
+__all__ = ["Transport", "build_zenoh_config", "zenoh_settings"]
+
+log = get_logger("samalm.transport")
+
+Handler = Callable[[str, bytes], None]
+LivenessHandler = Callable[[str, bool], None]
+
+
+def _split_env(name: str) -> list[str] | None:
+    raw = os.environ.get(name, "").strip()
+    return [p.strip() for p in raw.split(",") if p.strip()] if raw else None
+
+
+def zenoh_settings(
+    zcfg: ZenohConfig,
+    *,
+    mode: str | None = None,
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+) -> ZenohConfig:
+    """Merge config < environment < flags into one :class:`ZenohConfig` (flags win)."""
+    mode = mode or os.environ.get("SAMALM_ZENOH_MODE") or zcfg.mode
+    if mode not in ("client", "peer", "router"):
+        raise ConfigError(f"zenoh.mode: {mode!r} must be client, peer or router")
+    connect = connect or _split_env("SAMALM_CONNECT") or list(zcfg.connect)
+    listen = listen or _split_env("SAMALM_LISTEN") or list(zcfg.listen)
+    for ep in [*connect, *listen]:
+        if "/" not in ep:
+            raise ConfigError(f"--connect/--listen: endpoint {ep!r} must look like tcp/HOST:PORT")
+    return msgspec.structs.replace(zcfg, mode=mode, connect=connect, listen=listen)
+
+
+def build_zenoh_config(zcfg: ZenohConfig) -> zenoh.Config:
+    """A ``zenoh.Config`` with explicit endpoints, no multicast, no scouting delay."""
+    conf = zenoh.Config()
+
+    def put(key: str, value: Any) -> None:
+        conf.insert_json5(key, json.dumps(value))
+
+    listen = list(zcfg.listen)
+    if zcfg.mode == "peer" and not listen:
+        listen = ["tcp/127.0.0.1:0"]
+    if zcfg.mode == "router" and not listen:
+        listen = ["tcp/127.0.0.1:7447"]
+    put("mode", zcfg.mode)
+    put("connect/endpoints", list(zcfg.connect) if zcfg.mode != "router" or zcfg.connect else [])
+    put("listen/endpoints", listen)
+    put("scouting/multicast/enabled", False)
+    put("scouting/delay", 0)
+    if zcfg.mode == "client":
+        # Wait for the router instead of failing at once; keep retrying while running.
+        put("connect/timeout_ms", zcfg.connect_timeout_ms)
+        put("connect/exit_on_failure", True)
+    if zcfg.root_ca:
+        put("transport/link/tls/root_ca_certificate", zcfg.root_ca)
+    if zcfg.cert and zcfg.key:
+        side = "listen" if zcfg.mode == "router" else "connect"
+        put(f"transport/link/tls/{side}_certificate", zcfg.cert)
+        put(f"transport/link/tls/{side}_private_key", zcfg.key)
+        if zcfg.mode == "router":
+            put("transport/link/tls/enable_mtls", True)
+    if zcfg.user:
+        password = os.environ.get(zcfg.password_env, "")
+        if not password:
+            raise ConfigError(f"zenoh.user is set but ${zcfg.password_env} is empty")
+        put("transport/auth/usrpwd/user", zcfg.user)
+        put("transport/auth/usrpwd/password", password)
+    return conf
+
+
+class Transport:
+    """One Zenoh session bridged into one asyncio loop.
+
+    Open it on the loop thread (``await Transport.open(...)``); use it from the loop only.
+    """
+
+    def __init__(self, session: zenoh.Session, loop: asyncio.AbstractEventLoop) -> None:
+        self._session = session
+        self._loop = loop
+        self._pending: deque[tuple[Callable[..., None], tuple[Any, ...]]] = deque()
+        self._lock = threading.Lock()
+        self._wake_scheduled = False
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._declared: list[Any] = []
+        self._closed = False
+        self.errors: Counter[str] = Counter()
+        self.sent = 0
+        self.received = 0
+
+    @classmethod
+    async def open(cls, zcfg: ZenohConfig) -> Transport:
+        """Open a session (in a worker thread: opening blocks while it connects)."""
+        conf = build_zenoh_config(zcfg)
+        try:
+            session = await asyncio.to_thread(zenoh.open, conf)
+        except zenoh.ZError as exc:
+            raise TransportError(f"cannot open zenoh session ({zcfg.mode} -> "
+                                 f"{','.join(zcfg.connect) or '-'}): {exc}") from None
+        return cls(session, asyncio.get_running_loop())
+
+    @staticmethod
+    def open_blocking(zcfg: ZenohConfig) -> zenoh.Session:
+        """A bare session for processes without a loop (the router)."""
+        try:
+            return zenoh.open(build_zenoh_config(zcfg))
+        except zenoh.ZError as exc:
+            raise TransportError(f"cannot open zenoh session: {exc}") from None
+
+    # --- the bridge ---------------------------------------------------------------------------
+
+    def _enqueue(self, fn: Callable[..., None], args: tuple[Any, ...]) -> None:
+        # Runs on a zenoh thread: append, and schedule one drain if none is pending.
+        with self._lock:
+            self._pending.append((fn, args))
+            if self._wake_scheduled:
+                return
+            self._wake_scheduled = True
+        try:
+            self._loop.call_soon_threadsafe(self._drain)
+        except RuntimeError:  # loop closed while shutting down
+            pass
+
+    def _drain(self) -> None:
+        with self._lock:
+            batch = list(self._pending)
+            self._pending.clear()
+            self._wake_scheduled = False
+        for fn, args in batch:
+            try:
+                fn(*args)
+            except Exception as exc:  # a handler bug must not kill the bridge
+                self.errors[type(exc).__name__] += 1
+                log.error("handler_failed", error=repr(exc))
+
+    # --- pub/sub ------------------------------------------------------------------------------
+
+    def subscribe(self, key_expr: str, handler: Handler) -> None:
+        """Call ``handler(key, payload_bytes)`` on the loop for every sample on ``key_expr``."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                item = (str(sample.key_expr), sample.payload.to_bytes())
+            except Exception as exc:
+                self.errors["sample"] += 1
+                log.error("sample_unreadable", error=repr(exc))
+                return
+            self.received += 1
+            self._enqueue(handler, item)
+
+        sub = self._session.declare_subscriber(key_expr, zenoh.handlers.Callback(on_sample))
+        self._declared.append(sub)
+
+    def publish(self, key: str, payload: bytes) -> None:
+        """Put ``payload`` on ``key`` (publishers are declared once per key and reused)."""
+        if self._closed:
+            return
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self._session.declare_publisher(key)
+            self._publishers[key] = pub
+        try:
+            pub.put(payload)
+            self.sent += 1
+        except zenoh.ZError as exc:
+            self.errors["publish"] += 1
+            log.warning("publish_failed", key=key, error=str(exc))
+
+    # --- liveliness ---------------------------------------------------------------------------
+
+    def declare_token(self, key: str) -> None:
+        """Announce this process on ``key`` until the session closes (or the process dies)."""
+        self._declared.append(self._session.liveliness().declare_token(key))
+
+    def watch_liveliness(self, key_expr: str, handler: LivenessHandler) -> None:
+        """``handler(key, alive)`` for every token on ``key_expr``, current ones included."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            alive = sample.kind == zenoh.SampleKind.PUT
+            self._enqueue(handler, (str(sample.key_expr), alive))
+
+        sub = self._session.liveliness().declare_subscriber(
+            key_expr, zenoh.handlers.Callback(on_sample), history=True
+        )
+        self._declared.append(sub)
+
+    # --- lifetime -----------------------------------------------------------------------------
+
+    async def close(self) -> None:
+        """Undeclare everything and close the session (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        await asyncio.to_thread(self._close_blocking)
+
+    def _close_blocking(self) -> None:
+        for obj in [*self._publishers.values(), *reversed(self._declared)]:
+            try:
+                obj.undeclare()
+            except Exception:  # already gone with its session
+                pass
+        self._publishers.clear()
+        self._declared.clear()
+        try:
+            self._session.close()
+        except Exception as exc:
+            log.warning("close_failed", error=repr(exc))
+
+    async def __aenter__(self) -> Transport:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
