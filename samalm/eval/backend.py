@@ -1,0 +1,81 @@
+"""The one place where eval meets the distributed runtime.
+
+``open_stack`` starts the shared processes of an eval (a Zenoh router, and the embedded LLM
+server when asked) through :class:`samalm.runtime.launcher.LocalStack`; ``episode_fn`` binds
+:func:`samalm.runtime.launcher.run_episode` to one namespace per case; ``crashed_record_fn``
+builds the record of an episode that raised (initial state of the same seed, status
+"crashed", the error text), so a crash is a counted failure, never a missing row.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+from collections.abc import Awaitable, Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from samalm.config import Config
+from samalm.eval.store import EvalFolder
+
+__all__ = ["Stack", "crashed_record_fn", "episode_fn", "open_stack"]
+
+
+class Stack(msgspec.Struct):
+    """What an episode needs from the shared processes."""
+
+    connect: list[str]
+    llm_url: str | None
+    handle: Any = None
+
+
+@contextlib.contextmanager
+def open_stack(cfg: Config, llm: str | None) -> Iterator[Stack]:
+    """Router (+ embedded LLM when ``llm == "embedded"``) for the duration of an eval.
+
+    ``llm`` is None for the non-LLM methods, "embedded", or an endpoint URL.
+    """
+    from samalm.runtime.launcher import LocalStack
+
+    with LocalStack(cfg, llm=llm) as ls:
+        yield Stack(connect=list(ls.connect), llm_url=ls.llm_url, handle=ls)
+
+
+def _run_name(label: str, case: int) -> str:
+    # One Zenoh namespace per episode: runs sharing a router never see each other's keys.
+    safe = re.sub(r"[^A-Za-z0-9_.-]", "-", label)[:32]
+    return f"eval-{safe}-c{case}-{os.getpid()}-{os.urandom(3).hex()}"
+
+
+def episode_fn(cfg: Config, stack: Stack, folder: EvalFolder, label: str
+               ) -> Callable[[int], Awaitable[Any]]:
+    from samalm.runtime.launcher import run_episode
+
+    work = folder.path / ".work"
+
+    async def episode(case: int) -> Any:
+        out_dir = work / f"case-{case}"
+        out_dir.mkdir(parents=True, exist_ok=True)
+        return await run_episode(cfg, case, run=_run_name(label, case), llm_url=stack.llm_url,
+                                 connect=stack.connect, out_dir=out_dir)
+
+    return episode
+
+
+def crashed_record_fn(cfg: Config) -> Callable[[int, str], Any]:
+    def crashed(case: int, error: str) -> Any:
+        from samalm.sim.env import CrowdEnv
+
+        env = CrowdEnv(cfg.sim)
+        env.reset(seed=case)
+        rec = env.record(decisions=[], status="crashed")
+        return msgspec.structs.replace(rec, error=error[:2000])
+
+    return crashed
+
+
+def work_dir(folder: EvalFolder) -> Path:
+    return folder.path / ".work"

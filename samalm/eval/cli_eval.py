@@ -1,0 +1,229 @@
+"""``samalm eval``: run one method on fixed test cases of one configuration (Table I).
+
+Test case k is seed k, identical for every method (a paired comparison). Every episode runs
+through the distributed runtime (router, simulator and robot processes over Zenoh, one
+namespace per episode) and its record lands in ``OUT/<preset>/<label>/case-<k>.msgpack``; the
+manifest beside the records says what produced them. Running the same command again resumes:
+cases with a readable record are skipped. A different configuration in an existing folder is
+refused (exit 2) unless ``--force``, which moves the old folder aside rather than mixing runs.
+
+Example::
+
+    samalm eval --preset fov90_h5_r3 --method samalm --cases 0:50 --llm embedded --out runs/t1
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import msgspec
+
+from samalm.cliutil import add_config_args
+from samalm.config import Config, load_config
+from samalm.errors import ConfigError
+from samalm.eval.store import (
+    EvalFolder,
+    Manifest,
+    comparable_config,
+    config_diff,
+    method_label,
+    parse_cases,
+    redact_url,
+    utc_now,
+    versions,
+)
+from samalm.logs import get_logger
+
+__all__ = ["build_config", "configure_parser", "prepare_folder", "run"]
+
+_log = get_logger("samalm.eval.cli")
+LLM_FREE = ("orca", "goal")
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    add_config_args(parser)
+    parser.add_argument("--method", required=True,
+                        choices=["centralized", "ablation", "samalm", "orca", "goal"])
+    parser.add_argument("--cases", default="0:50", help="START:STOP or K,K,... (default 0:50)")
+    parser.add_argument("--llm", default="embedded",
+                        help="'embedded' (start the bundled model) or an OpenAI-compatible "
+                             "base URL such as http://host:8000/v1")
+    parser.add_argument("--model", default=None, help="model name sent to the endpoint")
+    parser.add_argument("--critic", default=None, choices=["rule", "llm", "hybrid"])
+    parser.add_argument("--profile", default=None, choices=["enhanced", "faithful"])
+    parser.add_argument("--shield", default=None, choices=["none", "orca"])
+    parser.add_argument("--parallel", type=int, default=1, metavar="K",
+                        help="episodes at once (each its own processes and namespace)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="eval folder root")
+    parser.add_argument("--label", default=None,
+                        help="row/folder name instead of the derived one (e.g. samalm-gpt4o)")
+    parser.add_argument("--force", action="store_true",
+                        help="a folder made with another configuration is moved aside")
+    parser.add_argument("--render", default="first", choices=["first", "all", "none"],
+                        help="GIF and PNG per episode: first case only (default), all, none")
+    parser.add_argument("--plot-case", type=int, default=None, metavar="K",
+                        help="per-step Z/ω/rounds plot of case K (default: first case)")
+    parser.add_argument("--episode-timeout", type=float, default=None, metavar="S",
+                        help="wall seconds before an episode counts as crashed "
+                             "(default: steps x runtime.step_deadline_s + 120)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress output")
+    parser.add_argument("--json", action="store_true", help="end with one JSON line")
+
+
+def build_config(args: argparse.Namespace) -> Config:
+    """The preset, --config and --set, then the explicit flags of this command on top."""
+    overrides = list(args.set)
+    overrides.append(f"method={json.dumps(args.method)}")
+    if args.profile:
+        overrides.append(f"profile={json.dumps(args.profile)}")
+    if args.shield:
+        overrides.append(f"shield={json.dumps(args.shield)}")
+    if args.critic:
+        overrides.append(f"critic.mode={json.dumps(args.critic)}")
+    if args.model:
+        overrides.append(f"llm.model={json.dumps(args.model)}")
+    if args.llm != "embedded":
+        if not args.llm.startswith(("http://", "https://")):
+            raise ConfigError(f"--llm: expected 'embedded' or an http(s):// URL, got {args.llm!r}")
+        overrides.append(f"llm.base_url={json.dumps(args.llm)}")
+    return load_config(args.preset, args.config, overrides)
+
+
+def _manifest_config(cfg: Config) -> dict:
+    data = msgspec.to_builtins(cfg)
+    data["llm"]["base_url"] = redact_url(data["llm"].get("base_url"))
+    for sub in (data.get("robot_llm") or {}).values():
+        sub["base_url"] = redact_url(sub.get("base_url"))
+    return data
+
+
+def _model(cfg: Config) -> str:
+    if cfg.method in LLM_FREE:
+        return ""
+    models = {cfg.llm.model} | {c.model for c in cfg.robot_llm.values()}
+    return ",".join(sorted(models))
+
+
+def prepare_folder(root: str | Path, preset: str, label: str, cfg: Config, cases: list[int],
+                   llm_url: str, *, force: bool) -> tuple[EvalFolder, Manifest]:
+    """Create or reopen the folder; refuse (ConfigError) a different configuration."""
+    folder = EvalFolder(root, preset, label)
+    old = folder.read_manifest()
+    if old is not None:
+        diff = config_diff(comparable_config(old.config), comparable_config(cfg))
+        if diff:
+            if not force:
+                more = f" (+{len(diff) - 1} more)" if len(diff) > 1 else ""
+                raise ConfigError(
+                    f"{folder.path} holds records of another configuration ({diff[0]}{more}); "
+                    "use --force to move them aside, or another --out")
+            aside = folder.path.parent / ".replaced" / f"{label}-{utc_now().replace(':', '')}"
+            aside.parent.mkdir(parents=True, exist_ok=True)
+            folder.path.rename(aside)
+            print(f"samalm eval: moved the old {folder.path} to {aside}", file=sys.stderr)
+            old = None
+    manifest = Manifest(
+        preset=preset, label=label, method=cfg.method, profile=cfg.profile,
+        critic=cfg.critic.mode, shield=cfg.shield, model=_model(cfg),
+        llm_url=redact_url(llm_url), config=_manifest_config(cfg),
+        cases=sorted(set(cases) | set(old.cases if old else [])),
+        started=utc_now(), versions=versions(), command=["samalm", *sys.argv[1:]],
+    )
+    folder.path.mkdir(parents=True, exist_ok=True)
+    folder.write_manifest(manifest)
+    return folder, manifest
+
+
+def _default_timeout(cfg: Config) -> float:
+    steps = math.ceil(cfg.sim.time_limit / cfg.sim.dt) + 1
+    return steps * cfg.runtime.step_deadline_s + 120.0
+
+
+def run(args: argparse.Namespace) -> int:
+    from samalm.eval import backend
+    from samalm.eval.runner import run_cases
+
+    cfg = build_config(args)
+    cases = parse_cases(args.cases)
+    if args.parallel < 1:
+        raise ConfigError("--parallel: must be >= 1")
+    label = args.label or method_label(cfg.method, cfg.profile, cfg.critic.mode, cfg.shield)
+    if not all(c.isalnum() or c in "-_." for c in label) or label.startswith("."):
+        raise ConfigError(f"--label: {label!r} must be letters, digits, '-', '_' or '.'")
+    preset = args.preset
+    llm_spec = None if cfg.method in LLM_FREE else args.llm
+    timeout = args.episode_timeout or _default_timeout(cfg)
+
+    t0 = time.monotonic()
+    with backend.open_stack(cfg, llm_spec) as stack:
+        folder, manifest = prepare_folder(args.out, preset, label, cfg, cases,
+                                          stack.llm_url or "", force=args.force)
+        result = asyncio.run(run_cases(
+            folder, cases, backend.episode_fn(cfg, stack, folder, label),
+            backend.crashed_record_fn(cfg), parallel=args.parallel, timeout_s=timeout,
+            progress=not args.no_progress))
+    manifest.finished = utc_now()
+    manifest.wall_s = round(time.monotonic() - t0, 3)
+    folder.write_manifest(manifest)
+    _pictures(args, cfg, folder, cases, result.ran)
+    return _report(args, folder, cases, result)
+
+
+def _pictures(args: argparse.Namespace, cfg: Config, folder: EvalFolder, cases: list[int],
+              ran: list[int]) -> None:
+    """Renderings, the per-step plot and the bar chart over OUT; failures only warn."""
+    from samalm.eval.cli_table import collect_rows, write_steps_plot
+    from samalm.eval.plots import bar_chart
+    from samalm.eval.store import load_record
+
+    targets = cases if args.render == "all" else cases[:1] if args.render == "first" else []
+    for k in targets:
+        gif, png = folder.case_path(k, ".gif"), folder.case_path(k, ".png")
+        if k not in ran and gif.exists() and png.exists():
+            continue
+        try:
+            from samalm.sim.render import render_gif, render_png
+
+            rec = load_record(folder.case_path(k))
+            if rec is not None:
+                render_png(rec, png)
+                render_gif(rec, gif)
+        except Exception as exc:  # a picture is a convenience; the record is the result
+            print(f"samalm eval: rendering case {k} failed: {exc}", file=sys.stderr)
+    plot_case = args.plot_case if args.plot_case is not None else (
+        cases[0] if cfg.method not in LLM_FREE else None)
+    if plot_case is not None and folder.case_path(plot_case).exists():
+        try:
+            write_steps_plot(folder.case_path(plot_case))
+        except Exception as exc:
+            print(f"samalm eval: steps plot of case {plot_case} failed: {exc}", file=sys.stderr)
+    try:
+        bar_chart(collect_rows([args.out], warn=False), Path(args.out) / "table1.png")
+    except Exception as exc:
+        print(f"samalm eval: bar chart failed: {exc}", file=sys.stderr)
+
+
+def _report(args: argparse.Namespace, folder: EvalFolder, cases: list[int], result) -> int:
+    from samalm.eval.table import aggregate, json_payload, markdown
+
+    summaries = [result.summaries[k] for k in cases if k in result.summaries]
+    man = folder.read_manifest()
+    row = aggregate(folder.preset, folder.label, summaries, method=man.method,
+                    profile=man.profile, model=man.model)
+    print(markdown([row]))
+    print(f"records: {folder.path} (ran {len(result.ran)}, resumed {len(result.skipped)}, "
+          f"re-run unreadable {len(result.rerun_unreadable)}, crashed {len(result.crashed)}; "
+          f"{result.wall_s:.1f} s)", file=sys.stderr)
+    if args.json:
+        payload = json_payload([row])
+        payload.update(out=str(folder.path), preset=folder.preset, label=folder.label,
+                       crashed=row.crashed, sr_ci=[row.sr_ci_low, row.sr_ci_high],
+                       ran=result.ran, skipped=result.skipped, wall_s=round(result.wall_s, 3))
+        print(json.dumps(payload, separators=(",", ":")))
+    return 0

@@ -1,0 +1,125 @@
+"""``samalm table DIR...``: the Table I layout from eval folders.
+
+Finds every eval folder (one with a manifest) at or below each DIR, summarises each readable
+record, and prints Table I (rows = methods, columns = configurations, SR and SS) and the detail
+table as Markdown. ``--csv``/``--markdown`` also write files, ``--plot`` a bar chart,
+``--steps-plot RECORD`` the per-step Z/ω/rounds plot of one episode; ``--json`` ends the output
+with one JSON line ``{"rows": [...]}`` (plus the top-level figures when there is one row).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from samalm.errors import ConfigError
+from samalm.eval.store import (
+    EvalFolder,
+    atomic_write_bytes,
+    find_folders,
+    load_record,
+)
+from samalm.eval.summary import EpisodeSummary, summarize
+from samalm.eval.table import Row, aggregate, csv_text, json_payload, markdown
+
+__all__ = ["collect_rows", "configure_parser", "folder_summaries", "run", "write_steps_plot"]
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dirs", nargs="+", metavar="DIR", help="eval folder(s) (samalm eval --out)")
+    parser.add_argument("--json", action="store_true", help="end with one JSON line")
+    parser.add_argument("--csv", metavar="FILE", help="also write the rows as CSV")
+    parser.add_argument("--markdown", metavar="FILE", help="also write the tables as Markdown")
+    parser.add_argument("--plot", nargs="?", const="", metavar="PNG",
+                        help="bar chart of SR/SS (default DIR/table1.png)")
+    parser.add_argument("--steps-plot", metavar="RECORD",
+                        help="per-step Z, ω and re-query rounds of one case-K.msgpack")
+    parser.add_argument("--cases", metavar="SPEC",
+                        help="only these cases, e.g. 0:5 (a paired comparison on a prefix)")
+
+
+def folder_summaries(folder: EvalFolder, cases: Sequence[int] | None = None
+                     ) -> tuple[list[EpisodeSummary], list[int]]:
+    """Summaries of the readable records of a folder, and the unreadable case numbers."""
+    wanted = set(cases) if cases is not None else None
+    out, bad = [], []
+    for k in folder.record_cases():
+        if wanted is not None and k not in wanted:
+            continue
+        rec = load_record(folder.case_path(k))
+        if rec is None:
+            bad.append(k)
+        else:
+            out.append(summarize(rec, case=k))
+    return out, bad
+
+
+def collect_rows(paths: Sequence[str | Path], cases: Sequence[int] | None = None,
+                 *, warn: bool = True) -> list[Row]:
+    rows = []
+    for folder in find_folders(list(paths)):
+        man = folder.read_manifest()
+        summaries, bad = folder_summaries(folder, cases)
+        if bad and warn:
+            print(f"samalm table: {folder.path}: {len(bad)} unreadable record(s) left out "
+                  f"(cases {', '.join(map(str, bad))}); rerun samalm eval to redo them",
+                  file=sys.stderr)
+        if not summaries:
+            continue
+        rows.append(aggregate(
+            man.preset if man else folder.preset, man.label if man else folder.label,
+            summaries, method=man.method if man else "", profile=man.profile if man else "",
+            model=man.model if man and man.method not in ("orca", "goal") else ""))
+    return rows
+
+
+def write_steps_plot(record_path: str | Path, out: str | Path | None = None) -> Path:
+    from samalm.eval.plots import steps_plot
+    from samalm.eval.summary import step_series
+
+    record_path = Path(record_path)
+    rec = load_record(record_path)
+    if rec is None:
+        raise ConfigError(f"--steps-plot: cannot read record {record_path}")
+    out = Path(out) if out else record_path.with_name(record_path.stem + "-steps.png")
+    z_th = None
+    cfg = getattr(rec, "config", None)
+    crit = getattr(cfg, "critic", None) if cfg is not None else None
+    if crit is not None:
+        z_th = getattr(crit, "z_th", None)
+    elif isinstance(cfg, dict):
+        z_th = (cfg.get("critic") or {}).get("z_th")
+    title = f"{record_path.parent.parent.name}/{record_path.parent.name} {record_path.stem}"
+    return steps_plot(step_series(rec), out, title=title, z_th=z_th)
+
+
+def run(args: argparse.Namespace) -> int:
+    from samalm.eval.store import parse_cases
+
+    for d in args.dirs:
+        if not Path(d).exists():
+            raise ConfigError(f"{d}: no such folder")
+    cases = parse_cases(args.cases) if args.cases else None
+    rows = collect_rows(args.dirs, cases)
+    if not rows and not args.steps_plot:
+        raise ConfigError(f"no eval records under {', '.join(args.dirs)}")
+    if rows:
+        md = markdown(rows)
+        print(md)
+        if args.markdown:
+            atomic_write_bytes(args.markdown, md.encode())
+        if args.csv:
+            atomic_write_bytes(args.csv, csv_text(rows).encode())
+        if args.plot is not None:
+            from samalm.eval.plots import bar_chart
+
+            target = args.plot or str(Path(args.dirs[0]) / "table1.png")
+            print(f"bar chart: {bar_chart(rows, target)}", file=sys.stderr)
+    if args.steps_plot:
+        print(f"steps plot: {write_steps_plot(args.steps_plot)}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(json_payload(rows), separators=(",", ":")))
+    return 0

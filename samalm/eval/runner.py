@@ -1,0 +1,184 @@
+"""Schedule the episodes of one eval: resume, parallelism, crash capture, progress.
+
+The runner knows nothing about how an episode runs: it is given ``episode(case)`` (an async
+callable returning an EpisodeRecord; the CLI binds it to the distributed runtime) and
+``crashed(case, error)`` (builds the record of an episode that raised). Every finished case is
+written at once, atomically, so an interrupted eval loses at most the episodes in flight.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+import time
+import traceback
+from collections.abc import Awaitable, Callable, Sequence
+from typing import Any
+
+import msgspec
+
+from samalm.eval.store import EvalFolder, load_record, save_record
+from samalm.eval.summary import EpisodeSummary, summarize
+from samalm.logs import get_logger
+
+__all__ = ["RunResult", "plan", "run_cases"]
+
+_log = get_logger("samalm.eval.runner")
+
+EpisodeFn = Callable[[int], Awaitable[Any]]
+CrashFn = Callable[[int, str], Any]
+
+
+class RunResult(msgspec.Struct, kw_only=True):
+    summaries: dict[int, EpisodeSummary]  # every requested case, resumed or run now
+    ran: list[int]  # cases run by this invocation
+    skipped: list[int]  # cases whose readable record was already there
+    rerun_unreadable: list[int]  # cases whose record existed but could not be read
+    crashed: list[int]  # cases run now that crashed
+    wall_s: float
+
+
+def plan(folder: EvalFolder, cases: Sequence[int]) -> tuple[dict[int, EpisodeSummary],
+                                                          list[int], list[int]]:
+    """Split ``cases`` into done (with their summaries), to-do, and unreadable (also to-do)."""
+    done: dict[int, EpisodeSummary] = {}
+    todo: list[int] = []
+    unreadable: list[int] = []
+    for k in cases:
+        path = folder.case_path(k)
+        if not path.exists():
+            todo.append(k)
+            continue
+        rec = load_record(path)
+        if rec is None:
+            _log.warning("rerun_unreadable_record", case=k, path=str(path))
+            unreadable.append(k)
+            todo.append(k)
+        else:
+            done[k] = summarize(rec, case=k)
+    return done, todo, unreadable
+
+
+async def run_cases(
+    folder: EvalFolder,
+    cases: Sequence[int],
+    episode: EpisodeFn,
+    crashed: CrashFn,
+    *,
+    parallel: int = 1,
+    timeout_s: float | None = None,
+    progress: bool = True,
+) -> RunResult:
+    """Run every case of ``cases`` that has no readable record in ``folder``."""
+    t0 = time.monotonic()
+    done, todo, unreadable = plan(folder, cases)
+    result = RunResult(summaries=dict(done), ran=[], skipped=sorted(done),
+                       rerun_unreadable=unreadable, crashed=[], wall_s=0.0)
+    sem = asyncio.Semaphore(max(1, parallel))
+    bar = _Progress(len(cases), done, enabled=progress, title=f"{folder.preset}/{folder.label}")
+
+    async def one(k: int) -> None:
+        async with sem:
+            try:
+                if timeout_s is not None:
+                    rec = await asyncio.wait_for(episode(k), timeout_s)
+                else:
+                    rec = await episode(k)
+                if rec is None:
+                    raise RuntimeError("the runtime returned no record")
+            except asyncio.CancelledError:
+                raise
+            except TimeoutError:
+                rec = crashed(k, f"episode exceeded the eval timeout of {timeout_s:.0f} s")
+            except Exception as exc:  # a crashed episode is a result, never dropped
+                tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
+                _log.warning("episode_crashed", case=k, error=tb)
+                rec = crashed(k, tb)
+            save_record(folder.case_path(k), rec)
+            s = summarize(rec, case=k)
+            result.summaries[k] = s
+            result.ran.append(k)
+            if s.crashed:
+                result.crashed.append(k)
+            bar.advance(s)
+
+    try:
+        with bar:
+            await asyncio.gather(*(one(k) for k in todo))
+    finally:
+        result.ran.sort()
+        result.crashed.sort()
+        result.wall_s = time.monotonic() - t0
+    return result
+
+
+class _Progress:
+    """rich progress bar on a terminal; one plain line per episode otherwise (log files)."""
+
+    def __init__(self, total: int, done: dict[int, EpisodeSummary], *, enabled: bool,
+                 title: str) -> None:
+        self.total = total
+        self.enabled = enabled
+        self.title = title
+        self.finished = len(done)
+        self.successes = sum(1 for s in done.values() if s.success)
+        self.t0 = time.monotonic()
+        self.ran = 0
+        self._progress: Any = None
+        self._task: Any = None
+
+    def _sr(self) -> str:
+        return f"{100.0 * self.successes / self.finished:.0f}%" if self.finished else "–"
+
+    def __enter__(self) -> _Progress:
+        if not self.enabled:
+            return self
+        from rich.console import Console
+
+        console = Console(stderr=True)
+        if console.is_terminal:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._progress = Progress(
+                TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                TextColumn("SR so far {task.fields[sr]}"), TimeElapsedColumn(),
+                TextColumn("ETA"), TimeRemainingColumn(), console=console, transient=False)
+            self._progress.__enter__()
+            self._task = self._progress.add_task(self.title, total=self.total,
+                                                 completed=self.finished, sr=self._sr())
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._progress is not None:
+            self._progress.__exit__(None, None, None)
+
+    def advance(self, s: EpisodeSummary) -> None:
+        self.finished += 1
+        self.ran += 1
+        self.successes += 1 if s.success else 0
+        if not self.enabled:
+            return
+        if self._progress is not None:
+            self._progress.update(self._task, advance=1, sr=self._sr())
+            return
+        elapsed = time.monotonic() - self.t0
+        left = self.total - self.finished
+        eta = elapsed / self.ran * left
+        outcome = ("crashed" if s.crashed else "success" if s.success
+                   else "collision" if s.collision else "timeout" if s.timeout else "failed")
+        print(f"[{self.finished}/{self.total}] {self.title} case {s.case}: {outcome}; "
+              f"SR so far {self._sr()}; ETA {_hms(eta)}", file=sys.stderr, flush=True)
+
+
+def _hms(seconds: float) -> str:
+    seconds = int(max(0.0, seconds))
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"

@@ -1,0 +1,237 @@
+"""Aggregate episode summaries into the rows of Table I and render them.
+
+One :class:`Row` per (configuration, method label). SR is the share of successful episodes in
+percent with a 95% Wilson score interval; SS is the mean Social Score over all episodes (0 for
+failed and crashed ones, as the paper counts them); per-step LLM figures are pooled ratios
+(sum over episodes / sum of simulator steps), so long episodes weigh as much as they cost.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import msgspec
+
+from samalm.config import PRESETS
+from samalm.eval.summary import EpisodeSummary
+
+__all__ = [
+    "METHOD_ORDER",
+    "Row",
+    "aggregate",
+    "csv_text",
+    "json_payload",
+    "markdown",
+    "preset_title",
+    "profiles_text",
+    "row_grid",
+    "sort_rows",
+    "wilson",
+]
+
+Z95 = 1.959963984540054  # two-sided 95% normal quantile
+# Table I order: baselines, ablation, ours; then the non-LLM references (floor and ceiling).
+METHOD_ORDER = ("centralized", "ablation", "samalm", "orca", "goal")
+
+
+class Row(msgspec.Struct, kw_only=True):
+    preset: str
+    label: str
+    method: str
+    profile: str
+    model: str
+    episodes: int
+    successes: int
+    success_rate: float  # percent
+    sr_ci_low: float  # percent, Wilson 95%
+    sr_ci_high: float
+    social_score: float
+    collision_rate: float  # percent
+    timeout_rate: float  # percent
+    crashed: int
+    nav_time: float | None  # mean over successful episodes, seconds
+    discomfort_frequency: float | None  # mean over episodes that report it
+    llm_calls_per_step: float
+    tokens_per_step: float
+    requery_rounds_per_step: float
+    fallbacks_per_step: float
+    steps: int
+    cases: list[int]
+
+
+def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion, as fractions in [0, 1].
+
+    >>> tuple(round(x, 4) for x in wilson(5, 10))
+    (0.2366, 0.7634)
+    """
+    if n <= 0:
+        return (0.0, 1.0)
+    p = successes / n
+    z2 = z * z
+    denom = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / denom
+    half = (z / denom) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    # At k = 0 and k = n one bound is exactly 0 or 1; floating point would miss it by 1e-16.
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == n else min(1.0, centre + half)
+    return (lo, hi)
+
+
+def aggregate(preset: str, label: str, summaries: Sequence[EpisodeSummary], *,
+              method: str = "", profile: str = "", model: str = "") -> Row:
+    n = len(summaries)
+    k = sum(1 for s in summaries if s.success)
+    lo, hi = wilson(k, n)
+    steps = sum(s.steps for s in summaries)
+    nav = [s.nav_time for s in summaries if s.success and s.nav_time is not None]
+    disc = [s.discomfort_frequency for s in summaries if s.discomfort_frequency is not None]
+
+    def pct(count: int) -> float:
+        return 100.0 * count / n if n else 0.0
+
+    def per_step(total: int) -> float:
+        return total / steps if steps else 0.0
+
+    return Row(
+        preset=preset, label=label, method=method or label.split("-")[0], profile=profile,
+        model=model, episodes=n, successes=k, success_rate=pct(k),
+        sr_ci_low=100.0 * lo, sr_ci_high=100.0 * hi,
+        social_score=sum(s.social_score for s in summaries) / n if n else 0.0,
+        collision_rate=pct(sum(1 for s in summaries if s.collision)),
+        timeout_rate=pct(sum(1 for s in summaries if s.timeout)),
+        crashed=sum(1 for s in summaries if s.crashed),
+        nav_time=sum(nav) / len(nav) if nav else None,
+        discomfort_frequency=sum(disc) / len(disc) if disc else None,
+        llm_calls_per_step=per_step(sum(s.llm_calls for s in summaries)),
+        tokens_per_step=per_step(sum(s.tokens for s in summaries)),
+        requery_rounds_per_step=per_step(sum(s.requery_rounds for s in summaries)),
+        fallbacks_per_step=per_step(sum(s.fallbacks for s in summaries)),
+        steps=steps, cases=sorted(s.case for s in summaries),
+    )
+
+
+def _preset_key(preset: str) -> tuple[int, str]:
+    return (PRESETS.index(preset) if preset in PRESETS else len(PRESETS), preset)
+
+
+def _label_key(label: str) -> tuple[int, str]:
+    method = label.split("-")[0]
+    return (METHOD_ORDER.index(method) if method in METHOD_ORDER else len(METHOD_ORDER), label)
+
+
+def sort_rows(rows: Sequence[Row]) -> list[Row]:
+    return sorted(rows, key=lambda r: (_label_key(r.label), r.model, _preset_key(r.preset)))
+
+
+def preset_title(preset: str) -> str:
+    """``fov90_h5_r3`` -> ``90° 5&3`` (the paper's column heading)."""
+    parts = preset.split("_")
+    try:
+        if len(parts) == 3 and parts[0].startswith("fov"):
+            return f"{parts[0][3:]}° {int(parts[1][1:])}&{int(parts[2][1:])}"
+    except ValueError:
+        pass
+    return preset
+
+
+def _row_name(row: Row, multi_model: bool) -> str:
+    return f"{row.label} ({row.model})" if multi_model and row.model else row.label
+
+
+def row_grid(rows: Sequence[Row]) -> tuple[list[str], list[tuple[str, dict[str, Row]]]]:
+    rows = sort_rows(rows)
+    presets = sorted({r.preset for r in rows}, key=_preset_key)
+    models = {r.model for r in rows if r.method not in ("orca", "goal")}
+    multi = len(models) > 1
+    grid: dict[str, dict[str, Row]] = {}
+    for r in rows:
+        grid.setdefault(_row_name(r, multi), {})[r.preset] = r
+    return presets, list(grid.items())
+
+
+def profiles_text(rows: Sequence[Row]) -> str:
+    llm_rows = [r for r in rows if r.method not in ("orca", "goal")]
+    profs = sorted({r.profile for r in llm_rows if r.profile})
+    return ", ".join(profs) if profs else "n/a"
+
+
+def _models(rows: Sequence[Row]) -> str:
+    models = sorted({r.model for r in rows if r.method not in ("orca", "goal") and r.model})
+    return ", ".join(models) if models else "none"
+
+
+def _f(v: float | None, digits: int = 1) -> str:
+    return "–" if v is None else f"{v:.{digits}f}"
+
+
+def markdown(rows: Sequence[Row]) -> str:
+    """Table I (SR and SS per configuration) and the detail table, as Markdown."""
+    presets, grid = row_grid(rows)
+    eps = sorted({r.episodes for r in rows})
+    ep_text = "/".join(str(e) for e in eps)
+    out = [
+        f"Table I — success rate SR (%) and Social Score SS; profile: {profiles_text(rows)}; "
+        f"LLM: {_models(rows)}; episodes per cell: {ep_text}",
+        "",
+        "| Method | " + " | ".join(f"SR {preset_title(p)}" for p in presets) + " | "
+        + " | ".join(f"SS {preset_title(p)}" for p in presets) + " |",
+        "|---|" + "---:|" * (2 * len(presets)),
+    ]
+    for name, cells in grid:
+        sr = [_f(cells[p].success_rate, 0) if p in cells else "" for p in presets]
+        ss = [_f(cells[p].social_score, 0) if p in cells else "" for p in presets]
+        out.append(f"| {name} | " + " | ".join(sr) + " | " + " | ".join(ss) + " |")
+    out += [
+        "",
+        f"Details — profile: {profiles_text(rows)}; rates in % of episodes; nav time over "
+        "successful episodes; LLM figures per simulator step",
+        "",
+        "| Method | Config | N | SR | SR 95% CI (Wilson) | SS | Collision | Timeout | Crashed "
+        "| Nav time (s) | Discomfort | LLM calls/step | Tokens/step | Re-query rounds/step "
+        "| Fallbacks/step |",
+        "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, cells in grid:
+        for p in presets:
+            if p not in cells:
+                continue
+            r = cells[p]
+            out.append(
+                f"| {name} | {preset_title(p)} | {r.episodes} | {_f(r.success_rate)} "
+                f"| [{_f(r.sr_ci_low)}, {_f(r.sr_ci_high)}] | {_f(r.social_score)} "
+                f"| {_f(r.collision_rate)} | {_f(r.timeout_rate)} | {r.crashed} "
+                f"| {_f(r.nav_time, 2)} | {_f(r.discomfort_frequency, 3)} "
+                f"| {_f(r.llm_calls_per_step, 2)} | {_f(r.tokens_per_step, 0)} "
+                f"| {_f(r.requery_rounds_per_step, 2)} | {_f(r.fallbacks_per_step, 3)} |"
+            )
+    return "\n".join(out) + "\n"
+
+
+CSV_FIELDS = [f for f in Row.__struct_fields__ if f != "cases"]
+
+
+def csv_text(rows: Sequence[Row]) -> str:
+    """One CSV line per (method, configuration) with every figure (full precision)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(CSV_FIELDS)
+    for r in sort_rows(rows):
+        w.writerow(["" if getattr(r, f) is None else getattr(r, f) for f in CSV_FIELDS])
+    return buf.getvalue()
+
+
+def json_payload(rows: Sequence[Row]) -> dict[str, Any]:
+    """``{"rows": [...]}`` plus the top-level figures when there is exactly one row."""
+    rows = sort_rows(rows)
+    out: dict[str, Any] = {"rows": msgspec.to_builtins(rows)}
+    if len(rows) == 1:
+        r = rows[0]
+        out.update(episodes=r.episodes, success_rate=r.success_rate,
+                   social_score=r.social_score, collision_rate=r.collision_rate,
+                   timeout_rate=r.timeout_rate)
+    return out

@@ -1,0 +1,107 @@
+"""Eval folder layout, manifest and resume guard, atomic writes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from samalm.config import load_config
+from samalm.errors import ConfigError
+from samalm.eval.cli_eval import prepare_folder
+from samalm.eval.store import (
+    EvalFolder,
+    atomic_write_bytes,
+    find_folders,
+    method_label,
+    parse_cases,
+    redact_url,
+)
+
+
+def test_atomic_write_replaces_whole_file_and_leaves_no_temp(tmp_path: Path) -> None:
+    target = tmp_path / "sub" / "f.bin"
+    atomic_write_bytes(target, b"old")
+    atomic_write_bytes(target, b"new" * 1000)
+    assert target.read_bytes() == b"new" * 1000
+    assert os.listdir(target.parent) == ["f.bin"]
+
+
+def test_atomic_write_failure_keeps_old_file(tmp_path: Path) -> None:
+    target = tmp_path / "f.bin"
+    atomic_write_bytes(target, b"old")
+
+
+    with pytest.raises(TypeError):
+        atomic_write_bytes(target, object())  # type: ignore[arg-type]
+    assert target.read_bytes() == b"old"
+    assert os.listdir(tmp_path) == ["f.bin"]
+
+
+def test_method_labels() -> None:
+    assert method_label("samalm") == "samalm"
+    assert method_label("samalm", "faithful") == "samalm-faithful"
+    assert method_label("samalm", critic="llm") == "samalm-llmcritic"
+    assert method_label("samalm", critic="hybrid", shield="orca") == "samalm-hybridcritic-shield"
+    assert method_label("ablation", critic="llm") == "ablation"  # no critic in the ablation
+    assert method_label("centralized", "faithful") == "centralized-faithful"
+    assert method_label("goal", "faithful", "llm", "orca") == "goal"
+
+
+def test_parse_cases() -> None:
+    assert parse_cases("0:5") == [0, 1, 2, 3, 4]
+    assert parse_cases("3") == [3]
+    assert parse_cases("0:2,10,1") == [0, 1, 10]
+    for bad in ("5:5", "a", "1:x", "-1"):
+        with pytest.raises(ConfigError):
+            parse_cases(bad)
+
+
+def test_redact_url() -> None:
+    assert redact_url("https://user:secret@api.example.com:8443/v1?key=zz") == \
+        "https://api.example.com:8443/v1"
+    assert redact_url("http://127.0.0.1:8080/v1") == "http://127.0.0.1:8080/v1"
+    assert redact_url("") == ""
+
+
+def test_manifest_written_and_mismatch_refused_then_forced(tmp_path: Path) -> None:
+    cfg = load_config("fov90_h5_r3", None, ["method=\"goal\""])
+    folder, man = prepare_folder(tmp_path, "fov90_h5_r3", "goal", cfg, [0, 1], "", force=False)
+    assert folder.manifest_path.is_file()
+    assert folder.read_manifest().cases == [0, 1]
+    (folder.path / "case-0.msgpack").write_bytes(b"x")
+    # Same config (another LLM port is not a difference): resumes, cases are the union.
+    same = load_config("fov90_h5_r3", None,
+                       ["method=\"goal\"", "llm.base_url=\"http://127.0.0.1:9/v1\""])
+    folder, man = prepare_folder(tmp_path, "fov90_h5_r3", "goal", same, [5], "", force=False)
+    assert man.cases == [0, 1, 5]
+    other = load_config("fov90_h5_r3", None, ["method=\"goal\"", "sim.humans=7"])
+    with pytest.raises(ConfigError) as err:
+        prepare_folder(tmp_path, "fov90_h5_r3", "goal", other, [0], "", force=False)
+    assert "sim.humans: 5 -> 7" in str(err.value) and "\n" not in str(err.value)
+    folder, man = prepare_folder(tmp_path, "fov90_h5_r3", "goal", other, [0], "", force=True)
+    assert man.cases == [0] and not (folder.path / "case-0.msgpack").exists()
+    moved = list((tmp_path / "fov90_h5_r3" / ".replaced").iterdir())
+    assert len(moved) == 1 and (moved[0] / "case-0.msgpack").read_bytes() == b"x"
+    # The moved-aside folder is not picked up by the table.
+    assert [f.path for f in find_folders([tmp_path])] == [folder.path.resolve()]
+
+
+def test_manifest_never_holds_api_key(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("SAMALM_LLM_API_KEY", "sk-very-secret")
+    cfg = load_config("fov90_h5_r3", None,
+                      ["llm.base_url=\"https://u:pw@example.com/v1\""])
+    folder, _ = prepare_folder(tmp_path, "fov90_h5_r3", "samalm", cfg, [0],
+                               cfg.llm.base_url, force=False)
+    text = folder.manifest_path.read_text()
+    assert "sk-very-secret" not in text and "pw@" not in text
+    assert "https://example.com/v1" in text
+
+
+def test_record_cases_lists_only_case_files(tmp_path: Path) -> None:
+    f = EvalFolder(tmp_path, "p", "l")
+    f.path.mkdir(parents=True)
+    for name in ("case-2.msgpack", "case-10.msgpack", "case-1.gif", ".case-3.msgpack.x.tmp"):
+        (f.path / name).write_bytes(b"")
+    assert f.record_cases() == [2, 10]

@@ -1,0 +1,144 @@
+"""Table arithmetic against hand-computed figures (records with known outcomes)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from samalm.eval.summary import EpisodeSummary, decision_figures, summarize
+from samalm.eval.table import aggregate, csv_text, json_payload, markdown, preset_title, wilson
+
+
+def test_wilson_hand_computed() -> None:
+    # p = 0.5, n = 10, z = 1.95996: centre 0.5, half-width 1.41601 * sqrt(0.0346036) = 0.263406
+    lo, hi = wilson(5, 10)
+    assert lo == pytest.approx(0.236594, abs=1e-6)
+    assert hi == pytest.approx(0.763406, abs=1e-6)
+    # 0 of 10: centre = half = (z^2 / 2n) / (1 + z^2 / n) = 0.1920729 / 1.3841459 = 0.1387664
+    lo, hi = wilson(0, 10)
+    assert lo == 0.0
+    assert hi == pytest.approx(0.277533, abs=2e-6)
+    lo, hi = wilson(10, 10)
+    assert (lo, hi) == (pytest.approx(1 - 0.277533, abs=2e-6), 1.0)
+    # 1 of 2: the textbook interval [0.0945, 0.9055]
+    lo, hi = wilson(1, 2)
+    assert (round(lo, 4), round(hi, 4)) == (0.0945, 0.9055)
+    assert wilson(0, 0) == (0.0, 1.0)
+
+
+def _s(case: int, **kw) -> EpisodeSummary:
+    return EpisodeSummary(case=case, seed=case, status=kw.pop("status", "completed"), **kw)
+
+
+def _four() -> list[EpisodeSummary]:
+    return [
+        _s(0, success=True, nav_time=10.0, social_score=80.0, discomfort_frequency=0.1, steps=40,
+           llm_calls=120, prompt_tokens=1000, completion_tokens=200, requery_rounds=4,
+           fallbacks=1),
+        _s(1, success=True, nav_time=14.0, social_score=60.0, discomfort_frequency=0.3, steps=56,
+           llm_calls=168, prompt_tokens=1400, completion_tokens=400, requery_rounds=0),
+        _s(2, collision=True, social_score=0.0, discomfort_frequency=0.5, steps=20,
+           llm_calls=60, prompt_tokens=600, completion_tokens=100, fallbacks=3),
+        _s(3, status="crashed", crashed=True, error="boom"),
+    ]
+
+
+def test_aggregate_known_outcomes() -> None:
+    row = aggregate("fov90_h5_r3", "samalm", _four(), method="samalm", profile="enhanced",
+                    model="m")
+    assert row.episodes == 4 and row.successes == 2
+    assert row.success_rate == 50.0
+    lo, hi = wilson(2, 4)
+    assert (row.sr_ci_low, row.sr_ci_high) == (pytest.approx(100 * lo), pytest.approx(100 * hi))
+    assert row.social_score == pytest.approx((80 + 60 + 0 + 0) / 4)
+    assert row.collision_rate == 25.0 and row.timeout_rate == 0.0 and row.crashed == 1
+    assert row.nav_time == pytest.approx(12.0)  # successful episodes only
+    assert row.discomfort_frequency == pytest.approx(0.3)  # the crashed one reports none
+    steps = 40 + 56 + 20
+    assert row.steps == steps
+    assert row.llm_calls_per_step == pytest.approx(348 / steps)
+    assert row.tokens_per_step == pytest.approx((1200 + 1800 + 700) / steps)
+    assert row.requery_rounds_per_step == pytest.approx(4 / steps)
+    assert row.fallbacks_per_step == pytest.approx(4 / steps)
+    assert row.cases == [0, 1, 2, 3]
+
+
+def test_markdown_layout_and_profile_title() -> None:
+    rows = [
+        aggregate("fov90_h5_r3", "samalm", _four(), method="samalm", profile="enhanced",
+                  model="m"),
+        aggregate("fov360_h5_r3", "samalm", _four()[:2], method="samalm", profile="enhanced",
+                  model="m"),
+        aggregate("fov90_h5_r3", "goal", [_s(0, timeout=True)], method="goal", profile="",
+                  model=""),
+        aggregate("fov90_h5_r3", "ablation", _four()[:1], method="ablation", profile="enhanced",
+                  model="m"),
+    ]
+    md = markdown(rows)
+    lines = md.splitlines()
+    assert "profile: enhanced" in lines[0]
+    assert lines[2] == ("| Method | SR 90° 5&3 | SR 360° 5&3 | SS 90° 5&3 | SS 360° 5&3 |")
+    body = [ln for ln in lines[4:8]]
+    # Table I order: baselines, ablation, ours, then the references
+    assert body[0] == "| ablation | 100 |  | 80 |  |"
+    assert body[1] == "| samalm | 50 | 100 | 35 | 70 |"
+    assert body[2] == "| goal | 0 |  | 0 |  |"
+    assert "| samalm | 90° 5&3 | 4 | 50.0 | [15.0, 85.0] | 35.0 | 25.0 | 0.0 | 1 |" in md
+    assert preset_title("fov360_h10_r5") == "360° 10&5"
+
+
+def test_csv_and_json_line() -> None:
+    row = aggregate("fov90_h5_r3", "samalm", _four(), method="samalm", profile="enhanced",
+                    model="m")
+    text = csv_text([row]).splitlines()
+    header = text[0].split(",")
+    values = dict(zip(header, text[1].split(","), strict=True))
+    assert values["success_rate"] == "50.0" and values["episodes"] == "4"
+    payload = json.loads(json.dumps(json_payload([row])))
+    assert payload["episodes"] == 4 and payload["success_rate"] == 50.0
+    assert payload["social_score"] == 35.0 and payload["collision_rate"] == 25.0
+    assert payload["timeout_rate"] == 0.0 and payload["rows"][0]["label"] == "samalm"
+    two = json_payload([row, row])
+    assert "episodes" not in two and len(two["rows"]) == 2
+
+
+def test_summarize_plain_record_and_crash() -> None:
+    rec = {
+        "seed": 7, "status": "completed", "error": "",
+        "steps": [{}] * 41,
+        "events": [{"kind": "arrival"}, {"kind": "missing_command"}],
+        "metrics": {"success": True, "collision": False, "timeout": False, "nav_time": 10.0,
+                    "path_length": 12.5, "min_human_distance": 0.7,
+                    "discomfort_frequency": 0.05, "social_score": 77.0},
+        "decisions": [
+            {"step": 0, "llm_calls": 3, "prompt_tokens": 300, "completion_tokens": 60,
+             "rounds": 1, "fallbacks": 0, "z": 95.0, "omega": 0.99},
+            {"step": 1, "llm_calls": 5, "prompt_tokens": 500, "completion_tokens": 100,
+             "rounds": 3, "fallbacks": 1, "z": 88.0, "omega": 0.9},
+        ],
+    }
+    s = summarize(rec, case=7)
+    assert (s.success, s.steps, s.social_score, s.nav_time) == (True, 40, 77.0, 10.0)
+    assert (s.llm_calls, s.tokens, s.rounds, s.requery_rounds, s.fallbacks) == (8, 960, 4, 2, 1)
+    assert s.missing_commands == 1
+    crashed = summarize({"seed": 3, "status": "crashed", "error": "x", "metrics": None,
+                         "steps": [{}]}, case=3)
+    assert crashed.crashed and not crashed.success and crashed.social_score == 0.0
+
+
+def test_decision_figures_nested_traces_and_missing_fields() -> None:
+    # No explicit counters: tokens summed from the nested calls, fallbacks counted
+    trace = {"rounds": [
+        {"z": 70.0, "proposals": {"0": {"prompt_tokens": 10, "completion_tokens": 2,
+                                        "latency_s": 0.1, "fallback_used": None},
+                                  "1": {"prompt_tokens": 20, "completion_tokens": 4,
+                                        "latency_s": 0.1, "fallback_used": "hold"}}},
+        {"z": 92.0, "proposals": {"1": {"prompt_tokens": 30, "completion_tokens": 6,
+                                        "latency_s": 0.2, "fallback_used": None}}},
+    ]}
+    f = decision_figures([trace, {}, "garbage"])
+    assert f["decision_steps"] == 3
+    assert f["rounds"] == 2 and f["requery_rounds"] == 1
+    assert f["prompt_tokens"] == 60 and f["completion_tokens"] == 12
+    assert f["llm_calls"] == 3 and f["fallbacks"] == 1
