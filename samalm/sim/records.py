@@ -1,0 +1,162 @@
+"""Episode records: every step's full state, the events, the metrics and the decisions.
+
+A record is one MessagePack file (extension ``.msgpack``) holding an :class:`EpisodeRecord`.
+It is versioned (:data:`RECORD_VERSION`); a reader refuses other versions and unknown
+fields with a one-line :class:`RecordError`. Writing is atomic: a temporary file in the same
+folder is written, flushed, fsynced and renamed over the target, so a reader never sees half
+a record even if the writer dies.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from samalm.config import SimConfig
+from samalm.errors import SamalmError
+from samalm.sim.events import Event
+from samalm.sim.metrics import EpisodeMetrics
+
+__all__ = [
+    "RECORD_VERSION",
+    "EpisodeRecord",
+    "RecordError",
+    "StepState",
+    "decode_record",
+    "encode_record",
+    "read_record",
+    "write_record",
+]
+
+RECORD_VERSION = 1
+
+
+class RecordError(SamalmError):
+    """An episode file is missing, truncated, of another version or not a record."""
+
+
+class StepState(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The ground truth after ``step`` steps (state 0 is the initial state).
+
+    Lists are per robot (index = robot id) or per human (index = human id); points are
+    ``[x, y]``. ``robot_status``: 0 navigating, 1 arrived, 2 failed. Human goals are not
+    stored: they are the pedestrians' private intentions.
+    """
+
+    step: int
+    time: float
+    robot_pos: list[list[float]]
+    robot_vel: list[list[float]]
+    robot_heading: list[float]
+    robot_goal: list[list[float]]
+    robot_status: list[int]
+    human_pos: list[list[float]]
+    human_vel: list[list[float]]
+
+
+class EpisodeRecord(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
+    """One episode, as written to ``<name>.msgpack``.
+
+    ``name`` is the preset/config name, ``config`` the full run configuration as a mapping
+    (filled by whoever knows it; the simulator knows only ``sim``), ``decisions`` the per-step
+    decision traces filled by the runtime, ``status`` "completed" | "crashed" | "aborted" ...,
+    ``error`` a one-line reason when not completed.
+    """
+
+    version: int = RECORD_VERSION
+    name: str = ""
+    seed: int
+    sim: SimConfig
+    config: dict[str, Any] = {}
+    robot_types: list[str]
+    steps: list[StepState]
+    events: list[Event]
+    metrics: EpisodeMetrics
+    decisions: list[dict[str, Any]] = []
+    status: str = "completed"
+    error: str = ""
+
+
+class _VersionOnly(msgspec.Struct):
+    version: int = -1
+
+
+_encoder = msgspec.msgpack.Encoder()
+_decoder = msgspec.msgpack.Decoder(EpisodeRecord)
+_version_decoder = msgspec.msgpack.Decoder(_VersionOnly)
+
+
+def encode_record(record: EpisodeRecord) -> bytes:
+    """The exact bytes written to disk (deterministic for a given record)."""
+    return _encoder.encode(record)
+
+
+def decode_record(data: bytes, *, source: str = "record") -> EpisodeRecord:
+    """Decode bytes, raising :class:`RecordError` (one line) on any problem."""
+    try:
+        version = _version_decoder.decode(data).version
+    except msgspec.DecodeError as exc:
+        raise RecordError(f"{source}: not an episode record ({_one_line(exc)})") from None
+    if version != RECORD_VERSION:
+        raise RecordError(
+            f"{source}: record version {version}, this build reads version {RECORD_VERSION}"
+        )
+    try:
+        return _decoder.decode(data)
+    except msgspec.DecodeError as exc:
+        raise RecordError(f"{source}: invalid episode record ({_one_line(exc)})") from None
+
+
+def write_record(path: str | os.PathLike[str], record: EpisodeRecord) -> Path:
+    """Write ``record`` atomically to ``path`` (parent folders are created)."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(target, encode_record(record))
+    return target
+
+
+def read_record(path: str | os.PathLike[str]) -> EpisodeRecord:
+    """Read a record file; :class:`RecordError` with a one-line message when unusable."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise RecordError(f"{p}: no such episode file") from None
+    except OSError as exc:
+        raise RecordError(f"{p}: cannot read ({exc.strerror})") from None
+    return decode_record(data, source=str(p))
+
+
+def write_atomic(target: Path, data: bytes) -> None:
+    """Temp file in the target's folder, fsync, ``os.replace``; the temp file never lingers."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    # Make the rename itself durable.
+    try:
+        dfd = os.open(target.parent, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(dfd)
+    except OSError:
+        pass
+    finally:
+        os.close(dfd)
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())
