@@ -1,0 +1,56 @@
+# SAMALM image: one image for every role (router, llm, sim, robot, runner); the command picks it.
+#
+# Build context is deploy/ (small: no venv, no .git). Wheels come from the host:
+#   deploy/build-wheels.sh            # -> deploy/.build/wheels (+ requirements.txt)
+#   docker build -f deploy/Dockerfile -t samalm:latest deploy                      # official base
+#   docker build --build-arg BASE=samalm-base:bookworm -t samalm:latest deploy     # no registry
+# The install uses no package index, so the same file works offline on the local base image
+# (deploy/build-base-image.sh) and on python:3.11-slim-bookworm where a registry exists.
+ARG BASE=python:3.11-slim-bookworm
+
+FROM ${BASE} AS install
+# llama.cpp needs libgomp1 (OpenMP) and roles want an init (tini) as PID 1: the local base has
+# both; the official slim image gets them from the Debian mirror (a normal package install).
+RUN if ! ldconfig -p | grep -q 'libgomp.so.1' || ! command -v tini >/dev/null; then \
+      apt-get update -q && \
+      DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends libgomp1 tini && \
+      rm -rf /var/lib/apt/lists/*; \
+    fi
+COPY .build/wheels /wheels
+# --no-deps with an exact pin list: the image holds the host venv's tested set and nothing
+# else (pyrvo's declared ir-sim/scipy chain is not needed at run time, see deploy/venv_lock.py).
+RUN python3 -m venv /opt/samalm && \
+    /opt/samalm/bin/pip install --disable-pip-version-check --no-cache-dir -q \
+      --no-index --find-links /wheels --no-deps -r /wheels/requirements.txt && \
+    /opt/samalm/bin/pip uninstall -y -q pip setuptools 2>/dev/null || true
+# Fail the build, not the first run, if something is missing.
+RUN /opt/samalm/bin/python -c "import samalm, zenoh, msgspec, httpx, numpy, pyrvo, llama_cpp; \
+import samalm.cli; print('samalm', samalm.__version__ if hasattr(samalm, '__version__') else '')" && \
+    /opt/samalm/bin/samalm --help >/dev/null
+
+FROM ${BASE}
+RUN if ! ldconfig -p | grep -q 'libgomp.so.1' || ! command -v tini >/dev/null; then \
+      apt-get update -q && \
+      DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends libgomp1 tini && \
+      rm -rf /var/lib/apt/lists/*; \
+    fi && \
+    (getent group samalm >/dev/null || groupadd --system --gid 10001 samalm) && \
+    (getent passwd samalm >/dev/null || useradd --system --uid 10001 --gid samalm \
+       --home-dir /home/samalm --create-home --shell /usr/sbin/nologin samalm) && \
+    mkdir -p /runs /etc/samalm && chown samalm:samalm /runs
+COPY --from=install /opt/samalm /opt/samalm
+COPY zenoh /etc/samalm/zenoh
+ENV PATH=/opt/samalm/bin:$PATH \
+    PYTHONUNBUFFERED=1 \
+    PYTHONDONTWRITEBYTECODE=1 \
+    MPLBACKEND=Agg \
+    MPLCONFIGDIR=/tmp/matplotlib \
+    HOME=/home/samalm
+USER samalm
+WORKDIR /runs
+# Zenoh router (tcp, tls) and the LLM server's default port; documentation only.
+EXPOSE 7447 7448 8080
+# tini forwards SIGTERM/SIGINT to the role (Python as PID 1 ignores default-action signals)
+# and reaps the llama.cpp server process that `samalm llm serve` starts.
+ENTRYPOINT ["tini", "-g", "--", "samalm"]
+CMD ["--help"]
