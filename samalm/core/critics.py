@@ -1,0 +1,386 @@
+"""The rule critics: local Q_i (Eq. 5) and global Q̄ (Eq. 6) as exact checklists.
+
+Settled readings (DESIGN.md) and the choices made here where the paper is silent:
+
+* Penalties are magnitudes; a score is ``100 - sum(amounts)``, so it is <= 100 and unbounded
+  below. Every clause that holds adds its penalty, so a human inside ``dis_c + 0.1`` costs both
+  the social (5) and the collision (10) clause.
+* Distances are centre to centre. ``dis_s = rho_pref + rho_r + rho_h`` (the robot type's social
+  distance plus both radii); the collision clause fires below ``dis_c + 0.1``,
+  ``dis_c = rho_r + rho_h``.
+* Humans move at constant velocity; the robot holds the proposed action for the whole horizon.
+* Short-term clauses are evaluated *now* (positions as observed; the same for every action) and
+  at *t+1* (after one step of the action). The long-term clause counts the humans inside
+  ``dis_s`` at *t+k* and fires when more than ``n_th`` are (penalty ``5 * (n - n_th)``).
+* Global: robot pairs closer than ``rho_r + rho_r' + 0.1`` now and at t+1, 10 each; a time
+  penalty ``1.25 * max(0, t - t_m)`` once ``t > time_penalty_after``, where ``t`` is the sim
+  time and ``t_m`` the mean of the ``t_m`` of the types of the robots still navigating (the
+  clamp at 0 keeps a type with ``t_m > t`` from earning a bonus or a penalty); and
+  ``15 * #R_hr`` when more than half of the navigating robots would be in a high-risk area
+  (more than ``n_th`` humans inside their ``dis_s``) at t+k.
+* With ``suggest=True`` a failing result names the nearest velocity (to the proposed one) from
+  the robot's velocity set (:mod:`samalm.core.velocity_set`) that passes the clauses the action
+  can change; among passing velocities, those that keep every human outside ``dis_s`` at every
+  step up to t+k come first. When none passes, the least penalised one is named, marked
+  "(least bad)".
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Protocol, runtime_checkable
+
+import msgspec
+import numpy as np
+
+from samalm.config import CriticConfig, SimConfig
+from samalm.core.checks import COLLISION_MARGIN, LocalCheck, local_check
+from samalm.core.velocity_set import velocity_set
+from samalm.deadline import Deadline
+from samalm.state import Observation, Velocity
+
+__all__ = [
+    "CriticParams",
+    "CriticResult",
+    "GlobalCritic",
+    "LocalCritic",
+    "Penalty",
+    "RuleGlobalCritic",
+    "RuleLocalCritic",
+    "global_critic",
+    "local_critic",
+    "suggest_velocity",
+    "validate_score",
+]
+
+
+class CriticParams(msgspec.Struct, frozen=True, kw_only=True):
+    """Hyper-parameters of both checklists (paper defaults)."""
+
+    k: int = 4
+    n_th: int = 3
+    t_m: dict[str, float] = msgspec.field(default_factory=dict)
+    default_t_m: float = 30.0  # for a robot type missing from ``t_m``
+    time_penalty_after: float = 30.0
+    time_penalty_rate: float = 1.25
+    collision_margin: float = COLLISION_MARGIN
+    velocity_samples: int = 48
+
+    @classmethod
+    def from_config(cls, critic_cfg: CriticConfig, sim_cfg: SimConfig | None = None
+                    ) -> CriticParams:
+        # sim_cfg is accepted for the contract; robot and human sizes come from observations.
+        del sim_cfg
+        return cls(k=critic_cfg.k, n_th=critic_cfg.n_th, t_m=dict(critic_cfg.t_m),
+                   time_penalty_after=critic_cfg.time_penalty_after,
+                   velocity_samples=critic_cfg.velocity_samples)
+
+
+class Penalty(msgspec.Struct, frozen=True, kw_only=True):
+    """One clause that held. ``amount`` is the magnitude subtracted from 100."""
+
+    clause: str  # social_now collision_now social_next collision_next high_risk |
+    #              robot_collision_now robot_collision_next time team_high_risk
+    amount: float
+    count: int = 0
+    robots: list[int] = []
+    humans: list[int] = []
+    distance: float | None = None  # the smallest distance involved, m
+    limit: float | None = None  # the threshold it was compared with
+
+
+class CriticResult(msgspec.Struct, kw_only=True):
+    """A critic's verdict: score in (-inf, 100], the reason the actor sees, the clauses."""
+
+    score: float
+    reason: str
+    penalties: list[Penalty] = []
+    suggested: Velocity | None = None  # local critics: a passing velocity for this robot
+    suggestions: dict[int, Velocity] = {}  # global critic: passing velocities per robot
+
+
+def validate_score(x: object) -> float:
+    """A critic score as float; raise ValueError unless it is a real number in (-inf, 100]."""
+    if isinstance(x, bool) or not isinstance(x, int | float):
+        raise ValueError(f"score must be a number, got {type(x).__name__}")
+    v = float(x)
+    if not math.isfinite(v):
+        raise ValueError(f"score must be finite, got {v!r}")
+    if v > 100.0:
+        raise ValueError(f"score must be <= 100, got {v:g}")
+    return v
+
+
+# ---------------------------------------------------------------------------------------------
+# local critic (Eq. 5)
+
+
+def local_critic(obs: Observation, action: Velocity, params: CriticParams, *,
+                 suggest: bool) -> CriticResult:
+    """Eq. 5 for robot ``obs.me`` taking ``action``."""
+    a = np.array([[action.vx, action.vy]], dtype=np.float64)
+    if not np.isfinite(a).all():
+        raise ValueError("local_critic: action must be finite")
+    chk = local_check(obs, a, k=params.k, margin=params.collision_margin)
+    penalties = _local_penalties(chk, params.n_th)
+    total = sum(p.amount for p in penalties)
+    sentences = _local_sentences(obs.me.id, penalties, chk, params)
+    suggested: Velocity | None = None
+    action_part = sum(p.amount for p in penalties if not p.clause.endswith("_now"))
+    if suggest and action_part > 0:
+        suggested, least_bad = suggest_velocity(obs, action, params)
+        sentences.append(f"try [{suggested.vx:.2f}, {suggested.vy:.2f}]"
+                         + (" (least bad)" if least_bad else ""))
+    if not penalties:
+        reason = _local_ok(obs, chk, params)
+    elif action_part == 0:
+        reason = "; ".join([*sentences, f"the action keeps t+1 and t+{params.k} clear"])
+    else:
+        reason = "; ".join(sentences)
+    return CriticResult(score=100.0 - total, reason=reason, penalties=penalties,
+                        suggested=suggested)
+
+
+def suggest_velocity(obs: Observation, action: Velocity, params: CriticParams,
+                     extra_penalty: np.ndarray | None = None,
+                     candidates: np.ndarray | None = None) -> tuple[Velocity, bool]:
+    """Nearest passing velocity from the robot's velocity set; ``(velocity, least_bad)``.
+
+    ``extra_penalty`` (one value per candidate) lets the global critic add its own clauses.
+    """
+    if candidates is None:
+        candidates = _candidates(obs, params)
+    chk = local_check(obs, candidates, k=params.k, margin=params.collision_margin)
+    pen = chk.action_penalty(params.n_th)
+    if extra_penalty is not None:
+        pen = pen + extra_penalty
+    unsafe = chk.clearance < 0.0
+    dist = np.hypot(candidates[:, 0] - action.vx, candidates[:, 1] - action.vy)
+    best = int(np.lexsort((dist, unsafe, pen))[0])
+    vx, vy = candidates[best]
+    return Velocity(_cm(vx), _cm(vy)), bool(pen[best] > 0)
+
+
+def _candidates(obs: Observation, params: CriticParams) -> np.ndarray:
+    me = obs.me
+    heading0 = math.atan2(me.gy - me.py, me.gx - me.px)
+    return velocity_set(me.v_pref, params.velocity_samples, heading0=heading0)
+
+
+def _local_penalties(chk: LocalCheck, n_th: int) -> list[Penalty]:
+    out: list[Penalty] = []
+    for clause, mask, d, limit, per in (
+        ("social_now", chk.social_now, chk.d_now, chk.dis_s, 5.0),
+        ("collision_now", chk.collision_now, chk.d_now, chk.dis_c, 10.0),
+        ("social_next", chk.social_next[0], chk.d_next[0], chk.dis_s, 5.0),
+        ("collision_next", chk.collision_next[0], chk.d_next[0], chk.dis_c, 10.0),
+    ):
+        n = int(mask.sum())
+        if n:
+            idx = np.flatnonzero(mask)
+            order = idx[np.argsort(d[idx], kind="stable")]
+            out.append(Penalty(clause=clause, amount=per * n, count=n,
+                               humans=[int(chk.ids[i]) for i in order],
+                               distance=float(d[order[0]]), limit=float(limit[order[0]])))
+    n_k = int(chk.social_k[0].sum())
+    if n_k > n_th:
+        idx = np.flatnonzero(chk.social_k[0])
+        out.append(Penalty(clause="high_risk", amount=5.0 * (n_k - n_th), count=n_k,
+                           humans=[int(chk.ids[i]) for i in idx],
+                           distance=float(chk.d_k[0][idx].min()), limit=float(n_th)))
+    return out
+
+
+def _names(humans: list[int], chk: LocalCheck, d: np.ndarray, most: int = 3) -> str:
+    where = {int(h): i for i, h in enumerate(chk.ids)}
+    parts = [f"{d[where[h]]:.2f} m of human-{h}" for h in humans[:most]]
+    more = f" (+{len(humans) - most} more)" if len(humans) > most else ""
+    return " and ".join(parts) + more
+
+
+def _local_sentences(rid: int, penalties: list[Penalty], chk: LocalCheck,
+                     params: CriticParams) -> list[str]:
+    by = {p.clause: p for p in penalties}
+    out: list[str] = []
+    for when, social, collision, d in (("now", "social_now", "collision_now", chk.d_now),
+                                       ("at t+1", "social_next", "collision_next",
+                                        chk.d_next[0])):
+        s, c = by.get(social), by.get(collision)
+        if s is None and c is None:
+            continue
+        main = s or c
+        assert main is not None
+        amount = (s.amount if s else 0.0) + (c.amount if c else 0.0)
+        limit = (f"collision limit is {c.limit:.2f} m" if c else
+                 f"social distance is {main.limit:.2f} m")
+        lead = (f"robot-{rid} is within" if when == "now"
+                else f"action brings robot-{rid} within")
+        out.append(f"{lead} {_names(main.humans, chk, d)} {when}; {limit} (-{_amt(amount)})")
+    hr = by.get("high_risk")
+    if hr is not None:
+        out.append(f"at t+{params.k} robot-{rid} would have {hr.count} humans inside social "
+                   f"distance, more than {params.n_th} (-{_amt(hr.amount)})")
+    return out
+
+
+def _local_ok(obs: Observation, chk: LocalCheck, params: CriticParams) -> str:
+    if not len(chk.ids):
+        return f"ok: robot-{obs.me.id} sees no humans"
+    return (f"ok: robot-{obs.me.id} keeps every human outside social distance "
+            f"{float(chk.dis_s.min()):.2f} m now and at t+1, at most {params.n_th} inside "
+            f"at t+{params.k}")
+
+
+# ---------------------------------------------------------------------------------------------
+# global critic (Eq. 6)
+
+
+def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
+                  params: CriticParams, *, suggest: bool) -> CriticResult:
+    """Eq. 6 on the joint action; ``entries`` holds each robot's observation and action.
+
+    Robots whose observation says ``arrived`` are left out (they no longer navigate).
+    """
+    nav = [(o, a) for o, a in entries if not o.me.arrived]
+    if not nav:
+        return CriticResult(score=100.0, reason="ok: no robot is navigating")
+    ids = [o.me.id for o, _ in nav]
+    pos = np.array([(o.me.px, o.me.py) for o, _ in nav], dtype=np.float64)
+    act = np.array([(a.vx, a.vy) for _, a in nav], dtype=np.float64)
+    if not np.isfinite(act).all():
+        raise ValueError("global_critic: actions must be finite")
+    rad = np.array([o.me.radius for o, _ in nav], dtype=np.float64)
+    dt = nav[0][0].dt
+    limit = rad[:, None] + rad[None, :] + params.collision_margin
+    nxt = pos + act * dt
+
+    penalties: list[Penalty] = []
+    sentences: list[str] = []
+    conflicted: set[int] = set()
+    for clause, p, when in (("robot_collision_now", pos, "now"),
+                            ("robot_collision_next", nxt, "t+1")):
+        d = _pairwise(p)
+        for i, j in zip(*np.triu_indices(len(nav), 1), strict=True):
+            if d[i, j] < limit[i, j]:
+                penalties.append(Penalty(clause=clause, amount=10.0, count=1,
+                                         robots=[ids[i], ids[j]], distance=float(d[i, j]),
+                                         limit=float(limit[i, j])))
+                lead = (f"robot-{ids[i]} and robot-{ids[j]} are {d[i, j]:.2f} m apart now"
+                        if when == "now" else
+                        f"joint action brings robot-{ids[i]} and robot-{ids[j]} within "
+                        f"{d[i, j]:.2f} m at t+1")
+                sentences.append(f"{lead}; collision limit is {limit[i, j]:.2f} m (-10)")
+                if when == "t+1":
+                    conflicted.update((int(i), int(j)))
+
+    if time > params.time_penalty_after:
+        t_m = float(np.mean([params.t_m.get(o.me.type, params.default_t_m) for o, _ in nav]))
+        amount = params.time_penalty_rate * max(0.0, time - t_m)
+        if amount > 0:
+            penalties.append(Penalty(clause="time", amount=amount, count=len(nav),
+                                     robots=ids, limit=t_m))
+            sentences.append(f"time {time:.2f} s is past {params.time_penalty_after:g} s and "
+                             f"the robots' mean navigation time {t_m:.2f} s "
+                             f"(-{_amt(amount)})")
+
+    risky = [o.me.id for o, a in nav
+             if int(local_check(o, np.array([[a.vx, a.vy]]), k=params.k,
+                                margin=params.collision_margin).social_k[0].sum())
+             > params.n_th]
+    if len(risky) > len(nav) / 2:
+        amount = 15.0 * len(risky)
+        penalties.append(Penalty(clause="team_high_risk", amount=amount, count=len(risky),
+                                 robots=risky, limit=len(nav) / 2))
+        names = ", ".join(f"robot-{r}" for r in risky)
+        sentences.append(f"at t+{params.k} {len(risky)} of {len(nav)} robots ({names}) have "
+                         f"more than {params.n_th} humans inside social distance "
+                         f"(-{_amt(amount)})")
+
+    suggestions: dict[int, Velocity] = {}
+    if suggest and conflicted:
+        for i in sorted(conflicted):
+            v = _pair_suggestion(i, nav, nxt, rad, dt, params)
+            if v is not None:
+                suggestions[ids[i]] = v
+                sentences.append(f"robot-{ids[i]} try [{v.vx:.2f}, {v.vy:.2f}]")
+    total = sum(p.amount for p in penalties)
+    reason = "; ".join(sentences) if sentences else (
+        f"ok: {len(nav)} robots keep apart and fewer than half are in high-risk areas")
+    return CriticResult(score=100.0 - total, reason=reason, penalties=penalties,
+                        suggestions=suggestions)
+
+
+def _pairwise(p: np.ndarray) -> np.ndarray:
+    diff = p[:, None, :] - p[None, :, :]
+    return np.sqrt((diff * diff).sum(axis=-1))
+
+
+def _pair_suggestion(i: int, nav: list[tuple[Observation, Velocity]], nxt: np.ndarray,
+                     rad: np.ndarray, dt: float, params: CriticParams) -> Velocity | None:
+    """Robot i's nearest velocity that clears the other robots' t+1 positions (and Eq. 5)."""
+    obs, action = nav[i]
+    cand = _candidates(obs, params)
+    here = np.array([obs.me.px, obs.me.py])
+    mine = here[None, :] + cand * dt  # (M, 2)
+    others = np.delete(np.arange(len(nav)), i)
+    diff = mine[:, None, :] - nxt[others][None, :, :]
+    d = np.sqrt((diff * diff).sum(axis=-1))  # (M, R-1)
+    lim = rad[i] + rad[others] + params.collision_margin
+    extra = 10.0 * (d < lim[None, :]).sum(axis=1)
+    v, _ = suggest_velocity(obs, action, params, extra_penalty=extra, candidates=cand)
+    return v
+
+
+def _amt(x: float) -> str:
+    return f"{x:g}" if float(x).is_integer() else f"{x:.2f}"
+
+
+def _cm(x: float) -> float:
+    return round(float(x), 2) + 0.0  # centimetres; "+ 0.0" turns -0.0 into 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# the interfaces shared with the LLM critics
+
+
+@runtime_checkable
+class LocalCritic(Protocol):
+    """Scores one robot's proposed action (rule, LLM or hybrid)."""
+
+    async def score(self, obs: Observation, action: Velocity, deadline: Deadline
+                    ) -> CriticResult: ...
+
+
+@runtime_checkable
+class GlobalCritic(Protocol):
+    """Scores the joint action of the robots (leader only)."""
+
+    async def score(self, entries: Sequence[tuple[Observation, Velocity]], time: float,
+                    deadline: Deadline) -> CriticResult: ...
+
+
+class RuleLocalCritic:
+    """Eq. 5 computed exactly in code; never slow, so the deadline is not consulted."""
+
+    def __init__(self, params: CriticParams, suggest: bool) -> None:
+        self.params = params
+        self.suggest = suggest
+
+    async def score(self, obs: Observation, action: Velocity, deadline: Deadline
+                    ) -> CriticResult:
+        del deadline
+        return local_critic(obs, action, self.params, suggest=self.suggest)
+
+
+class RuleGlobalCritic:
+    """Eq. 6 computed exactly in code."""
+
+    def __init__(self, params: CriticParams, suggest: bool) -> None:
+        self.params = params
+        self.suggest = suggest
+
+    async def score(self, entries: Sequence[tuple[Observation, Velocity]], time: float,
+                    deadline: Deadline) -> CriticResult:
+        del deadline
+        return global_critic(entries, time, self.params, suggest=self.suggest)
