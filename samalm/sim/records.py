@@ -136,6 +136,7 @@ def write_atomic(target: Path, data: bytes) -> None:
     """Temp file in the target's folder, fsync, ``os.replace``; the temp file never lingers."""
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
+        os.fchmod(fd, 0o644)  # mkstemp makes 0600; records are meant to be shared
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

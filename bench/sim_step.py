@@ -1,0 +1,35 @@
+"""Milliseconds per simulator step for 10, 50, 200 and 1000 humans with 5 robots.
+
+Run: ``.venv/bin/python bench/sim_step.py [--steps 300]``. Prints one JSON object per line
+(``{"humans": N, "ms_per_step": ...}``) and a last line with the 2 ms target check at 200
+humans. Pin it to one core with ``taskset -c 0`` to measure "one core".
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from samalm.sim.bench import bench_config, measure
+
+SWEEP = (10, 50, 200, 1000)
+TARGET_MS_AT_200 = 2.0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--robots", type=int, default=5)
+    args = parser.parse_args()
+    results = {}
+    for n in SWEEP:
+        res = measure(bench_config(n, args.robots), args.steps)
+        results[n] = res["ms_per_step"]
+        print(json.dumps({"humans": n, "robots": args.robots,
+                          **{k: round(v, 4) for k, v in res.items()}}), flush=True)
+    print(json.dumps({"target_ms_at_200": TARGET_MS_AT_200,
+                      "met": results[200] < TARGET_MS_AT_200}))
+
+
+if __name__ == "__main__":
+    main()
