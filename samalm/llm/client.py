@@ -1,0 +1,436 @@
+"""Async client for OpenAI-compatible ``/v1/chat/completions`` endpoints (httpx only here).
+
+One :class:`LLMClient` per robot (its own base URL, model and API key), so a team can mix
+backends. A call (:meth:`LLMClient.complete`) sends the answer's JSON schema in the server's
+structured-output dialect, validates the answer with msgspec and returns a :class:`Completion`,
+or raises one :class:`~samalm.errors.LLMError`:
+
+=================  ==========================================================================
+kind               cause
+=================  ==========================================================================
+``timeout``        the call's total budget passed (retries, back-off and dialect switch included)
+``http``           a non-2xx status that retrying did not cure
+``connect``        the server could not be reached
+``dropped``        the connection closed before a whole response arrived
+``parse``          the answer was not valid JSON for the schema (garbage, truncated, NaN, prose)
+=================  ==========================================================================
+
+Dialects (``LLMConfig.dialect``): ``json_schema`` (vLLM, OpenAI, llama.cpp's C++ server),
+``json_object`` (llama-cpp-python's server, which answers HTTP 500 to the former), ``none``
+(prompt-only; the JSON is extracted from the text). ``auto`` starts with ``json_schema`` and, when
+the server rejects the ``response_format`` (HTTP 400/422/500 naming it), moves to the next
+dialect once and remembers it for that endpoint in this process.
+
+The API key is read from the environment variable named by ``LLMConfig.api_key_env`` when the
+client is built; it lives only in the httpx client's headers and is never logged, recorded or
+put in an exception message.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import time
+from typing import Any, Literal
+
+import httpx
+import msgspec
+
+from samalm.config import LLMConfig
+from samalm.deadline import Deadline
+from samalm.errors import (
+    ConfigError,
+    LLMConnectError,
+    LLMError,
+    LLMHTTPError,
+    LLMParseError,
+    LLMTimeout,
+)
+from samalm.llm.answers import answer_schema, schema_name
+from samalm.llm.parse import parse_answer
+from samalm.logs import get_logger
+
+__all__ = [
+    "DIALECTS",
+    "Completion",
+    "LLMClient",
+    "LLMDropped",
+    "LLMStats",
+    "chat_url",
+    "response_format",
+]
+
+log = get_logger("samalm.llm.client")
+
+ConcreteDialect = Literal["json_schema", "json_object", "none"]
+DIALECTS: tuple[ConcreteDialect, ...] = ("json_schema", "json_object", "none")
+MAX_RESPONSE_BYTES = 1_000_000
+_BACKOFF_S = 0.05  # first retry delay; doubled per retry, never past the budget
+
+# Process-wide memory of what "auto" found per endpoint, so every client of one server (the
+# robots of one process, the critic beside the actor) pays for the detection once.
+_DETECTED: dict[str, ConcreteDialect] = {}
+
+
+class LLMDropped(LLMConnectError):
+    """The connection closed (or broke) before the whole response arrived."""
+
+    kind = "dropped"
+
+
+class Completion(msgspec.Struct, frozen=True):
+    """One successful call.
+
+    ``how`` says how the answer was read: ``json`` (clean), ``extracted`` (the first ``{...}``
+    inside prose) or ``salvaged`` (numbers recovered from an answer cut at ``max_tokens``).
+    """
+
+    value: Any
+    text: str
+    prompt_tokens: int
+    completion_tokens: int
+    latency_s: float
+    attempts: int = 1
+    how: str = "json"
+    finish_reason: str = ""
+    dialect: str = ""
+
+
+class LLMStats(msgspec.Struct):
+    """Counters of one client (one robot): what the runtime puts in the episode record."""
+
+    calls: int = 0
+    ok: int = 0
+    failures: dict[str, int] = msgspec.field(default_factory=dict)
+    retries: int = 0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    latencies: list[float] = msgspec.field(default_factory=list)  # seconds, successful calls
+    extracted: int = 0
+    salvaged: int = 0
+    dialect_switches: int = 0
+
+    @property
+    def p50(self) -> float:
+        """Median latency of the successful calls (NaN when there is none)."""
+        if not self.latencies:
+            return math.nan
+        xs = sorted(self.latencies)
+        n = len(xs)
+        return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
+
+    def snapshot(self) -> dict[str, Any]:
+        out = msgspec.to_builtins(self)
+        out["p50_s"] = None if not self.latencies else self.p50
+        return out
+
+
+def chat_url(base_url: str) -> str:
+    """``http://h:p`` or ``http://h:p/v1`` (the OpenAI convention) -> ``.../v1/chat/completions``.
+
+    >>> chat_url("http://127.0.0.1:8080")
+    'http://127.0.0.1:8080/v1/chat/completions'
+    >>> chat_url("https://api.example.com/v1/")
+    'https://api.example.com/v1/chat/completions'
+    """
+    base = base_url.rstrip("/")
+    if not base.endswith("/v1"):
+        base += "/v1"
+    return base + "/chat/completions"
+
+
+def response_format(dialect: ConcreteDialect, answer_type: type) -> dict[str, Any] | None:
+    """The ``response_format`` request field of ``dialect`` for ``answer_type``."""
+    if dialect == "none":
+        return None
+    schema = answer_schema(answer_type)
+    if dialect == "json_object":
+        return {"type": "json_object", "schema": schema}
+    return {
+        "type": "json_schema",
+        "json_schema": {"name": schema_name(answer_type), "schema": schema, "strict": True},
+    }
+
+
+class LLMClient:
+    """One robot's connection to its chat endpoint.
+
+    ``base_url`` overrides ``cfg.base_url`` (the runtime passes the embedded server's URL when
+    the configuration leaves it empty); ``transport`` is for httpx transports, not for tests
+    (tests use the fake server over real HTTP).
+    """
+
+    def __init__(
+        self,
+        cfg: LLMConfig,
+        *,
+        name: str,
+        base_url: str | None = None,
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
+        url = base_url or cfg.base_url
+        if not url:
+            raise ConfigError(
+                "llm.base_url: empty and no URL given (start `samalm llm serve` and pass its URL)"
+            )
+        if not url.startswith(("http://", "https://")):
+            raise ConfigError(f"llm.base_url: must start with http:// or https://, got {url!r}")
+        self.cfg = cfg
+        self.name = name
+        self.url = chat_url(url)
+        self.stats = LLMStats()
+        self._dialect: ConcreteDialect = (
+            _DETECTED.get(self.url, "json_schema") if cfg.dialect == "auto" else cfg.dialect
+        )
+        headers = {}
+        key = os.environ.get(cfg.api_key_env, "") if cfg.api_key_env else ""
+        if key:
+            headers["Authorization"] = f"Bearer {key}"
+        self._http = httpx.AsyncClient(
+            headers=headers,
+            transport=transport,
+            timeout=httpx.Timeout(cfg.timeout_s),
+            limits=httpx.Limits(max_connections=8, max_keepalive_connections=4),
+        )
+
+    def __repr__(self) -> str:  # no headers, hence no key
+        return f"LLMClient(name={self.name!r}, url={self.url!r}, model={self.cfg.model!r})"
+
+    @property
+    def dialect(self) -> str:
+        """The dialect the next call will use."""
+        return self._dialect
+
+    async def aclose(self) -> None:
+        await self._http.aclose()
+
+    async def __aenter__(self) -> LLMClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def complete(
+        self,
+        messages: list[dict[str, str]],
+        answer_type: type[msgspec.Struct],
+        deadline: Deadline,
+        *,
+        max_tokens: int | None = None,
+    ) -> Completion:
+        """Ask for one answer of ``answer_type`` before ``deadline`` (and ``cfg.timeout_s``).
+
+        Retries (``cfg.retries``) connection failures, dropped connections, HTTP 5xx/429/408 and
+        parse failures; never past the budget. Cancelling the awaiting task closes the request.
+        """
+        budget = deadline.sub(self.cfg.timeout_s)
+        self.stats.calls += 1
+        t0 = time.monotonic()
+        try:
+            if budget.expired():
+                raise LLMTimeout("deadline already passed")
+            try:
+                async with asyncio.timeout(budget.remaining()):
+                    result = await self._attempts(messages, answer_type, budget, max_tokens, t0)
+            except TimeoutError:
+                raise LLMTimeout(
+                    f"no answer within {time.monotonic() - t0:.2f} s (total budget)"
+                ) from None
+        except LLMError as exc:
+            self.stats.failures[exc.kind] = self.stats.failures.get(exc.kind, 0) + 1
+            log.warning("llm_call_failed", client=self.name, kind=exc.kind, error=str(exc))
+            raise
+        self.stats.ok += 1
+        self.stats.latencies.append(result.latency_s)
+        if result.how == "extracted":
+            self.stats.extracted += 1
+        elif result.how == "salvaged":
+            self.stats.salvaged += 1
+        return result
+
+    async def list_models(self, deadline: Deadline) -> list[str]:
+        """``GET /v1/models`` ids; raises LLMError like :meth:`complete` (readiness checks)."""
+        url = self.url.rsplit("/chat/completions", 1)[0] + "/models"
+        try:
+            async with asyncio.timeout(deadline.remaining()):
+                resp = await self._http.get(url, timeout=max(0.01, deadline.remaining()))
+        except TimeoutError:
+            raise LLMTimeout("no /v1/models answer before the deadline") from None
+        except httpx.HTTPError as exc:
+            raise _transport_error(exc) from None
+        if resp.status_code != 200:
+            raise _http_error(resp.status_code, resp.text)
+        try:
+            data = msgspec.json.decode(resp.content, type=_ModelList)
+        except msgspec.MsgspecError:
+            raise LLMParseError("/v1/models: not an OpenAI model list") from None
+        return [m.id for m in data.data]
+
+    # --- private ---------------------------------------------------------------------------
+
+    async def _attempts(
+        self,
+        messages: list[dict[str, str]],
+        answer_type: type,
+        budget: Deadline,
+        max_tokens: int | None,
+        t0: float,
+    ) -> Completion:
+        attempt = 0
+        while True:
+            attempt += 1
+            try:
+                text, finish, usage = await self._post(messages, answer_type, budget, max_tokens)
+                parsed = parse_answer(text, answer_type, truncated=finish == "length")
+                return Completion(
+                    value=parsed.value,
+                    text=text,
+                    prompt_tokens=usage[0],
+                    completion_tokens=usage[1],
+                    latency_s=time.monotonic() - t0,
+                    attempts=attempt,
+                    how=parsed.how,
+                    finish_reason=finish,
+                    dialect=self._dialect,
+                )
+            except _DialectRejected as rej:
+                # Not a retry: the request was refused for its form, before any generation.
+                attempt -= 1
+                self._next_dialect(rej.detail)
+                continue
+            except LLMError as exc:
+                if attempt > self.cfg.retries or not _retryable(exc):
+                    raise
+                delay = min(_BACKOFF_S * 2 ** (attempt - 1), budget.remaining() / 4)
+                self.stats.retries += 1
+                log.info("llm_retry", client=self.name, kind=exc.kind, attempt=attempt)
+                await asyncio.sleep(delay)
+
+    async def _post(
+        self,
+        messages: list[dict[str, str]],
+        answer_type: type,
+        budget: Deadline,
+        max_tokens: int | None,
+    ) -> tuple[str, str, tuple[int, int]]:
+        body: dict[str, Any] = {
+            "model": self.cfg.model,
+            "messages": messages,
+            "temperature": self.cfg.temperature,
+            "max_tokens": max_tokens or self.cfg.max_tokens,
+            "seed": self.cfg.seed,
+            "stream": False,
+        }
+        rf = response_format(self._dialect, answer_type)
+        if rf is not None:
+            body["response_format"] = rf
+        timeout = max(0.01, budget.remaining())
+        try:
+            async with self._http.stream(
+                "POST", self.url, content=msgspec.json.encode(body),
+                headers={"Content-Type": "application/json"}, timeout=timeout,
+            ) as resp:
+                raw = await _read_limited(resp)
+        except httpx.HTTPError as exc:
+            raise _transport_error(exc) from None
+        if resp.status_code != 200:
+            detail = raw[:400].decode("utf-8", "replace")
+            if (
+                self.cfg.dialect == "auto"
+                and self._dialect != "none"
+                and resp.status_code in (400, 422, 500)
+                and ("response_format" in detail or "json_schema" in detail)
+            ):
+                raise _DialectRejected(detail)
+            raise _http_error(resp.status_code, detail)
+        try:
+            data = msgspec.json.decode(raw, type=_ChatResponse)
+        except msgspec.MsgspecError:
+            raise LLMParseError("response is not an OpenAI chat completion") from None
+        usage = (data.usage.prompt_tokens, data.usage.completion_tokens) if data.usage else (0, 0)
+        self.stats.prompt_tokens += usage[0]
+        self.stats.completion_tokens += usage[1]
+        if not data.choices or data.choices[0].message.content is None:
+            raise LLMParseError("response has no message content")
+        choice = data.choices[0]
+        return choice.message.content or "", choice.finish_reason or "", usage
+
+    def _next_dialect(self, detail: str) -> None:
+        i = DIALECTS.index(self._dialect)
+        new = DIALECTS[min(i + 1, len(DIALECTS) - 1)]
+        log.info("llm_dialect_switch", client=self.name, old=self._dialect, new=new,
+                 detail=detail[:120])
+        self._dialect = new
+        _DETECTED[self.url] = new
+        self.stats.dialect_switches += 1
+
+
+class _DialectRejected(Exception):
+    def __init__(self, detail: str) -> None:
+        super().__init__(detail)
+        self.detail = detail
+
+
+class _Message(msgspec.Struct):
+    content: str | None = None
+    role: str = "assistant"
+
+
+class _Choice(msgspec.Struct):
+    message: _Message
+    finish_reason: str | None = None
+
+
+class _Usage(msgspec.Struct):
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+
+
+class _ChatResponse(msgspec.Struct):
+    choices: list[_Choice]
+    usage: _Usage | None = None
+
+
+class _Model(msgspec.Struct):
+    id: str
+
+
+class _ModelList(msgspec.Struct):
+    data: list[_Model]
+
+
+async def _read_limited(resp: httpx.Response) -> bytes:
+    chunks: list[bytes] = []
+    size = 0
+    async for chunk in resp.aiter_bytes():
+        size += len(chunk)
+        if size > MAX_RESPONSE_BYTES:
+            raise LLMParseError(f"response larger than {MAX_RESPONSE_BYTES} bytes")
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def _transport_error(exc: httpx.HTTPError) -> LLMError:
+    # Messages name the failure class only: httpx messages can carry the URL, never headers,
+    # but keeping them short keeps traces readable.
+    if isinstance(exc, httpx.TimeoutException) and not isinstance(exc, httpx.ConnectTimeout):
+        return LLMTimeout(f"{type(exc).__name__} before the budget ran out")
+    if isinstance(exc, httpx.ConnectError | httpx.ConnectTimeout):
+        return LLMConnectError(f"cannot connect: {type(exc).__name__}")
+    if isinstance(exc, httpx.RemoteProtocolError | httpx.ReadError | httpx.WriteError):
+        return LLMDropped(f"connection dropped: {type(exc).__name__}")
+    return LLMConnectError(f"transport error: {type(exc).__name__}")
+
+
+def _http_error(status: int, detail: str) -> LLMHTTPError:
+    err = LLMHTTPError(f"HTTP {status}: {' '.join(detail.split())[:160]}")
+    err.status = status  # type: ignore[attr-defined]
+    return err
+
+
+def _retryable(exc: LLMError) -> bool:
+    if isinstance(exc, LLMHTTPError):
+        status = getattr(exc, "status", 500)
+        return status >= 500 or status in (408, 429)
+    return isinstance(exc, LLMConnectError | LLMParseError)

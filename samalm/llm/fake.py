@@ -1,0 +1,408 @@
+"""TEST DOUBLE: a fake OpenAI-compatible chat server for tests and benchmarks only.
+
+``samalm llm fake --port P --latency S [--fault KIND] [--dialect D]`` serves ``GET /v1/models``
+and ``POST /v1/chat/completions`` over plain asyncio streams (HTTP/1.1, keep-alive, any number
+of concurrent requests) with a deterministic answer policy. It is never the default of any
+user-facing command; its answers are rules, not a model.
+
+Answer policy (read from the *last* user turn, so few-shot turns do not leak in):
+
+* actor: the first velocity found, in this order, of "passing velocity" (critic feedback),
+  "safer velocity", "suggested velocity", "heading velocity"; else straight to the parsed
+  ``goal (x, y)`` from ``position (x, y)`` at the parsed "preferred speed"; else (0, 0);
+* critic: the Eq. 5 checklist applied to the distances listed in the prompt;
+* hybrid reason: a fixed sentence naming the score;
+* centralized: the actor policy per ``Robot <id> —`` block.
+
+Faults (``--fault``, or per request with the ``X-Fake-Fault`` header, or a queue set with
+``POST /fake/script {"faults": [...]}`` consumed one per chat request):
+
+==============  ===================================================================
+none            a valid answer
+http500         HTTP 500 with an error body
+http429         HTTP 429 (rate limited)
+http401         HTTP 401 (bad key)
+badbody         HTTP 200 whose body is not JSON
+garbage         content is prose without any JSON
+prose           the valid JSON wrapped in prose
+truncated       content cut inside the numbers, ``finish_reason="length"``
+cutoff          content cut inside the reasoning, ``finish_reason="length"``
+nan             ``"vx": NaN``
+inf             ``"vx": 1e999``
+wrongtype       ``"vx": "fast"``
+huge            a valid answer with speeds of 1e6 m/s (to be clamped)
+bigbody         a 2 MB answer
+slow            sleeps ``--slow-s`` (default 30 s) before answering
+drop            closes the connection without answering
+==============  ===================================================================
+
+``--dialect json_object`` mimics llama-cpp-python's server: a ``json_schema`` response format
+gets HTTP 500 naming ``response_format``. ``--dialect json_schema`` mimics a server that
+refuses ``json_object`` (HTTP 400). ``any`` (default) takes both. ``--api-key-env VAR``
+answers 401 unless the request carries ``Authorization: Bearer $VAR``.
+``GET /fake/stats`` returns counters and the last chat request body.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import os
+import re
+import signal
+import sys
+from collections import deque
+from typing import Any
+
+import msgspec
+
+__all__ = ["FAULTS", "FakeLLMServer", "answer_for", "main_async"]
+
+FAULTS = (
+    "none", "http500", "http429", "http401", "badbody", "garbage", "prose", "truncated",
+    "cutoff", "nan", "inf", "wrongtype", "huge", "bigbody", "slow", "drop",
+)
+FAKE_DIALECTS = ("any", "json_schema", "json_object")
+MODEL_ID = "samalm-fake"
+_MAX_BODY = 4_000_000
+
+_NUM = r"(-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?)"
+_PAIR = rf"[\(\[]\s*{_NUM}\s*,\s*{_NUM}\s*[\)\]]"
+_HINTS = ("passing velocity", "safer velocity", "suggested velocity", "heading velocity")
+
+
+# --- the answer policy (pure) ---------------------------------------------------------------------
+
+
+def actor_velocity(text: str) -> tuple[float, float, str]:
+    """The fake actor's answer for one observation text: (vx, vy, why)."""
+    low = text.lower()
+    for hint in _HINTS:
+        found = list(re.finditer(re.escape(hint) + r"[^\(\[\n]*" + _PAIR, low))
+        if found:  # the last mention wins (feedback comes after the observation)
+            m = found[-1]
+            return float(m.group(1)), float(m.group(2)), f"copied the {hint}"
+    pos = re.search(r"position[^\(\[\n]*" + _PAIR, low)
+    goal = re.search(r"goal[^\(\[\n\d-]*" + _PAIR, low)
+    speed = re.search(r"preferred speed\s*:?\s*" + _NUM, low)
+    if pos and goal:
+        dx = float(goal.group(1)) - float(pos.group(1))
+        dy = float(goal.group(2)) - float(pos.group(2))
+        d = math.hypot(dx, dy)
+        v = float(speed.group(1)) if speed else 1.0
+        if d > 1e-9:
+            return round(dx / d * v, 3), round(dy / d * v, 3), "straight to the goal"
+    return 0.0, 0.0, "no usable observation"
+
+
+def critic_score(text: str) -> tuple[float, str]:
+    """The Eq. 5 checklist over the distances the critic prompt lists."""
+    low = text.lower()
+    n_th_m = re.search(r"n_th = (\d+)", low)
+    n_th = int(n_th_m.group(1)) if n_th_m else 3
+    pen = 0.0
+    n_k = 0
+    for m in re.finditer(
+        rf"distance now {_NUM} m, at t\+1 {_NUM} m, at t\+k {_NUM} m; dis_s {_NUM} m, "
+        rf"dis_c \+ 0\.1 = {_NUM} m", low
+    ):
+        d0, d1, dk, s, c = (float(g) for g in m.groups())
+        pen += 5.0 * (d0 < s) + 5.0 * (d1 < s) + 10.0 * (d0 < c) + 10.0 * (d1 < c)
+        n_k += dk < s
+    pen += 5.0 * max(0, n_k - n_th)
+    return 100.0 - pen, f"fake checklist: penalty {pen:g}"
+
+
+def answer_for(kind: str, messages: list[dict[str, Any]]) -> dict[str, Any]:
+    """The deterministic answer object of ``kind`` (actor, critic, reason, central)."""
+    users = [m for m in messages if isinstance(m, dict) and m.get("role") == "user"]
+    last = str(users[-1].get("content", "")) if users else ""
+    if kind == "critic":
+        score, reason = critic_score(last)
+        return {"score": score, "reason": reason}
+    if kind == "reason":
+        score = re.search(r"score is " + _NUM, last)
+        return {"reason": f"fake reason for score {score.group(1) if score else '?'}"}
+    if kind == "central":
+        actions = []
+        for m in re.finditer(r"(?ms)^Robot (\d+) — (.*?)(?=^Robot \d+ — |\Z)", last):
+            vx, vy, _ = actor_velocity(m.group(2))
+            actions.append({"id": int(m.group(1)), "vx": vx, "vy": vy})
+        return {"actions": actions, "reasoning": "fake: each robot follows its hint"}
+    vx, vy, why = actor_velocity(last)
+    return {"vx": vx, "vy": vy, "reasoning": f"fake: {why}"}
+
+
+def answer_kind(body: dict[str, Any]) -> str:
+    """Which answer the request wants, from its schema (or its system prompt without one)."""
+    rf = body.get("response_format") or {}
+    schema = rf.get("schema") or (rf.get("json_schema") or {}).get("schema") or {}
+    props = set((schema.get("properties") or {}).keys())
+    if not props:
+        system = " ".join(str(m.get("content", "")) for m in body.get("messages", [])
+                          if isinstance(m, dict) and m.get("role") == "system")
+        if '"actions"' in system:
+            return "central"
+        if '"score"' in system:
+            return "critic"
+        if '{"reason"' in system:
+            return "reason"
+        return "actor"
+    if "actions" in props:
+        return "central"
+    if "score" in props:
+        return "critic"
+    if props == {"reason"}:
+        return "reason"
+    return "actor"
+
+
+def faulty_content(fault: str, answer: dict[str, Any]) -> tuple[str, str]:
+    """(content, finish_reason) for a content-level fault."""
+    good = msgspec.json.encode(answer).decode()
+    if fault == "garbage":
+        return "I think the robot should probably move forward carefully.", "stop"
+    if fault == "prose":
+        return f"Sure! Here is the velocity: {good} Hope this helps.", "stop"
+    if fault == "truncated":
+        return good[: good.index(",") - 1] if "," in good else good[:3], "length"
+    if fault == "cutoff":
+        full = msgspec.json.encode({**answer, "reasoning": "the nearest human is close so "
+                                    "I keep going carefully and slowly"}).decode()
+        return full[: full.index("reasoning") + 30], "length"
+    if fault == "nan":
+        return re.sub(r'"(vx|score)":\s*[^,}]+', r'"\1": NaN', good, count=1), "stop"
+    if fault == "inf":
+        return re.sub(r'"(vx|score)":\s*[^,}]+', r'"\1": 1e999', good, count=1), "stop"
+    if fault == "wrongtype":
+        return re.sub(r'"(vx|score)":\s*[^,}]+', r'"\1": "fast"', good, count=1), "stop"
+    if fault == "huge":
+        big = dict(answer)
+        if "vx" in big:
+            big["vx"], big["vy"] = 1.0e6, -1.0e6
+        if "score" in big:
+            big["score"] = 1.0e6
+        return msgspec.json.encode(big).decode(), "stop"
+    if fault == "bigbody":
+        return "x" * 2_000_000, "stop"
+    return good, "stop"
+
+
+# --- the server ---------------------------------------------------------------------------------
+
+
+class FakeStats(msgspec.Struct):
+    requests: int = 0
+    chat_requests: int = 0
+    aborted: int = 0  # clients that went away while their answer was pending
+    in_flight: int = 0
+    max_in_flight: int = 0
+    faults: dict[str, int] = msgspec.field(default_factory=dict)
+    response_formats: list[str] = msgspec.field(default_factory=list)
+    last_request: dict[str, Any] | None = None
+
+
+class FakeLLMServer:
+    """The TEST DOUBLE server; ``await start()`` then ``port``; ``close()`` to stop."""
+
+    def __init__(self, *, host: str = "127.0.0.1", port: int = 0, latency: float = 0.0,
+                 fault: str = "none", dialect: str = "any", slow_s: float = 30.0,
+                 api_key: str | None = None) -> None:
+        if fault not in FAULTS:
+            raise ValueError(f"unknown fault {fault!r}; expected one of {', '.join(FAULTS)}")
+        if dialect not in FAKE_DIALECTS:
+            raise ValueError(f"unknown dialect {dialect!r}; expected one of {FAKE_DIALECTS}")
+        self.host, self.port = host, port
+        self.latency, self.fault, self.dialect, self.slow_s = latency, fault, dialect, slow_s
+        self._api_key = api_key
+        self.stats = FakeStats()
+        self.script: deque[str] = deque()
+        self._server: asyncio.Server | None = None
+
+    async def start(self) -> int:
+        self._server = await asyncio.start_server(self._handle, self.host, self.port)
+        self.port = self._server.sockets[0].getsockname()[1]
+        return self.port
+
+    async def close(self) -> None:
+        if self._server is not None:
+            self._server.close()
+            with contextlib.suppress(Exception):
+                await self._server.wait_closed()
+
+    # --- connection handling ---------------------------------------------------------------
+
+    async def _handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while True:
+                req = await _read_request(reader)
+                if req is None:
+                    return
+                method, path, headers, body = req
+                self.stats.requests += 1
+                keep = await self._dispatch(method, path, headers, body, reader, writer)
+                if not keep:
+                    return
+        except (ConnectionError, asyncio.IncompleteReadError, ValueError):
+            return
+        finally:
+            with contextlib.suppress(Exception):
+                writer.close()
+
+    async def _dispatch(self, method: str, path: str, headers: dict[str, str], body: bytes,
+                        reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> bool:
+        path = path.split("?", 1)[0].rstrip("/")
+        if method == "GET" and path == "/v1/models":
+            data = {"object": "list", "data": [
+                {"id": MODEL_ID, "object": "model", "owned_by": "samalm-fake"}]}
+            return await _respond(writer, 200, data)
+        if method == "GET" and path == "/fake/stats":
+            return await _respond(writer, 200, {**msgspec.to_builtins(self.stats),
+                                                "queued": len(self.script)})
+        if method == "POST" and path == "/fake/script":
+            try:
+                faults = msgspec.json.decode(body, type=dict[str, list[str]])["faults"]
+            except (msgspec.MsgspecError, KeyError):
+                return await _respond(writer, 400, {"error": {"message": "expected {faults}"}})
+            bad = [f for f in faults if f not in FAULTS]
+            if bad:
+                return await _respond(writer, 400, {"error": {"message": f"unknown {bad}"}})
+            self.script.extend(faults)
+            return await _respond(writer, 200, {"queued": len(self.script)})
+        if method == "POST" and path == "/v1/chat/completions":
+            return await self._chat(headers, body, reader, writer)
+        return await _respond(writer, 404, {"error": {"message": f"no route {method} {path}"}})
+
+    async def _chat(self, headers: dict[str, str], body: bytes, reader: asyncio.StreamReader,
+                    writer: asyncio.StreamWriter) -> bool:
+        self.stats.chat_requests += 1
+        if self._api_key is not None and headers.get("authorization") != f"Bearer {self._api_key}":
+            return await _respond(writer, 401, {"error": {"message": "invalid api key"}})
+        try:
+            req = msgspec.json.decode(body)
+            if not isinstance(req, dict) or not isinstance(req.get("messages"), list):
+                raise ValueError
+        except (msgspec.MsgspecError, ValueError):
+            return await _respond(writer, 400, {"error": {"message": "body is not a chat request"}})
+        self.stats.last_request = req
+        rf = req.get("response_format")
+        rf_type = rf.get("type", "?") if isinstance(rf, dict) else "none"
+        self.stats.response_formats.append(rf_type)
+        if self.dialect == "json_object" and rf_type == "json_schema":
+            # llama-cpp-python's pydantic error, abridged.
+            return await _respond(writer, 500, {"error": {"message": (
+                "1 validation error: ('body', 'response_format', 'type') Input should be "
+                "'text' or 'json_object'"), "type": "internal_server_error"}})
+        if self.dialect == "json_schema" and rf_type == "json_object":
+            return await _respond(writer, 400, {"error": {"message": (
+                "Invalid value for 'response_format.type': use 'json_schema'")}})
+        fault = headers.get("x-fake-fault") or (self.script.popleft() if self.script
+                                                  else self.fault)
+        if fault not in FAULTS:
+            fault = "none"
+        self.stats.faults[fault] = self.stats.faults.get(fault, 0) + 1
+        self.stats.in_flight += 1
+        self.stats.max_in_flight = max(self.stats.max_in_flight, self.stats.in_flight)
+        try:
+            wait = self.slow_s if fault == "slow" else self.latency
+            if wait > 0 and not await _sleep_unless_gone(reader, wait):
+                self.stats.aborted += 1
+                return False
+        finally:
+            self.stats.in_flight -= 1
+        if fault == "drop":
+            return False
+        if fault in ("http500", "http429", "http401"):
+            code = int(fault[4:])
+            return await _respond(writer, code, {"error": {"message": f"fake {fault}"}})
+        if fault == "badbody":
+            return await _respond_raw(writer, 200, b"<html>fake bad gateway</html>", "text/html")
+        answer = answer_for(answer_kind(req), req["messages"])
+        content, finish = faulty_content(fault, answer)
+        prompt_chars = sum(len(str(m.get("content", ""))) for m in req["messages"]
+                           if isinstance(m, dict))
+        return await _respond(writer, 200, {
+            "id": f"fake-{self.stats.chat_requests}", "object": "chat.completion",
+            "model": str(req.get("model", MODEL_ID)),
+            "choices": [{"index": 0, "message": {"role": "assistant", "content": content},
+                         "finish_reason": finish}],
+            "usage": {"prompt_tokens": max(1, prompt_chars // 4),
+                      "completion_tokens": max(1, len(content) // 4),
+                      "total_tokens": max(1, prompt_chars // 4) + max(1, len(content) // 4)},
+        })
+
+
+async def _read_request(reader: asyncio.StreamReader
+                        ) -> tuple[str, str, dict[str, str], bytes] | None:
+    try:
+        head = await reader.readuntil(b"\r\n\r\n")
+    except asyncio.IncompleteReadError:
+        return None
+    except asyncio.LimitOverrunError:
+        raise ValueError("header too large") from None
+    lines = head.decode("latin-1").split("\r\n")
+    parts = lines[0].split(" ")
+    if len(parts) < 2:
+        raise ValueError("bad request line")
+    headers: dict[str, str] = {}
+    for line in lines[1:]:
+        if ":" in line:
+            k, v = line.split(":", 1)
+            headers[k.strip().lower()] = v.strip()
+    n = int(headers.get("content-length", "0") or 0)
+    if n < 0 or n > _MAX_BODY:
+        raise ValueError("bad content-length")
+    body = await reader.readexactly(n) if n else b""
+    return parts[0].upper(), parts[1], headers, body
+
+
+async def _sleep_unless_gone(reader: asyncio.StreamReader, seconds: float) -> bool:
+    """Sleep; False as soon as the client closes its side (a cancelled request)."""
+    gone = asyncio.ensure_future(reader.read(1))
+    try:
+        done, _ = await asyncio.wait({gone}, timeout=seconds)
+        return not (done and gone.result() == b"")
+    finally:
+        if not gone.done():
+            gone.cancel()
+            with contextlib.suppress(BaseException):
+                await gone
+
+
+async def _respond(writer: asyncio.StreamWriter, status: int, obj: Any) -> bool:
+    return await _respond_raw(writer, status, msgspec.json.encode(obj), "application/json")
+
+
+_REASONS = {200: "OK", 400: "Bad Request", 401: "Unauthorized", 404: "Not Found",
+            429: "Too Many Requests", 500: "Internal Server Error"}
+
+
+async def _respond_raw(writer: asyncio.StreamWriter, status: int, payload: bytes,
+                       ctype: str) -> bool:
+    head = (f"HTTP/1.1 {status} {_REASONS.get(status, 'Status')}\r\n"
+            f"Content-Type: {ctype}\r\nContent-Length: {len(payload)}\r\n"
+            "Server: samalm-fake-llm\r\nConnection: keep-alive\r\n\r\n").encode()
+    writer.write(head + payload)
+    await writer.drain()
+    return True
+
+
+async def main_async(*, host: str, port: int, latency: float, fault: str, dialect: str,
+                     slow_s: float, api_key_env: str | None) -> int:
+    api_key = os.environ.get(api_key_env, "") if api_key_env else None
+    server = FakeLLMServer(host=host, port=port, latency=latency, fault=fault, dialect=dialect,
+                           slow_s=slow_s, api_key=api_key)
+    bound = await server.start()
+    # The test helper reads this line to learn the port (the server may bind port 0).
+    print(f"samalm-fake-llm (TEST DOUBLE) listening on http://{host}:{bound}", flush=True)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        await stop.wait()
+    finally:
+        await server.close()
+    print("samalm-fake-llm stopped", file=sys.stderr, flush=True)
+    return 0

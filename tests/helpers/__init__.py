@@ -1,0 +1,1 @@
+"""Helpers any test may use (servers started as subprocesses, killed by PID)."""

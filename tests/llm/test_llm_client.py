@@ -1,0 +1,304 @@
+"""LLMClient against the fake server (TEST DOUBLE) over real HTTP: every failure kind."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import subprocess
+import sys
+import textwrap
+import time
+
+import msgspec
+import pytest
+
+from samalm.deadline import Deadline
+from samalm.errors import (
+    ConfigError,
+    LLMConnectError,
+    LLMHTTPError,
+    LLMParseError,
+    LLMTimeout,
+)
+from samalm.llm import client as client_mod
+from samalm.llm.answers import ActorAnswer, CriticAnswer
+from samalm.llm.client import LLMClient, LLMDropped, chat_url, response_format
+from samalm.llm.embedded import free_port
+from tests.helpers.llm_servers import fake_llm_server, fake_script, fake_stats
+from tests.llm.conftest import llm_cfg
+
+MSGS = [
+    {"role": "system", "content": "You steer a robot."},
+    {"role": "user", "content": "self: position (0.00, 0.00), goal (3.00, 4.00)\n"
+                                "preferred speed 1.00 m/s\nsafer velocity: (0.30, -0.40)"},
+]
+
+
+@pytest.fixture(autouse=True)
+def _forget_dialects():
+    client_mod._DETECTED.clear()
+    yield
+    client_mod._DETECTED.clear()
+
+
+async def _call(url, *, answer=ActorAnswer, budget=5.0, **cfg):
+    async with LLMClient(llm_cfg(url, **cfg), name="r0") as c:
+        done = await c.complete(MSGS, answer, Deadline.after(budget))
+        return done, c.stats
+
+
+async def _fail(url, exc_type, *, budget=5.0, **cfg):
+    async with LLMClient(llm_cfg(url, **cfg), name="r0") as c:
+        with pytest.raises(exc_type) as info:
+            await c.complete(MSGS, ActorAnswer, Deadline.after(budget))
+        return info.value, c.stats
+
+
+# --- answers and dialects -------------------------------------------------------------------
+
+
+async def test_valid_answer_copies_safer_velocity_and_counts_tokens(fresh_fake):
+    done, stats = await _call(fresh_fake, dialect="json_schema")
+    assert (done.value.vx, done.value.vy) == (0.3, -0.4)
+    assert done.how == "json" and done.attempts == 1 and done.dialect == "json_schema"
+    assert done.prompt_tokens > 0 and done.completion_tokens > 0
+    assert stats.calls == 1 and stats.ok == 1 and stats.failures == {}
+    assert stats.prompt_tokens == done.prompt_tokens and len(stats.latencies) == 1
+    assert stats.p50 == stats.latencies[0]
+
+
+async def test_request_bodies_of_both_dialects(fresh_fake):
+    await _call(fresh_fake, dialect="json_schema")
+    rf = fake_stats(fresh_fake)["last_request"]["response_format"]
+    assert rf["type"] == "json_schema" and rf["json_schema"]["strict"] is True
+    assert rf["json_schema"]["name"] == "actoranswer"
+    assert list(rf["json_schema"]["schema"]["properties"]) == ["vx", "vy", "reasoning"]
+    await _call(fresh_fake, dialect="json_object")
+    body = fake_stats(fresh_fake)["last_request"]
+    assert body["response_format"]["type"] == "json_object"
+    assert body["response_format"]["schema"]["required"] == ["vx", "vy", "reasoning"]
+    assert body["model"] == "samalm-fake" and body["temperature"] == 0.0
+    await _call(fresh_fake, dialect="none")
+    assert "response_format" not in fake_stats(fresh_fake)["last_request"]
+
+
+def test_response_format_shapes():
+    assert response_format("none", ActorAnswer) is None
+    assert response_format("json_object", CriticAnswer)["schema"]["required"] == [
+        "score", "reason"]
+
+
+async def test_auto_falls_back_to_json_object_once_and_remembers():
+    with fake_llm_server(dialect="json_object") as url:
+        async with LLMClient(llm_cfg(url, dialect="auto"), name="r0") as c:
+            d1 = await c.complete(MSGS, ActorAnswer, Deadline.after(5))
+            d2 = await c.complete(MSGS, ActorAnswer, Deadline.after(5))
+            assert c.stats.dialect_switches == 1 and c.dialect == "json_object"
+            assert c.stats.retries == 0 and c.stats.failures == {}
+        # a second client of the same endpoint starts with what was found
+        async with LLMClient(llm_cfg(url, dialect="auto"), name="r1") as c2:
+            await c2.complete(MSGS, ActorAnswer, Deadline.after(5))
+            assert c2.stats.dialect_switches == 0
+        assert fake_stats(url)["response_formats"] == [
+            "json_schema", "json_object", "json_object", "json_object"]
+    assert d1.attempts == 1 and d1.dialect == "json_object" and d2.value.vx == 0.3
+
+
+async def test_auto_keeps_json_schema_where_it_is_accepted():
+    with fake_llm_server(dialect="json_schema") as url:
+        done, stats = await _call(url, dialect="auto")
+        assert done.dialect == "json_schema" and stats.dialect_switches == 0
+
+
+async def test_explicit_dialect_rejected_is_an_http_error_not_a_switch():
+    with fake_llm_server(dialect="json_object") as url:
+        err, stats = await _fail(url, LLMHTTPError, dialect="json_schema")
+        assert err.status == 500 and stats.dialect_switches == 0
+        assert stats.failures == {"http": 1}
+
+
+# --- failure kinds ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("fault", ["garbage", "truncated", "nan", "inf", "wrongtype",
+                                   "bigbody", "badbody"])
+async def test_parse_failures(fresh_fake, fault):
+    fake_script(fresh_fake, [fault])
+    err, stats = await _fail(fresh_fake, LLMParseError)
+    assert err.kind == "parse" and stats.failures == {"parse": 1} and stats.ok == 0
+
+
+async def test_prose_is_extracted_and_counted(fresh_fake):
+    fake_script(fresh_fake, ["prose"])
+    done, stats = await _call(fresh_fake)
+    assert done.how == "extracted" and stats.extracted == 1 and done.value.vx == 0.3
+
+
+async def test_length_cutoff_inside_reasoning_keeps_the_numbers(fresh_fake):
+    fake_script(fresh_fake, ["cutoff"])
+    done, stats = await _call(fresh_fake)
+    assert done.how == "salvaged" and done.finish_reason == "length"
+    assert (done.value.vx, done.value.vy) == (0.3, -0.4) and stats.salvaged == 1
+
+
+async def test_http_500_is_retried_then_reported(fresh_fake):
+    fake_script(fresh_fake, ["http500", "http500"])
+    err, stats = await _fail(fresh_fake, LLMHTTPError, retries=1)
+    assert err.status == 500 and stats.retries == 1 and stats.failures == {"http": 1}
+
+
+async def test_retry_cures_a_transient_fault(fresh_fake):
+    fake_script(fresh_fake, ["http500", "drop"])
+    done, stats = await _call(fresh_fake, retries=2)
+    assert done.attempts == 3 and stats.retries == 2 and stats.failures == {}
+
+
+async def test_http_401_is_not_retried(fresh_fake):
+    fake_script(fresh_fake, ["http401"])
+    err, stats = await _fail(fresh_fake, LLMHTTPError, retries=3)
+    assert err.status == 401 and stats.retries == 0
+
+
+async def test_http_429_is_retried(fresh_fake):
+    fake_script(fresh_fake, ["http429"])
+    done, stats = await _call(fresh_fake, retries=1)
+    assert done.attempts == 2 and stats.retries == 1
+
+
+async def test_dropped_connection(fresh_fake):
+    fake_script(fresh_fake, ["drop"])
+    err, stats = await _fail(fresh_fake, LLMDropped)
+    assert err.kind == "dropped" and stats.failures == {"dropped": 1}
+
+
+async def test_refused_connection_on_a_closed_port():
+    url = f"http://127.0.0.1:{free_port()}"
+    err, stats = await _fail(url, LLMConnectError, retries=2)
+    assert err.kind == "connect" and stats.retries == 2 and stats.failures == {"connect": 1}
+
+
+async def test_huge_values_are_valid_answers(fresh_fake):
+    fake_script(fresh_fake, ["huge"])
+    done, _ = await _call(fresh_fake)
+    assert (done.value.vx, done.value.vy) == (1e6, -1e6)  # the actor clamps, not the client
+
+
+# --- deadlines, cancellation, concurrency ----------------------------------------------------
+
+
+async def test_total_deadline_covers_retries():
+    with fake_llm_server(fault="slow", slow_s=30.0) as url:
+        t0 = time.monotonic()
+        err, stats = await _fail(url, LLMTimeout, budget=0.6, retries=5, timeout_s=20.0)
+        elapsed = time.monotonic() - t0
+    assert err.kind == "timeout" and stats.failures == {"timeout": 1}
+    assert 0.55 <= elapsed < 1.5
+
+
+async def test_config_timeout_caps_a_longer_deadline():
+    with fake_llm_server(fault="slow", slow_s=30.0) as url:
+        t0 = time.monotonic()
+        await _fail(url, LLMTimeout, budget=30.0, timeout_s=0.4)
+        assert time.monotonic() - t0 < 1.3
+
+
+async def test_expired_deadline_fails_without_a_request(fresh_fake):
+    before = fake_stats(fresh_fake)["chat_requests"]
+    async with LLMClient(llm_cfg(fresh_fake), name="r0") as c:
+        with pytest.raises(LLMTimeout):
+            await c.complete(MSGS, ActorAnswer, Deadline.after(0.0))
+    assert fake_stats(fresh_fake)["chat_requests"] == before
+
+
+async def test_cancellation_closes_the_request():
+    with fake_llm_server(fault="slow", slow_s=30.0) as url:
+        async with LLMClient(llm_cfg(url, timeout_s=30.0), name="r0") as c:
+            task = asyncio.create_task(c.complete(MSGS, ActorAnswer, Deadline.after(30)))
+            for _ in range(100):  # wait until the server holds the request
+                await asyncio.sleep(0.02)
+                if fake_stats(url)["in_flight"] == 1:
+                    break
+            task.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await task
+        for _ in range(100):
+            if fake_stats(url)["aborted"] == 1:
+                break
+            await asyncio.sleep(0.02)
+        s = fake_stats(url)
+    assert s["aborted"] == 1 and s["in_flight"] == 0
+
+
+async def test_concurrent_calls_run_in_parallel():
+    with fake_llm_server(latency=0.4) as url:
+        async with LLMClient(llm_cfg(url), name="r0") as c:
+            t0 = time.monotonic()
+            done = await asyncio.gather(*(c.complete(MSGS, ActorAnswer, Deadline.after(5))
+                                          for _ in range(5)))
+            elapsed = time.monotonic() - t0
+        assert fake_stats(url)["max_in_flight"] == 5
+    assert len(done) == 5 and elapsed < 1.6  # 5 x 0.4 s in series would be 2 s
+    assert c.stats.ok == 5 and len(c.stats.latencies) == 5
+
+
+# --- configuration and secrets ---------------------------------------------------------------
+
+
+def test_base_url_forms():
+    assert chat_url("http://h:1") == "http://h:1/v1/chat/completions"
+    assert chat_url("http://h:1/v1") == "http://h:1/v1/chat/completions"
+    with pytest.raises(ConfigError):
+        LLMClient(llm_cfg(""), name="r0")
+    with pytest.raises(ConfigError):
+        LLMClient(llm_cfg(""), name="r0", base_url="ftp://x")
+
+
+SECRET = "sk-test-SECRET-4f1c9e"
+
+
+async def test_api_key_is_sent_and_never_exposed(monkeypatch):
+    monkeypatch.setenv("SAMALM_TEST_KEY", SECRET)
+    with fake_llm_server(api_key_env="SAMALM_TEST_KEY", env={"SAMALM_TEST_KEY": SECRET}) as url:
+        c = LLMClient(llm_cfg(url, api_key_env="SAMALM_TEST_KEY"), name="r0")
+        done = await c.complete(MSGS, ActorAnswer, Deadline.after(5))
+        assert SECRET not in repr(c)
+        assert SECRET not in msgspec.json.encode(c.stats).decode()
+        assert SECRET not in msgspec.json.encode(done).decode()
+        await c.aclose()
+        monkeypatch.delenv("SAMALM_TEST_KEY")
+        err, _ = await _fail(url, LLMHTTPError, api_key_env="SAMALM_TEST_KEY")
+        assert err.status == 401 and SECRET not in str(err)
+
+
+def test_api_key_never_in_logs():
+    """Debug logging of successes and every failure kind, in a child process (fresh logging)."""
+    with fake_llm_server(api_key_env="K", env={"K": SECRET}) as url:
+        script = textwrap.dedent(f"""
+            import asyncio
+            from samalm.logs import configure_logging
+            from samalm.config import LLMConfig
+            from samalm.deadline import Deadline
+            from samalm.errors import LLMError
+            from samalm.llm.answers import ActorAnswer
+            from samalm.llm.client import LLMClient
+            from tests.helpers.llm_servers import fake_script
+            configure_logging("debug", json=True)
+            async def main():
+                c = LLMClient(LLMConfig(base_url={url!r}, api_key_env="K", retries=1,
+                                        timeout_s=2.0), name="r0")
+                fake_script({url!r}, ["http500", "garbage", "garbage", "drop", "drop"])
+                for _ in range(4):
+                    try:
+                        await c.complete([{{"role": "user", "content": "hi"}}], ActorAnswer,
+                                         Deadline.after(2))
+                    except LLMError as e:
+                        print("error", e.kind)
+                await c.aclose()
+            asyncio.run(main())
+        """)
+        r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                           timeout=60, env={**os.environ, "K": SECRET},
+                           cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "llm_call_failed" in r.stderr and "llm_retry" in r.stderr
+    assert SECRET not in r.stderr and SECRET not in r.stdout
