@@ -72,15 +72,6 @@ class ObsMsg(_Base, tag="obs"):
     step_deadline_s: float  # the time budget of this step, measured from receipt
 
 
-class CmdMsg(_Base, tag="cmd"):
-    """robot -> sim: the velocity robot ``robot`` executes at ``step``."""
-
-    step: int
-    robot: int
-    action: Velocity
-    source: str = "decision"  # decision | hold | own_proposal | fallback:<kind> | shield
-
-
 class Hop(msgspec.Struct, frozen=True, forbid_unknown_fields=True, array_like=True):
     """One chain hop: ``src`` sent a message of ``what`` (bundle/requery/decision) to ``dst``."""
 
@@ -89,6 +80,17 @@ class Hop(msgspec.Struct, frozen=True, forbid_unknown_fields=True, array_like=Tr
     src: int
     dst: int
     wall: float  # time.time() at the sender, for per-hop latency in traces
+
+
+class CmdMsg(_Base, tag="cmd"):
+    """robot -> sim: the velocity robot ``robot`` executes at ``step``."""
+
+    step: int
+    robot: int
+    action: Velocity
+    source: str = "decision"  # decision | hold | own_proposal | fallback:<kind> (+"+shield")
+    leader: int = -1  # the leader whose decision this executes (-1: none reached this robot)
+    hops: tuple[Hop, ...] = ()  # the path the decision took down the chain to this robot
 
 
 class Entry(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
@@ -124,12 +126,14 @@ class FeedbackWire(msgspec.Struct, frozen=True, forbid_unknown_fields=True, arra
 
 
 class RequeryMsg(_Base, tag="requery"):
-    """leader -> down the chain: round ``round``; robots named in ``feedback`` propose again."""
+    """leader -> down the chain: round ``round``; the ``requested`` robots propose again
+    (with their D_i from ``feedback``, or none if they had not answered yet)."""
 
     step: int
     round: int
     sender: int
     chain: tuple[int, ...]
+    requested: tuple[int, ...]
     feedback: dict[int, FeedbackWire]
     hops: tuple[Hop, ...]
 

@@ -7,6 +7,7 @@ group, so a role's own children go with it).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import socket
@@ -68,10 +69,8 @@ class Child:
 
     def signal(self, sig: int) -> None:
         if self.proc.poll() is None:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.proc.pid, sig)
-            except ProcessLookupError:
-                pass
 
     async def wait(self, timeout_s: float | None = None) -> int | None:
         """The exit status, or None if still running after ``timeout_s``."""
@@ -130,7 +129,6 @@ async def stop_children(children: Sequence[Child], grace_s: float = 3.0) -> None
 def install_stop_signals(loop: asyncio.AbstractEventLoop, stop: asyncio.Event) -> None:
     """SIGTERM and SIGINT set ``stop`` (a role then finishes its ``finally`` blocks)."""
     for sig in (signal.SIGTERM, signal.SIGINT):
-        try:
+        # Not possible outside the main thread; the role then relies on its own checks.
+        with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, stop.set)
-        except (NotImplementedError, RuntimeError):  # not the main thread
-            pass

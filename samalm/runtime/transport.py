@@ -26,6 +26,7 @@ Environment variables (read by :func:`zenoh_settings`, overridden by command-lin
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import threading
@@ -157,10 +158,8 @@ class Transport:
             if self._wake_scheduled:
                 return
             self._wake_scheduled = True
-        try:
+        with contextlib.suppress(RuntimeError):  # the loop closed while shutting down
             self._loop.call_soon_threadsafe(self._drain)
-        except RuntimeError:  # loop closed while shutting down
-            pass
 
     def _drain(self) -> None:
         with self._lock:
@@ -236,10 +235,8 @@ class Transport:
 
     def _close_blocking(self) -> None:
         for obj in [*self._publishers.values(), *reversed(self._declared)]:
-            try:
+            with contextlib.suppress(Exception):  # already gone with its session
                 obj.undeclare()
-            except Exception:  # already gone with its session
-                pass
         self._publishers.clear()
         self._declared.clear()
         try:

@@ -1,0 +1,598 @@
+"""``samalm robot --id N``: one robot process, and the chain protocol it speaks.
+
+One control step, as this robot sees it (DESIGN.md, "One control step"):
+
+1. ``sim/obs/<me>`` brings the observation and the roster of navigating robots. Every robot
+   computes the same chain from the roster (:mod:`samalm.runtime.chain`): leader = lowest id,
+   then nearest neighbour. Robots whose liveliness token vanished are left out.
+2. Every robot starts its own proposal at once (so the LLM calls of a round run concurrently).
+3. Bundles travel *up*: a robot sends its parent one bundle holding its own entry and all
+   entries it got from its child, once both are there (or its hop deadline passed; anything
+   late is forwarded on its own). Each hop is recorded.
+4. The leader collects the round, runs the global critic, fusion and the round controller
+   (``samalm.core.rounds.run_rounds``); a re-query travels *down* the chain carrying each
+   re-queried robot's feedback D_i, and the bundles of that round come back up.
+5. The decision travels *down* the chain, hop by hop; every robot publishes its own command
+   (``robot/<me>/cmd``, with the hops the decision took). The leader sends the step's decision
+   trace to the simulator (``sim/trace``).
+
+Bounds: every robot's step ends at ``runtime.step_deadline_s`` after its observation arrived;
+a robot that by then has no decision executes its best own proposal, else the configured
+fallback. A hop gives up waiting for its child ``hop_margin`` earlier than its parent does, so
+one dead or slow robot costs one deadline, not one per hop. A robot that vanishes is dropped
+from the chain at once (its child re-sends to the new parent); a dead leader is replaced by the
+next id, who leads the rest of the step with whatever reached it.
+
+Flags (and environment): ``--id N`` (``SAMALM_ROBOT_ID``), ``--llm URL`` (``SAMALM_LLM_URL``;
+overrides ``llm.base_url``), ``--run`` (``SAMALM_RUN``), ``--connect`` (``SAMALM_CONNECT``),
+``--listen`` (``SAMALM_LISTEN``), ``--mode`` (``SAMALM_ZENOH_MODE``), ``--startup-wait-s``,
+plus ``--preset/--config/--set`` and ``--config-json PATH`` (a full configuration as JSON, as
+written by the launcher).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import os
+import time
+from collections import defaultdict
+from typing import Any
+
+import msgspec
+
+from samalm.config import Config
+from samalm.deadline import Deadline
+from samalm.errors import ConfigError
+from samalm.logs import get_logger
+from samalm.runtime import chain as chainlib
+from samalm.runtime.agent import LLM_METHODS, LeaderPlanner, RobotAgent
+from samalm.runtime.keys import Keys
+from samalm.runtime.messages import (
+    BundleMsg,
+    CmdMsg,
+    Codec,
+    DecisionMsg,
+    Entry,
+    FeedbackWire,
+    Hop,
+    ObsMsg,
+    RequeryMsg,
+    ResultMsg,
+    TraceMsg,
+)
+from samalm.runtime.transport import Transport
+from samalm.state import Observation, Velocity
+
+__all__ = ["RobotNode", "configure_parser", "run"]
+
+log = get_logger("samalm.robot")
+
+HOP_MARGIN_S = 0.02  # each hop up the chain waits this much longer than the one below it
+DOWN_MARGIN_S = 0.05  # the leader commits this long before the step deadline (plus per hop)
+
+
+class RoundState:
+    """What this robot knows about one round of one step."""
+
+    def __init__(self, index: int, requested: bool, deadline: Deadline) -> None:
+        self.index = index
+        self.requested = requested  # does this robot propose in this round?
+        self.own_done = not requested
+        self.entries: dict[int, Entry] = {}
+        self.hops: list[Hop] = []
+        self.senders: set[int] = set()
+        self.forwarded_to: int | None = None
+        self.sent: set[int] = set()
+        self.deadline = deadline  # the leader's round deadline (relative to receipt here)
+        self.hop_deadline = deadline
+        self.feedback: dict[int, FeedbackWire] = {}
+        self.requested_ids: set[int] | None = None  # leader: who was asked (None: everyone)
+
+    def add_hops(self, hops: tuple[Hop, ...] | list[Hop]) -> None:
+        for h in hops:
+            if h not in self.hops:
+                self.hops.append(h)
+
+
+class StepState:
+    """One step at this robot."""
+
+    def __init__(self, msg: ObsMsg, prev: Observation | None) -> None:
+        self.step = msg.step
+        self.obs = msg.obs
+        self.prev = prev
+        self.team = {m.id: (m.px, m.py) for m in msg.team}
+        self.deadline = Deadline.after(msg.step_deadline_s)
+        self.chain: list[int] = []
+        self.rounds: dict[int, RoundState] = {}
+        self.decided = False
+        self.leading = False
+        self.leaders: list[int] = []  # leaders this robot saw for this step (changes on death)
+        self.changed = asyncio.Event()
+        self.tasks: set[asyncio.Task[Any]] = set()
+        self.timers: list[asyncio.TimerHandle] = []
+        self.t0 = time.monotonic()
+
+
+class RobotNode:
+    """Robot ``robot_id`` of run ``run`` on an open :class:`Transport`."""
+
+    def __init__(self, cfg: Config, robot_id: int, run: str, transport: Transport,
+                 agent: RobotAgent, planner: LeaderPlanner) -> None:
+        self.cfg = cfg
+        self.id = robot_id
+        self.keys = Keys(run)
+        self.t = transport
+        self.codec = Codec()
+        self.agent = agent
+        self.planner = planner
+        self.gone: set[int] = set()  # robots whose token vanished
+        self.alive: set[int] = set()
+        self.sim_seen = False
+        self.sim_alive = False
+        self.sim_lost_at: float | None = None
+        self.steps: dict[int, StepState] = {}
+        self.pending: dict[int, list[Any]] = defaultdict(list)  # chain msgs before their obs
+        self.prev_obs: Observation | None = None
+        self.committed: Velocity | None = None
+        self.current: StepState | None = None
+        self.stop = asyncio.Event()
+        self.result: ResultMsg | None = None
+        self.stats: dict[str, int] = defaultdict(int)
+
+    # --- wiring -------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        k = self.keys
+        self.t.subscribe(k.obs(self.id), self._on_obs)
+        self.t.subscribe(k.chain(self.id), self._on_chain)
+        self.t.subscribe(k.results, self._on_result)
+        self.t.watch_liveliness(k.alive_all, self._on_alive)
+        # Declared last: the simulator waits for this token, so our subscriptions must exist.
+        self.t.declare_token(k.alive("robot", self.id))
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        who = self.keys.alive_from_key(key)
+        if who is None:
+            return
+        role, ident = who
+        if role == "sim":
+            self.sim_alive = alive
+            self.sim_seen = self.sim_seen or alive
+            self.sim_lost_at = None if alive else time.monotonic()
+            return
+        if role != "robot" or not ident.isdigit():
+            return
+        rid = int(ident)
+        if alive:
+            self.alive.add(rid)
+            self.gone.discard(rid)
+        else:
+            self.alive.discard(rid)
+            self.gone.add(rid)
+            self._membership_changed()
+
+    def _on_result(self, key: str, payload: bytes) -> None:
+        msg = self.codec.decode(payload, (ResultMsg,))
+        if msg is not None:
+            self.result = msg
+            self.stop.set()
+
+    # --- observations -------------------------------------------------------------------------
+
+    def _on_obs(self, key: str, payload: bytes) -> None:
+        msg: ObsMsg | None = self.codec.decode(payload, (ObsMsg,))
+        if msg is None:
+            return
+        if msg.obs.me.id != self.id:
+            self.codec.drop("sender")
+            return
+        if msg.step in self.steps:
+            self.codec.drop("duplicate")
+            return
+        cur = self.current
+        if cur is not None and not cur.decided and self.cfg.runtime.mode == "realtime":
+            # Real time: keep working on the step in flight; the sim uses our latest command.
+            self.stats["skipped_obs"] += 1
+            return
+        if cur is not None:
+            self._end_step(cur)
+        prev = self.prev_obs
+        self.prev_obs = msg.obs
+        st = StepState(msg, prev)
+        self.steps[st.step] = st
+        self.current = st
+        for old in [s for s in self.steps if s < st.step - 2]:
+            del self.steps[old]
+        for old in [s for s in self.pending if s < st.step]:
+            del self.pending[old]
+        if st.step % self.cfg.runtime.decision_period != 0 and self.committed is not None:
+            # Between decisions a robot holds its committed command (no chain traffic).
+            self._execute(st, self.committed, "hold", leader=-1, hops=())
+            return
+        st.chain = self._chain(st)
+        st.timers.append(asyncio.get_running_loop().call_at(
+            _loop_time(st.deadline), self._step_timeout, st))
+        r0 = self._round(st, 0, requested=True)
+        self._spawn(st, self._propose(st, r0, None))
+        if st.chain and st.chain[0] == self.id:
+            self._become_leader(st)
+        for m in self.pending.pop(st.step, []):
+            self._dispatch(st, m)
+
+    def _chain(self, st: StepState) -> list[int]:
+        members = [r for r in st.team if r not in self.gone]
+        if self.id not in members:
+            members.append(self.id)  # always in our own view (we are alive)
+            st.team.setdefault(self.id, (st.obs.me.px, st.obs.me.py))
+        return chainlib.chain_order(st.team, members)
+
+    def _round(self, st: StepState, index: int, *, requested: bool) -> RoundState:
+        rs = st.rounds.get(index)
+        if rs is None:
+            rnd = Deadline.after(self.cfg.runtime.round_deadline_s)
+            rnd = Deadline(min(rnd.at, st.deadline.at))
+            rs = RoundState(index, requested, rnd)
+            st.rounds[index] = rs
+            self._set_hop_deadline(st, rs)
+        elif requested and not rs.requested:
+            rs.requested, rs.own_done = True, False
+        return rs
+
+    def _set_hop_deadline(self, st: StepState, rs: RoundState) -> None:
+        d = chainlib.depth(st.chain, self.id)
+        down = DOWN_MARGIN_S + HOP_MARGIN_S * len(st.chain)
+        rs.hop_deadline = Deadline(min(rs.deadline.at, st.deadline.at - down) - HOP_MARGIN_S * d)
+        st.timers.append(asyncio.get_running_loop().call_at(
+            _loop_time(rs.hop_deadline), self._pump, st, rs))
+
+    # --- proposals and the up pass ------------------------------------------------------------
+
+    async def _propose(self, st: StepState, rs: RoundState, feedback: Any | None) -> None:
+        try:
+            entry = await self.agent.propose(st.obs, st.prev, rs.index, feedback, rs.hop_deadline)
+        except Exception as exc:  # a bug in one proposal must not stop the chain
+            log.error("propose_failed", robot=self.id, step=st.step, error=repr(exc))
+            self.stats["propose_errors"] += 1
+            entry = Entry(robot=self.id, round=rs.index, obs=st.obs if rs.index == 0 else None,
+                          meta={"error": repr(exc)[:200]})
+        rs.entries[self.id] = entry
+        rs.own_done = True
+        self._pump(st, rs)
+
+    def _pump(self, st: StepState, rs: RoundState) -> None:
+        """Forward what this robot holds for round ``rs`` to its parent, when it is time."""
+        if st.decided and not st.leading:
+            return
+        if st.leading:
+            st.changed.set()
+            return
+        par = chainlib.parent(st.chain, self.id)
+        if par is None:
+            return
+        if rs.forwarded_to is not None and par != rs.forwarded_to:
+            rs.forwarded_to, rs.sent = None, set()  # the parent changed: re-send everything
+        if rs.forwarded_to is None:
+            kid = chainlib.child(st.chain, self.id)
+            ready = rs.own_done and (kid is None or kid in rs.senders)
+            if not ready and not rs.hop_deadline.expired():
+                return
+            if not rs.entries and not ready:
+                return
+        new = [e for r, e in sorted(rs.entries.items()) if r not in rs.sent]
+        if not new and rs.forwarded_to is not None:
+            return
+        hop = Hop("bundle", rs.index, self.id, par, time.time())
+        rs.add_hops([hop])
+        self._send(par, BundleMsg(step=st.step, round=rs.index, sender=self.id,
+                                  entries=tuple(new), hops=tuple(rs.hops)))
+        rs.forwarded_to = par
+        rs.sent.update(e.robot for e in new)
+
+    # --- chain messages -----------------------------------------------------------------------
+
+    def _on_chain(self, key: str, payload: bytes) -> None:
+        msg = self.codec.decode(payload, (BundleMsg, RequeryMsg, DecisionMsg))
+        if msg is None:
+            return
+        if msg.sender == self.id or msg.sender < 0:
+            self.codec.drop("sender")
+            return
+        st = self.steps.get(msg.step)
+        if st is None:
+            if self.current is None or msg.step > self.current.step:
+                self.pending[msg.step].append(msg)  # our observation is still on its way
+            else:
+                self.codec.drop("stale")
+            return
+        self._dispatch(st, msg)
+
+    def _dispatch(self, st: StepState, msg: Any) -> None:
+        if msg.sender not in st.team:
+            self.codec.drop("sender")
+            return
+        if isinstance(msg, BundleMsg):
+            self._on_bundle(st, msg)
+        elif isinstance(msg, RequeryMsg):
+            self._on_requery(st, msg)
+        elif isinstance(msg, DecisionMsg):
+            self._on_decision(st, msg)
+
+    def _on_bundle(self, st: StepState, msg: BundleMsg) -> None:
+        rs = self._round(st, msg.round, requested=False)
+        rs.senders.add(msg.sender)
+        for e in msg.entries:
+            if e.round != msg.round or e.robot not in st.team:
+                self.codec.drop("entry")
+                continue
+            old = rs.entries.get(e.robot)
+            if old is None or (old.action is None and e.action is not None):
+                rs.entries[e.robot] = e
+        rs.add_hops(msg.hops)
+        self._pump(st, rs)
+
+    def _on_requery(self, st: StepState, msg: RequeryMsg) -> None:
+        if st.decided or (msg.round in st.rounds and st.rounds[msg.round].forwarded_to is not None):
+            return
+        if st.leading:
+            return  # an old leader's re-query after we took over
+        hop_in = list(msg.hops)
+        nxt = self._next_down(msg.chain)
+        if nxt is not None:  # forward first: the robots below start their calls sooner
+            hops = (*hop_in, Hop("requery", msg.round, self.id, nxt, time.time()))
+            self._send(nxt, msgspec.structs.replace(msg, sender=self.id, hops=hops))
+        asked = self.id in msg.requested
+        rs = self._round(st, msg.round, requested=asked)
+        rs.add_hops(hop_in)
+        if asked:
+            from samalm.core.rounds import Feedback
+
+            mine = msg.feedback.get(self.id)
+            fb = None if mine is None else Feedback(mine.local_reason, mine.global_reason)
+            self._spawn(st, self._propose(st, rs, fb))
+        else:
+            self._pump(st, rs)
+
+    def _on_decision(self, st: StepState, msg: DecisionMsg) -> None:
+        if st.decided:
+            return
+        if st.leading and msg.leader > self.id:
+            return
+        nxt = self._next_down(msg.chain)
+        hops = tuple(msg.hops)
+        if nxt is not None:
+            hops_out = (*hops, Hop("decision", 0, self.id, nxt, time.time()))
+            self._send(nxt, msgspec.structs.replace(msg, sender=self.id, hops=hops_out))
+        self._execute(st, msg.actions.get(self.id), "decision", leader=msg.leader, hops=hops)
+
+    def _next_down(self, chain: tuple[int, ...] | list[int]) -> int | None:
+        if self.id not in chain:
+            return None
+        for r in chain[list(chain).index(self.id) + 1 :]:
+            if r not in self.gone:
+                return r
+        return None
+
+    def _send(self, robot: int, msg: Any) -> None:
+        self.t.publish(self.keys.chain(robot), self.codec.encode(msg))
+        self.stats["chain_sent"] += 1
+
+    # --- membership ---------------------------------------------------------------------------
+
+    def _membership_changed(self) -> None:
+        st = self.current
+        if st is None or st.decided:
+            return
+        new = self._chain(st)
+        if new == st.chain:
+            return
+        st.chain = new
+        if new and new[0] == self.id and not st.leading:
+            self._become_leader(st)
+        for rs in list(st.rounds.values()):
+            self._pump(st, rs)
+        st.changed.set()
+
+    # --- the leader ---------------------------------------------------------------------------
+
+    def _become_leader(self, st: StepState) -> None:
+        st.leading = True
+        st.leaders.append(self.id)
+        self._spawn(st, self._lead(st))
+
+    async def _lead(self, st: StepState) -> None:
+        from samalm.runtime.leader import lead_step
+
+        try:
+            actions, trace = await lead_step(self, st)
+        except Exception as exc:
+            log.error("lead_failed", robot=self.id, step=st.step, error=repr(exc))
+            self.stats["lead_errors"] += 1
+            actions, trace = {}, {"error": repr(exc)[:300]}
+        if st.decided:
+            return
+        self.decide(st, actions, trace)
+
+    def decide(self, st: StepState, actions: dict[int, Velocity], trace: dict[str, Any]) -> None:
+        """Send the decision down the chain, execute our own part, send the trace to the sim."""
+        nxt = self._next_down(st.chain)
+        hops: tuple[Hop, ...] = ()
+        if nxt is not None:
+            hops = (Hop("decision", 0, self.id, nxt, time.time()),)
+            self._send(nxt, DecisionMsg(step=st.step, sender=self.id, leader=self.id,
+                                        chain=tuple(st.chain), actions=actions, hops=hops))
+        self._execute(st, actions.get(self.id), "decision", leader=self.id, hops=())
+        trace = {**trace, "decision_hop0": msgspec.to_builtins(hops)}
+        self.t.publish(self.keys.trace, self.codec.encode(
+            TraceMsg(step=st.step, sender=self.id, trace=trace)))
+
+    # --- commands -----------------------------------------------------------------------------
+
+    def _step_timeout(self, st: StepState) -> None:
+        if not st.decided:
+            self.stats["no_decision"] += 1
+            self._execute(st, None, "no_decision", leader=-1, hops=())
+
+    def _execute(self, st: StepState, action: Velocity | None, source: str, *, leader: int,
+                 hops: tuple[Hop, ...]) -> None:
+        if st.decided:
+            return
+        if action is None:
+            own = self.best_own(st)
+            if own is not None:
+                action, source = own, f"{source}:own_proposal"
+            else:
+                action = self.agent.fallback(st.obs)
+                source = f"{source}:fallback:{self.cfg.runtime.fallback}"
+        action, moved = self.agent.shielded(st.obs, action)
+        if moved > 1e-9:
+            source += "+shield"
+        st.decided = True
+        if not source.startswith("hold"):
+            self.committed = action
+        self.agent.last_command = action
+        self.t.publish(self.keys.cmd(self.id), self.codec.encode(
+            CmdMsg(step=st.step, robot=self.id, action=action, source=source, leader=leader,
+                   hops=hops)))
+        self._end_step(st, keep_tasks=True)
+
+    def best_own(self, st: StepState) -> Velocity | None:
+        """This robot's best-scored proposal of the step (None if it has none)."""
+        best: Entry | None = None
+        for rs in st.rounds.values():
+            e = rs.entries.get(self.id)
+            if e is None or e.action is None:
+                continue
+            if best is None or (e.score if e.score is not None else 100.0) > (
+                    best.score if best.score is not None else 100.0):
+                best = e
+        return best.action if best is not None else None
+
+    def _end_step(self, st: StepState, keep_tasks: bool = False) -> None:
+        for h in st.timers:
+            h.cancel()
+        st.timers.clear()
+        if not keep_tasks:
+            for task in list(st.tasks):
+                task.cancel()
+
+    def _spawn(self, st: StepState, coro: Any) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        st.tasks.add(task)
+        task.add_done_callback(st.tasks.discard)
+
+    # --- lifetime -----------------------------------------------------------------------------
+
+    async def run_until_done(self, startup_wait_s: float) -> int:
+        """Serve until the episode result arrives, the sim is gone too long, or SIGTERM."""
+        started = time.monotonic()
+        wait = self.cfg.runtime.sim_wait_s
+        while not self.stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.stop.wait(), 0.1)
+            now = time.monotonic()
+            if not self.sim_seen and now - started > max(startup_wait_s, wait):
+                log.warning("sim_never_seen", robot=self.id)
+                return 1
+            if self.sim_seen and not self.sim_alive and self.sim_lost_at is not None \
+                    and now - self.sim_lost_at > wait:
+                log.warning("sim_gone", robot=self.id, waited_s=wait)
+                return 0
+        return 0
+
+    async def shutdown(self) -> None:
+        for st in list(self.steps.values()):
+            self._end_step(st)
+            tasks = list(st.tasks)
+            for task in tasks:
+                task.cancel()
+            if tasks:
+                await asyncio.gather(*tasks, return_exceptions=True)
+
+
+def _loop_time(deadline: Deadline) -> float:
+    # Deadline uses time.monotonic(); the default asyncio loop clock is the same clock.
+    loop = asyncio.get_running_loop()
+    return loop.time() + deadline.remaining()
+
+
+# ---------------------------------------------------------------------------------------------
+# command line
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    from samalm.cliutil import add_config_args
+    from samalm.runtime.common_args import add_zenoh_args
+
+    add_config_args(parser)
+    add_zenoh_args(parser)
+    parser.add_argument("--id", type=int, default=None,
+                        help="robot id 0..N-1 (env SAMALM_ROBOT_ID)")
+    parser.add_argument("--llm", default=None,
+                        help="OpenAI-compatible base URL (env SAMALM_LLM_URL)")
+    parser.add_argument("--config-json", default=None, help="full configuration as JSON")
+    parser.add_argument("--startup-wait-s", type=float, default=120.0,
+                        help="exit 1 if no simulator appears within this time")
+
+
+def load_role_config(args: argparse.Namespace) -> Config:
+    """``--config-json`` (the launcher's exact config) or preset/config/--set."""
+    from samalm.cliutil import config_from_args
+    from samalm.config import config_from_mapping
+
+    if getattr(args, "config_json", None):
+        try:
+            with open(args.config_json, "rb") as f:
+                mapping = msgspec.json.decode(f.read())
+        except (OSError, msgspec.DecodeError) as exc:
+            raise ConfigError(f"--config-json: cannot read {args.config_json}: {exc}") from None
+        return config_from_mapping(mapping)
+    return config_from_args(args)
+
+
+def run(args: argparse.Namespace) -> int:
+    from samalm.runtime.common_args import apply_zenoh_args, run_namespace
+
+    cfg = apply_zenoh_args(load_role_config(args), args)
+    rid = args.id if args.id is not None else os.environ.get("SAMALM_ROBOT_ID")
+    if rid is None or not str(rid).isdigit():
+        raise ConfigError("--id: a robot id is required (or SAMALM_ROBOT_ID)")
+    rid = int(rid)
+    if not 0 <= rid < cfg.sim.robots:
+        raise ConfigError(f"--id: {rid} outside 0..{cfg.sim.robots - 1} (sim.robots)")
+    url = args.llm or os.environ.get("SAMALM_LLM_URL")
+    if url:
+        cfg = msgspec.structs.replace(cfg, llm=msgspec.structs.replace(cfg.llm, base_url=url))
+    if cfg.method in LLM_METHODS and not cfg.llm_for(rid).base_url:
+        raise ConfigError("--llm: method needs an LLM endpoint (--llm URL, SAMALM_LLM_URL "
+                          "or llm.base_url); `samalm up` starts the embedded one")
+    return asyncio.run(_main(cfg, rid, run_namespace(args), args.startup_wait_s))
+
+
+async def _main(cfg: Config, rid: int, run_ns: str, startup_wait_s: float) -> int:
+    from samalm.runtime.procs import install_stop_signals
+
+    client = None
+    if cfg.method in LLM_METHODS:
+        from samalm.llm.client import LLMClient
+
+        client = LLMClient(cfg.llm_for(rid), name=f"robot-{rid}")
+    transport = await Transport.open(cfg.zenoh)
+    node: RobotNode | None = None
+    try:
+        node = RobotNode(cfg, rid, run_ns, transport, RobotAgent(cfg, rid, client),
+                         LeaderPlanner(cfg, client))
+        install_stop_signals(asyncio.get_running_loop(), node.stop)
+        node.start()
+        code = await node.run_until_done(startup_wait_s)
+        log.info("robot_exit", robot=rid, dropped=dict(node.codec.dropped),
+                 stats=dict(node.stats))
+        return code
+    finally:
+        if node is not None:
+            await node.shutdown()
+        await transport.close()
+        if client is not None:
+            await client.aclose()

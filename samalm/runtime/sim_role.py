@@ -1,0 +1,339 @@
+"""``samalm sim``: the simulator process, the ground truth of one episode.
+
+Lock-step mode (evaluation; ``runtime.mode = "lockstep"``), per step:
+
+1. publish each navigating robot's observation on ``sim/obs/<id>`` with the roster of
+   navigating robots (the chain is computed from it);
+2. wait until every navigating robot whose liveliness token is alive has sent its command
+   for this step, or ``runtime.step_deadline_s`` (+ a small grace) passed;
+3. a late robot gets ``runtime.fallback`` (recorded as ``sim_fallback`` in the step's trace);
+   a robot whose token vanished is marked failed (``env.mark_failed``); a command that never
+   came from a robot that is not alive is left out, which the env records as
+   ``missing_command``;
+4. step the env, publish ``sim/state``.
+
+Real-time mode: the sim steps at a fixed wall-clock rate (``sim.dt * runtime.realtime_rate``
+seconds per step) with the latest command of each robot (or its fallback when it has none).
+
+At the end it writes the episode record atomically (with the decision traces the leader sent
+on ``sim/trace`` and the commands as they arrived, including the hops the decision took down
+the chain), and publishes ``episode/<seed>/result``; robots exit when they see it.
+
+Flags (and environment): ``--seed`` (0), ``--record PATH`` (default
+``./episode_<seed>.msgpack``), ``--wait-robots-s`` (60: how long to wait for every robot's
+liveliness token before step 0), ``--run`` (``SAMALM_RUN``), ``--connect``
+(``SAMALM_CONNECT``), ``--listen`` (``SAMALM_LISTEN``), ``--mode`` (``SAMALM_ZENOH_MODE``),
+``--preset/--config/--set`` and ``--config-json PATH``. Exit status 0 when the episode
+completed, 1 when it crashed or was aborted (the record then says so).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import time
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from samalm.config import Config
+from samalm.logs import get_logger
+from samalm.runtime.keys import Keys
+from samalm.runtime.messages import (
+    CmdMsg,
+    Codec,
+    ObsMsg,
+    ResultMsg,
+    StateMsg,
+    TeamMember,
+    TraceMsg,
+)
+from samalm.runtime.transport import Transport
+from samalm.state import Observation, Velocity
+
+__all__ = ["SimNode", "configure_parser", "run"]
+
+log = get_logger("samalm.sim_role")
+
+GRACE_S = 0.5  # the sim waits this much longer than the robots' own step deadline
+TRACE_WAIT_S = 0.5  # at the end, how long to wait for the last decision trace
+
+
+class SimNode:
+    """The simulator of one episode on an open :class:`Transport`."""
+
+    def __init__(self, cfg: Config, run: str, transport: Transport, seed: int) -> None:
+        from samalm.sim.env import CrowdEnv
+
+        self.cfg = cfg
+        self.keys = Keys(run)
+        self.t = transport
+        self.seed = seed
+        self.codec = Codec()
+        self.env = CrowdEnv(cfg.sim)
+        self.obs: dict[int, Observation] = {}
+        self.alive: set[int] = set()
+        self.failed: set[int] = set()
+        self.cmds: dict[int, CmdMsg] = {}  # this step's commands
+        self.latest: dict[int, CmdMsg] = {}  # real time: the newest command of each robot
+        self.last_action: dict[int, Velocity] = {}
+        self.traces: dict[int, dict[str, Any]] = {}
+        self.step_info: dict[int, dict[str, Any]] = {}
+        self.changed = asyncio.Event()
+        self.stop = asyncio.Event()
+        self.step_times: list[float] = []
+
+    def start(self) -> None:
+        k = self.keys
+        self.t.subscribe(k.cmd_all, self._on_cmd)
+        self.t.subscribe(k.trace, self._on_trace)
+        self.t.watch_liveliness(k.alive_robots, self._on_alive)
+        self.t.declare_token(k.alive("sim", 0))
+
+    # --- handlers ------------------------------------------------------------------------------
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        who = self.keys.alive_from_key(key)
+        if who is None or who[0] != "robot" or not who[1].isdigit():
+            return
+        rid = int(who[1])
+        if rid not in self.env.robot_types:
+            return
+        if alive:
+            self.alive.add(rid)
+        else:
+            self.alive.discard(rid)
+            if self.env.mark_failed(rid, "robot process vanished (liveliness token lost)"):
+                self.failed.add(rid)
+                log.warning("robot_failed", robot=rid, step=self.env.step_index)
+        self.changed.set()
+
+    def _on_cmd(self, key: str, payload: bytes) -> None:
+        msg: CmdMsg | None = self.codec.decode(payload, (CmdMsg,))
+        if msg is None:
+            return
+        if Keys.robot_from_key(key, self.keys.cmd_prefix, "/cmd") != msg.robot:
+            self.codec.drop("sender")  # robot 1 may not speak for robot 2
+            return
+        if msg.robot not in self.env.robot_types:
+            self.codec.drop("sender")
+            return
+        if self.cfg.runtime.mode == "realtime":
+            old = self.latest.get(msg.robot)
+            if old is None or msg.step >= old.step:
+                self.latest[msg.robot] = msg
+            return
+        if msg.step != self.env.step_index:
+            self.codec.drop("stale")
+            return
+        self.cmds.setdefault(msg.robot, msg)
+        self.changed.set()
+
+    def _on_trace(self, key: str, payload: bytes) -> None:
+        msg: TraceMsg | None = self.codec.decode(payload, (TraceMsg,))
+        if msg is None:
+            return
+        if msg.sender not in self.env.robot_types:
+            self.codec.drop("sender")
+            return
+        # A leader that took over mid-step may send a second trace: keep both leaders' views.
+        if msg.step in self.traces:
+            self.traces[msg.step].setdefault("other_traces", []).append(msg.trace)
+        else:
+            self.traces[msg.step] = dict(msg.trace)
+        self.changed.set()
+
+    # --- the episode ---------------------------------------------------------------------------
+
+    async def wait_for_robots(self, timeout_s: float) -> None:
+        """Bounded wait for every robot's token; robots that never came are marked failed."""
+        end = time.monotonic() + timeout_s
+        want = set(self.env.robot_types)
+        while not want <= self.alive and time.monotonic() < end and not self.stop.is_set():
+            self.changed.clear()
+            try:
+                await asyncio.wait_for(self.changed.wait(), max(0.0, end - time.monotonic()))
+            except TimeoutError:
+                break
+        for rid in sorted(want - self.alive):
+            if self.env.mark_failed(rid, f"robot never joined within {timeout_s:g} s"):
+                self.failed.add(rid)
+
+    def _publish_obs(self) -> None:
+        agents = self.env.agents
+        team = tuple(TeamMember(r, self.obs[r].me.px, self.obs[r].me.py) for r in agents)
+        step = self.env.step_index
+        for r in agents:
+            self.t.publish(self.keys.obs(r), self.codec.encode(ObsMsg(
+                episode=self.seed, step=step, obs=self.obs[r], team=team,
+                step_deadline_s=self.cfg.runtime.step_deadline_s)))
+
+    def _fallback(self, rid: int) -> Velocity:
+        from samalm.llm.fallback import fallback_velocity
+
+        return fallback_velocity(self.cfg.runtime.fallback, self.obs[rid],
+                                 self.last_action.get(rid))
+
+    async def _wait_commands(self, deadline_at: float) -> None:
+        while not self.stop.is_set():
+            waiting = [r for r in self.env.agents if r in self.alive and r not in self.cmds]
+            remaining = deadline_at - time.monotonic()
+            if not waiting or remaining <= 0:
+                return
+            self.changed.clear()
+            try:
+                await asyncio.wait_for(self.changed.wait(), remaining)
+            except TimeoutError:
+                return
+
+    def _actions(self, cmds: dict[int, CmdMsg]) -> tuple[dict[int, Velocity], dict[str, Any]]:
+        actions: dict[int, Velocity] = {}
+        info: dict[str, Any] = {"commands": {}, "sim_fallback": [], "missing": []}
+        for r in self.env.agents:
+            c = cmds.get(r)
+            if c is not None:
+                actions[r] = c.action
+                info["commands"][str(r)] = {
+                    "action": [c.action.vx, c.action.vy], "source": c.source, "step": c.step,
+                    "leader": c.leader, "hops": msgspec.to_builtins(c.hops)}
+            elif r in self.alive:
+                actions[r] = self._fallback(r)
+                info["sim_fallback"].append(r)
+            else:
+                info["missing"].append(r)  # the env records missing_command
+        return actions, info
+
+    async def run_lockstep(self) -> None:
+        grace = GRACE_S + 0.05 * self.cfg.runtime.step_deadline_s
+        while not self.env.done and not self.stop.is_set():
+            step = self.env.step_index
+            self.cmds = {}
+            t0 = time.monotonic()
+            self._publish_obs()
+            await self._wait_commands(t0 + self.cfg.runtime.step_deadline_s + grace)
+            if self.stop.is_set() or self.env.done:  # done: every robot failed meanwhile
+                break
+            t_wait = time.monotonic() - t0
+            self._step(step, self.cmds, {"wait_s": round(t_wait, 5)})
+
+    async def run_realtime(self) -> None:
+        period = self.cfg.sim.dt * self.cfg.runtime.realtime_rate
+        next_tick = time.monotonic()
+        while not self.env.done and not self.stop.is_set():
+            step = self.env.step_index
+            self._publish_obs()
+            next_tick += period
+            try:
+                await asyncio.wait_for(self.stop.wait(), max(0.0, next_tick - time.monotonic()))
+                break
+            except TimeoutError:
+                pass
+            if self.env.done:
+                break
+            self._step(step, dict(self.latest), {"period_s": period})
+
+    def _step(self, step: int, cmds: dict[int, CmdMsg], timing: dict[str, Any]) -> None:
+        actions, info = self._actions(cmds)
+        t1 = time.monotonic()
+        self.obs, events, done = self.env.step(actions)
+        self.step_times.append(time.monotonic() - t1)
+        for r, a in actions.items():
+            self.last_action[r] = a
+        info["sim"] = {**timing, "env_step_s": round(self.step_times[-1], 5)}
+        self.step_info[step] = info
+        st = self.env.state()
+        self.t.publish(self.keys.state, self.codec.encode(StateMsg(
+            episode=self.seed, step=self.env.step_index, time=self.env.time, done=done,
+            robots=tuple(TeamMember(i, p[0], p[1]) for i, p in enumerate(st.robot_pos)),
+            humans=tuple(TeamMember(i, p[0], p[1]) for i, p in enumerate(st.human_pos)),
+            events=msgspec.to_builtins(events))))
+
+    async def finish_traces(self) -> None:
+        """Wait briefly for the decision trace of the last decided step."""
+        want = {s for s, i in self.step_info.items() if any(
+            c["source"].startswith("decision") for c in i["commands"].values())}
+        end = time.monotonic() + TRACE_WAIT_S
+        while not want <= self.traces.keys() and time.monotonic() < end:
+            self.changed.clear()
+            try:
+                await asyncio.wait_for(self.changed.wait(), max(0.0, end - time.monotonic()))
+            except TimeoutError:
+                break
+
+    def decisions(self) -> list[dict[str, Any]]:
+        out = []
+        for step in sorted(set(self.step_info) | set(self.traces)):
+            d: dict[str, Any] = {"step": step}
+            d.update(self.traces.get(step, {}))
+            d.update(self.step_info.get(step, {}))
+            out.append(d)
+        return out
+
+
+async def run_episode_process(cfg: Config, run_ns: str, seed: int, record_path: Path,
+                              wait_robots_s: float) -> int:
+    from samalm.runtime.procs import install_stop_signals
+    from samalm.sim.records import write_record
+
+    transport = await Transport.open(cfg.zenoh)
+    node: SimNode | None = None
+    status, error = "completed", ""
+    try:
+        node = SimNode(cfg, run_ns, transport, seed)
+        node.obs = node.env.reset(seed)
+        install_stop_signals(asyncio.get_running_loop(), node.stop)
+        node.start()
+        try:
+            await node.wait_for_robots(wait_robots_s)
+            if cfg.runtime.mode == "realtime":
+                await node.run_realtime()
+            else:
+                await node.run_lockstep()
+            if node.stop.is_set() and not node.env.done:
+                status, error = "aborted", "simulator stopped by signal"
+            await node.finish_traces()
+        except Exception as exc:  # the record must say what happened
+            status, error = "crashed", f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+            log.error("sim_crashed", error=error)
+        record = node.env.record(node.decisions(), status=status, name=cfg.name,
+                                 config=msgspec.to_builtins(cfg), error=error)
+        write_record(record_path, record)
+        metrics = msgspec.to_builtins(record.metrics)
+        node.t.publish(node.keys.result(seed), node.codec.encode(ResultMsg(
+            episode=seed, status=status, metrics=metrics, record=str(record_path),
+            error=error)))
+        log.info("episode_done", seed=seed, status=status, steps=node.env.step_index,
+                 dropped=dict(node.codec.dropped))
+        await asyncio.sleep(0.1)  # let the result leave before the session closes
+        return 0 if status == "completed" else 1
+    finally:
+        await transport.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# command line
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    from samalm.cliutil import add_config_args
+    from samalm.runtime.common_args import add_zenoh_args
+
+    add_config_args(parser)
+    add_zenoh_args(parser)
+    parser.add_argument("--seed", type=int, default=0, help="test case (default 0)")
+    parser.add_argument("--record", default=None, help="record path (default "
+                        "./episode_<seed>.msgpack)")
+    parser.add_argument("--wait-robots-s", type=float, default=60.0,
+                        help="bounded wait for every robot before step 0 (default 60)")
+    parser.add_argument("--config-json", default=None, help="full configuration as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from samalm.runtime.common_args import apply_zenoh_args, run_namespace
+    from samalm.runtime.robot_role import load_role_config
+
+    cfg = apply_zenoh_args(load_role_config(args), args)
+    path = Path(args.record or f"episode_{args.seed}.msgpack")
+    return asyncio.run(run_episode_process(cfg, run_namespace(args), args.seed, path,
+                                           args.wait_robots_s))
