@@ -13,7 +13,6 @@ import contextlib
 import os
 import re
 from collections.abc import Awaitable, Callable, Iterator
-from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -71,11 +70,7 @@ def crashed_record_fn(cfg: Config) -> Callable[[int, str], Any]:
 
         env = CrowdEnv(cfg.sim)
         env.reset(seed=case)
-        rec = env.record(decisions=[], status="crashed")
-        return msgspec.structs.replace(rec, error=error[:2000])
+        return env.record(decisions=[], status="crashed", name=cfg.name,
+                          config=msgspec.to_builtins(cfg), error=" ".join(error.split())[:2000])
 
     return crashed
-
-
-def work_dir(folder: EvalFolder) -> Path:
-    return folder.path / ".work"

@@ -47,8 +47,10 @@ def bar_chart(rows: Sequence[Row], path: str | Path) -> Path:
         hi = [cells[p].sr_ci_high - cells[p].success_rate if p in cells else 0.0 for p in presets]
         ss = [cells[p].social_score if p in cells else 0.0 for p in presets]
         colour = cmap(i % 10)
-        ax_sr.bar(offs, sr, width, yerr=[lo, hi], capsize=3, label=name, color=colour)
-        ax_ss.bar(offs, ss, width, label=name, color=colour)
+        bars = ax_sr.bar(offs, sr, width, yerr=[lo, hi], capsize=3, label=name, color=colour)
+        ax_sr.bar_label(bars, labels=[f"{v:.0f}" for v in sr], fontsize=7, padding=1)
+        bars = ax_ss.bar(offs, ss, width, label=name, color=colour)
+        ax_ss.bar_label(bars, labels=[f"{v:.0f}" for v in ss], fontsize=7, padding=1)
     for ax, title in ((ax_sr, "Success rate (%) with 95% Wilson CI"), (ax_ss, "Social Score")):
         ax.set_xticks(list(xs), [preset_title(p) for p in presets])
         ax.set_ylim(0, 105)

@@ -86,6 +86,9 @@ def summarize(record: Any, case: int | None = None) -> EpisodeSummary:
     n_steps = len(steps) - 1 if steps else 0  # steps hold the initial state too
     s = EpisodeSummary(case=case if case is not None else seed, seed=seed, status=status,
                        error=error, steps=max(n_steps, 0))
+    m_steps = _get(metrics, "steps", None) if metrics is not None else None
+    if isinstance(m_steps, int) and m_steps >= 0:
+        s.steps = m_steps
     kinds = [str(_get(e, "kind", "")) for e in events]
     s.missing_commands = kinds.count("missing_command")
     s.collision_human = "collision_human" in kinds
@@ -94,6 +97,8 @@ def summarize(record: Any, case: int | None = None) -> EpisodeSummary:
         s.crashed = True
     else:
         s.success = bool(_get(metrics, "success", False))
+        s.collision_human = s.collision_human or bool(_get(metrics, "collision_human", False))
+        s.collision_robot = s.collision_robot or bool(_get(metrics, "collision_robot", False))
         col = _get(metrics, "collision", False)
         s.collision = bool(col) or s.collision_human or s.collision_robot
         s.timeout = bool(_get(metrics, "timeout", False)) or "timeout" in kinds
@@ -147,6 +152,8 @@ def step_series(record: Any) -> list[StepPoint]:
         rounds = _rounds_of(d)
         round_list = _round_list(d)
         round_z = [z for z in (_num(_get(r, "z", None)) for r in round_list) if z is not None]
+        if not round_z and isinstance(d.get("round_z"), list):
+            round_z = [z for z in map(_num, d["round_z"]) if z is not None]
         z = _num(d.get("z"))
         omega = _num(d.get("omega"))
         if z is None and round_z:

@@ -1,0 +1,82 @@
+#!/usr/bin/env bash
+# The full Table I sweep: every configuration x every method, resumable, widest-first.
+#
+#   bench/table1_sweep.sh [OUT]            (default OUT=runs/table1)
+#
+# Environment (all optional):
+#   CASES=0:50       test cases (seeds) per cell, START:STOP
+#   CHUNK=5          run cases in chunks of this size across ALL cells before the next chunk,
+#                    so an interrupted sweep still has a complete (smaller) table
+#   LLM=embedded     'embedded' (one bundled llama.cpp server for the whole sweep) or a URL
+#   MODEL=           model name for a URL endpoint (e.g. gpt-4o)
+#   PRESETS="fov90_h5_r3 fov360_h5_r3 fov360_h10_r5"
+#   VARIANTS="goal orca centralized ablation samalm samalm:faithful"
+#            METHOD[:PROFILE[:CRITIC[:SHIELD]]], e.g. samalm:enhanced:hybrid, samalm:enhanced:rule:orca
+#   PARALLEL=1       episodes at once per eval
+#   EXTRA=           more flags for every `samalm eval` (e.g. "--set runtime.step_deadline_s=30")
+#
+# Re-running the same command resumes: finished cases are skipped. The table is rewritten after
+# every chunk: OUT/table1.md, OUT/table1.csv, OUT/table1.json (last line), OUT/table1.png.
+set -euo pipefail
+
+OUT=${1:-runs/table1}
+CASES=${CASES:-0:50}
+CHUNK=${CHUNK:-5}
+LLM=${LLM:-embedded}
+MODEL=${MODEL:-}
+PRESETS=${PRESETS:-"fov90_h5_r3 fov360_h5_r3 fov360_h10_r5"}
+VARIANTS=${VARIANTS:-"goal orca centralized ablation samalm samalm:faithful"}
+PARALLEL=${PARALLEL:-1}
+EXTRA=${EXTRA:-}
+HERE=$(cd "$(dirname "$0")/.." && pwd)
+SAMALM=${SAMALM:-$HERE/.venv/bin/samalm}
+[ -x "$SAMALM" ] || SAMALM=samalm
+
+START=${CASES%%:*}
+STOP=${CASES##*:}
+mkdir -p "$OUT"
+T0=$(date +%s)
+
+SERVER_PID=""
+cleanup() { if [ -n "$SERVER_PID" ]; then kill "$SERVER_PID" 2>/dev/null || true; wait "$SERVER_PID" 2>/dev/null || true; fi; }
+trap cleanup EXIT INT TERM
+
+if [ "$LLM" = "embedded" ]; then
+  # One embedded server for the whole sweep instead of one per eval.
+  PORT=$("$HERE/.venv/bin/python" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+  "$SAMALM" llm serve --host 127.0.0.1 --port "$PORT" >"$OUT/llm-server.log" 2>&1 &
+  SERVER_PID=$!
+  for _ in $(seq 1 240); do
+    if curl -sf "http://127.0.0.1:$PORT/v1/models" >/dev/null 2>&1; then break; fi
+    kill -0 "$SERVER_PID" 2>/dev/null || { echo "embedded LLM server died; see $OUT/llm-server.log" >&2; exit 1; }
+    sleep 0.5
+  done
+  LLM_URL="http://127.0.0.1:$PORT/v1"
+else
+  LLM_URL="$LLM"
+fi
+
+lo=$START
+while [ "$lo" -lt "$STOP" ]; do
+  hi=$((lo + CHUNK)); [ "$hi" -gt "$STOP" ] && hi=$STOP
+  for preset in $PRESETS; do
+    for v in $VARIANTS; do
+      IFS=: read -r method profile critic shield <<<"$v"
+      args=(eval --preset "$preset" --method "$method" --cases "$START:$hi" --out "$OUT"
+            --parallel "$PARALLEL" --llm "$LLM_URL" --no-progress)
+      [ -n "${profile:-}" ] && args+=(--profile "$profile")
+      [ -n "${critic:-}" ] && args+=(--critic "$critic")
+      [ -n "${shield:-}" ] && args+=(--shield "$shield")
+      [ -n "$MODEL" ] && args+=(--model "$MODEL")
+      echo "== $(date -u +%H:%M:%S) $preset $v cases $START:$hi" >&2
+      # shellcheck disable=SC2086
+      "$SAMALM" "${args[@]}" $EXTRA >/dev/null || echo "!! $preset $v exited $?" >&2
+    done
+  done
+  "$SAMALM" table "$OUT" --markdown "$OUT/table1.md" --csv "$OUT/table1.csv" --plot \
+    --json > "$OUT/table1.json"
+  lo=$hi
+done
+
+cat "$OUT/table1.md"
+echo "sweep wall time: $(( $(date +%s) - T0 )) s on $(nproc) cores ($(uname -m)); records in $OUT" >&2
