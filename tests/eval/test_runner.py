@@ -111,7 +111,8 @@ def test_table_equals_figures_recomputed_from_records(tmp_path: Path) -> None:
         assert row.episodes == n and row.successes == sum(wins)
         assert row.success_rate == pytest.approx(100 * sum(wins) / n)
         lo, hi = wilson(sum(wins), n)
-        assert row.sr_ci_low == pytest.approx(100 * lo) and row.sr_ci_high == pytest.approx(100 * hi)
+        assert row.sr_ci_low == pytest.approx(100 * lo)
+        assert row.sr_ci_high == pytest.approx(100 * hi)
         assert row.social_score == pytest.approx(
             sum(r.metrics.social_score for r in recs if r.metrics.success) / n)
         assert row.collision_rate == pytest.approx(100 * sum(r.metrics.collision for r in recs) / n)
@@ -132,8 +133,9 @@ def test_table_equals_figures_recomputed_from_records(tmp_path: Path) -> None:
 def test_table_cli_outputs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     _write_cases(tmp_path)
     md, csv, png = tmp_path / "t.md", tmp_path / "t.csv", tmp_path / "bars.png"
+    record = tmp_path / PRESET / "samalm" / "case-0.msgpack"
     rc = main(["table", str(tmp_path), "--json", "--markdown", str(md), "--csv", str(csv),
-               "--plot", str(png), "--steps-plot", str(tmp_path / PRESET / "samalm" / "case-0.msgpack")])
+               "--plot", str(png), "--steps-plot", str(record)])
     assert rc == 0
     out = capsys.readouterr().out.strip().splitlines()
     payload = json.loads(out[-1])
