@@ -1,0 +1,238 @@
+"""Start the processes of a run on this machine: the shared stack, and one episode at a time.
+
+:class:`LocalStack` starts what episodes share, a Zenoh router (``samalm router``) and an LLM
+server, and stops them by PID::
+
+    with LocalStack(cfg, llm="embedded") as stack:     # or llm=None, a URL, or "fake"
+        record = asyncio.run(run_episode(cfg, 0, run="ep0", llm_url=stack.llm_url,
+                                         connect=stack.connect, out_dir=Path("out")))
+
+:func:`run_episode` starts one simulator and ``sim.robots`` robot processes in namespace
+``run`` against an already running router (and LLM), waits for the episode to finish, stops
+every child it started (SIGTERM, then SIGKILL) and returns the record the simulator wrote.
+Episodes in distinct namespaces may run concurrently on one router.
+
+``out_dir`` receives ``episode_<seed>.msgpack``, the exact configuration given to the
+children (``<run>.config.json``) and their logs (``logs/<run>-<role>.log``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from samalm.config import Config
+from samalm.errors import ConfigError, SamalmError
+from samalm.logs import get_logger
+from samalm.runtime.agent import LLM_METHODS
+from samalm.runtime.keys import validate_run
+from samalm.runtime.procs import (
+    Child,
+    free_port,
+    samalm_argv,
+    start_child,
+    stop_children,
+    wait_port,
+)
+
+__all__ = ["LocalStack", "episode_timeout_s", "run_episode", "write_config_json"]
+
+log = get_logger("samalm.launcher")
+
+
+class LocalStack:
+    """A router and (optionally) an LLM server as child processes of this one.
+
+    ``llm``: None (no LLM: orca/goal), ``"embedded"`` (llama.cpp with SmolLM2), ``"fake"``
+    (the fake test server with ``fake_latency`` seconds per answer), or a base URL to use as
+    is. ``llm_url`` is the URL the robots get (None without an LLM).
+    """
+
+    def __init__(self, cfg: Config | None = None, llm: str | None = None, *,
+                 log_dir: Path | None = None, fake_latency: float = 0.0,
+                 fake_fault: str = "none", router_port: int = 0,
+                 ready_timeout_s: float = 180.0) -> None:
+        self.cfg = cfg
+        self.llm = llm
+        self.log_dir = log_dir
+        self.fake_latency = fake_latency
+        self.fake_fault = fake_fault
+        self.router_port = router_port
+        self.ready_timeout_s = ready_timeout_s
+        self.children: list[Child] = []
+        self.connect: list[str] = []
+        self.llm_url: str | None = None
+        self._embedded: Any = None
+
+    def _log(self, name: str) -> Path | None:
+        if self.log_dir is None:
+            return None
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        return self.log_dir / f"{name}.log"
+
+    def start(self) -> LocalStack:
+        try:
+            port = self.router_port or free_port()
+            endpoint = f"tcp/127.0.0.1:{port}"
+            router = start_child("router", samalm_argv("router", "--listen", endpoint),
+                                 log_path=self._log("router"))
+            self.children.append(router)
+            if not wait_port("127.0.0.1", port, 30.0):
+                raise SamalmError(f"router did not listen on {endpoint}: {router.log_tail()}")
+            self.connect = [endpoint]
+            self.llm_url = self._start_llm()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def _start_llm(self) -> str | None:
+        llm = self.llm
+        if llm is None or llm == "none":
+            return None
+        if llm.startswith(("http://", "https://")):
+            return llm.rstrip("/")
+        if llm == "fake":
+            port = free_port()
+            child = start_child("llm-fake", samalm_argv(
+                "llm", "fake", "--port", str(port), "--latency", str(self.fake_latency),
+                "--fault", self.fake_fault), log_path=self._log("llm-fake"))
+            self.children.append(child)
+            if not wait_port("127.0.0.1", port, 30.0):
+                raise SamalmError(f"fake LLM did not start: {child.log_tail()}")
+            return f"http://127.0.0.1:{port}"
+        if llm == "embedded":
+            from samalm.llm.embedded import EmbeddedServer
+
+            self._embedded = EmbeddedServer(ready_timeout_s=self.ready_timeout_s,
+                                            log_path=self._log("llm-embedded"))
+            return self._embedded.start()
+        raise ConfigError(f"--llm: {llm!r} is not a URL, 'embedded', 'fake' or 'none'")
+
+    def stop(self) -> None:
+        if self._embedded is not None:
+            self._embedded.stop()
+            self._embedded = None
+        children, self.children = self.children, []
+        if children:
+            _run_sync(stop_children(children))
+
+    def __enter__(self) -> LocalStack:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    async def __aenter__(self) -> LocalStack:
+        return await asyncio.to_thread(self.start)
+
+    async def __aexit__(self, *exc: object) -> None:
+        await asyncio.to_thread(self.stop)
+
+
+def _run_sync(coro: Any) -> None:
+    try:
+        asyncio.get_running_loop()
+    except RuntimeError:
+        asyncio.run(coro)
+        return
+    # Called from inside a loop (sync API used by async code): run it on a helper thread.
+    import threading
+
+    t = threading.Thread(target=asyncio.run, args=(coro,))
+    t.start()
+    t.join()
+
+
+def episode_timeout_s(cfg: Config, startup_s: float = 90.0) -> float:
+    """An upper bound on an episode's wall time: every step may use its whole deadline."""
+    steps = math.ceil(cfg.sim.time_limit / cfg.sim.dt) + 1
+    if cfg.runtime.mode == "realtime":
+        per_step = cfg.sim.dt * cfg.runtime.realtime_rate
+    else:
+        per_step = cfg.runtime.step_deadline_s * 1.05 + 0.6
+    return startup_s + steps * per_step
+
+
+def write_config_json(cfg: Config, path: Path) -> Path:
+    """The configuration handed to the children (atomic write)."""
+    from samalm.sim.records import write_atomic
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, msgspec.json.encode(msgspec.to_builtins(cfg)))
+    return path
+
+
+async def run_episode(cfg: Config, seed: int, *, run: str, llm_url: str | None,
+                      connect: list[str], out_dir: Path, timeout_s: float | None = None,
+                      record_path: Path | None = None) -> Any:
+    """Run episode ``seed`` in namespace ``run``; returns its ``EpisodeRecord``.
+
+    The record is the simulator's. If the simulator produced none (it was killed, or never
+    started), a record with status "crashed" and the reason is returned, so an episode is
+    never silently missing.
+    """
+    from samalm.sim.records import RecordError, read_record
+
+    validate_run(run)
+    out_dir = Path(out_dir)
+    logs = out_dir / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    if llm_url:
+        cfg = msgspec.structs.replace(cfg, llm=msgspec.structs.replace(cfg.llm, base_url=llm_url))
+    if cfg.method in LLM_METHODS and not any(
+            cfg.llm_for(r).base_url for r in range(cfg.sim.robots)):
+        raise ConfigError(f"method {cfg.method!r} needs an LLM endpoint (llm_url)")
+    cfg = msgspec.structs.replace(
+        cfg, zenoh=msgspec.structs.replace(cfg.zenoh, mode="client", connect=list(connect)))
+    conf = write_config_json(cfg, out_dir / f"{run}.config.json")
+    record_path = Path(record_path or out_dir / f"episode_{seed}.msgpack")
+    with contextlib.suppress(FileNotFoundError):
+        record_path.unlink()  # never return a stale record of an earlier attempt
+    common = ["--config-json", str(conf), "--run", run]
+    children: list[Child] = []
+    t0 = time.monotonic()
+    error = ""
+    try:
+        sim = start_child("sim", samalm_argv("sim", *common, "--seed", str(seed),
+                                             "--record", str(record_path)),
+                          log_path=logs / f"{run}-sim.log")
+        children.append(sim)
+        for rid in range(cfg.sim.robots):
+            children.append(start_child(f"robot{rid}", samalm_argv(
+                "robot", *common, "--id", str(rid)), log_path=logs / f"{run}-robot{rid}.log"))
+        budget = timeout_s if timeout_s is not None else episode_timeout_s(cfg)
+        rc = await sim.wait(budget)
+        if rc is None:
+            error = f"episode exceeded {budget:.0f} s; simulator stopped"
+            await stop_children([sim], grace_s=5.0)
+        elif rc not in (0, 1):
+            error = f"simulator exited with status {rc}: {sim.log_tail(3)}"
+        # Robots leave on the result message; give them a moment before signalling.
+        end = time.monotonic() + 3.0
+        for c in children[1:]:
+            await c.wait(max(0.0, end - time.monotonic()))
+    finally:
+        await stop_children(children)
+    try:
+        record = read_record(record_path)
+    except RecordError as exc:
+        return _crashed(cfg, seed, error or str(exc))
+    log.info("episode", run=run, seed=seed, status=record.status,
+             wall_s=round(time.monotonic() - t0, 2))
+    return record
+
+
+def _crashed(cfg: Config, seed: int, error: str) -> Any:
+    from samalm.sim.env import CrowdEnv
+
+    env = CrowdEnv(cfg.sim)
+    env.reset(seed)
+    return env.record(decisions=[], status="crashed", name=cfg.name,
+                      config=msgspec.to_builtins(cfg), error=" ".join(error.split())[:2000])

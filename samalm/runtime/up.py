@@ -1,0 +1,170 @@
+"""``samalm up``: the main job on one machine.
+
+Starts a Zenoh router, an LLM server (the embedded SmolLM2 unless ``--llm URL`` is given; none
+for the ``orca``/``goal`` methods), then per episode (seeds ``0..N-1``) one simulator and one
+process per robot; prints a summary and where the results are, and writes into the output
+folder (default ``./runs/<UTC timestamp>``)::
+
+    episode_<seed>.msgpack    the episode records (``samalm render`` reads them)
+    episode_<seed>.gif        an animation of each episode (``--no-gif`` to skip)
+    summary.json              the summary below, per episode and overall
+    logs/                     every child's log
+
+Every child is stopped when the job ends, also on Ctrl-C (SIGINT -> SIGTERM to the children
+-> SIGKILL after a grace period). With ``--json`` the last stdout line is
+``{"out", "episodes", "success_rate", "social_score"}``.
+
+Flags: ``--llm URL|embedded|fake`` (env ``SAMALM_LLM_URL``), ``--episodes N`` (1),
+``--out DIR``, ``--json``, ``--no-gif``, ``--fake-latency S`` (for ``--llm fake``),
+``--preset/--config/--set``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import datetime as dt
+import os
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from samalm.config import Config
+from samalm.errors import ConfigError
+from samalm.runtime.agent import LLM_METHODS
+
+__all__ = ["configure_parser", "run", "summarize"]
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    from samalm.cliutil import add_config_args
+
+    add_config_args(parser)
+    parser.add_argument("--llm", default=None, help="LLM base URL, 'embedded' (default for "
+                        "LLM methods) or 'fake' (test server); env SAMALM_LLM_URL")
+    parser.add_argument("--episodes", type=int, default=1, help="episodes, seeds 0..N-1")
+    parser.add_argument("--out", default=None, help="output folder (default ./runs/<time>)")
+    parser.add_argument("--json", action="store_true", help="last line: a JSON summary")
+    parser.add_argument("--no-gif", action="store_true", help="do not render GIFs")
+    parser.add_argument("--fake-latency", type=float, default=0.0,
+                        help="seconds per answer of --llm fake")
+
+
+def summarize(records: list[Any], out: Path) -> dict[str, Any]:
+    eps = []
+    for r in records:
+        m = r.metrics
+        eps.append({"seed": r.seed, "status": r.status, "success": m.success,
+                    "collision": m.collision, "timeout": m.timeout, "nav_time": m.nav_time,
+                    "steps": m.steps, "social_score": m.social_score,
+                    "failed_robots": m.failed_robots, "missing_commands": m.missing_commands,
+                    "error": r.error})
+    n = len(eps)
+    return {
+        "out": str(out),
+        "episodes": n,
+        "success_rate": (sum(e["success"] for e in eps) / n) if n else 0.0,
+        "social_score": (sum(e["social_score"] for e in eps) / n) if n else 0.0,
+        "per_episode": eps,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from samalm.cliutil import config_from_args
+
+    cfg = config_from_args(args)
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes: must be >= 1, got {args.episodes}")
+    if args.fake_latency < 0:
+        raise ConfigError("--fake-latency: must be >= 0")
+    llm = args.llm or os.environ.get("SAMALM_LLM_URL") or cfg.llm.base_url or None
+    if cfg.method not in LLM_METHODS:
+        llm = None
+    elif llm is None:
+        llm = "embedded"
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out or Path("runs") / stamp).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    return asyncio.run(_main(cfg, llm, args, out))
+
+
+async def _main(cfg: Config, llm: str | None, args: argparse.Namespace, out: Path) -> int:
+    task = asyncio.current_task()
+    loop = asyncio.get_running_loop()
+    interrupted = False
+
+    def on_signal() -> None:
+        nonlocal interrupted
+        interrupted = True
+        if task is not None:
+            task.cancel()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, on_signal)
+    try:
+        records = await _episodes(cfg, llm, args, out)
+    except asyncio.CancelledError:
+        if not interrupted:
+            raise
+        print(f"samalm up: interrupted; every child stopped; partial results in {out}",
+              file=sys.stderr)
+        return 130
+    summary = summarize(records, out)
+    from samalm.sim.records import write_atomic
+
+    write_atomic(out / "summary.json", msgspec.json.encode(summary))
+    _print_summary(summary, cfg, llm)
+    if args.json:
+        print(msgspec.json.encode({k: summary[k] for k in
+                                   ("out", "episodes", "success_rate", "social_score")}).decode())
+    return 0 if all(e["status"] == "completed" for e in summary["per_episode"]) else 1
+
+
+async def _episodes(cfg: Config, llm: str | None, args: argparse.Namespace, out: Path
+                    ) -> list[Any]:
+    from samalm.runtime.launcher import LocalStack, run_episode
+
+    records = []
+    stack = LocalStack(cfg, llm, log_dir=out / "logs", fake_latency=args.fake_latency)
+    if llm == "embedded":
+        print("samalm up: starting the embedded model (SmolLM2-135M) ...", file=sys.stderr)
+    await asyncio.to_thread(stack.start)
+    try:
+        for seed in range(args.episodes):
+            print(f"samalm up: episode {seed + 1}/{args.episodes} (seed {seed}, "
+                  f"{cfg.sim.robots} robots, {cfg.sim.humans} humans, method {cfg.method})",
+                  file=sys.stderr)
+            rec = await run_episode(cfg, seed, run=f"up-{os.getpid()}-{seed}",
+                                    llm_url=stack.llm_url, connect=stack.connect, out_dir=out)
+            records.append(rec)
+            if not args.no_gif:
+                await asyncio.to_thread(_gif, rec, out / f"episode_{seed}.gif")
+    finally:
+        await asyncio.shield(asyncio.to_thread(stack.stop))
+    return records
+
+
+def _gif(record: Any, path: Path) -> None:
+    try:
+        from samalm.sim.render import render_gif
+
+        render_gif(record, path)
+    except Exception as exc:  # a rendering problem must not lose the records
+        print(f"samalm up: GIF not written ({type(exc).__name__}: {exc})", file=sys.stderr)
+
+
+def _print_summary(summary: dict[str, Any], cfg: Config, llm: str | None) -> None:
+    print(f"SAMALM {cfg.method} ({cfg.profile}) on {cfg.name}: {cfg.sim.robots} robots, "
+          f"{cfg.sim.humans} humans, FOV {cfg.sim.fov_deg:g} deg; LLM: {llm or 'none'}")
+    for e in summary["per_episode"]:
+        what = "success" if e["success"] else ("collision" if e["collision"] else
+                                               "timeout" if e["timeout"] else e["status"])
+        print(f"  seed {e['seed']:>3}: {what:<9} steps {e['steps']:>4}  nav_time "
+              f"{e['nav_time']:6.2f} s  SS {e['social_score']:5.1f}"
+              + (f"  ({e['error']})" if e["error"] else ""))
+    print(f"success rate {summary['success_rate']:.2f}, mean social score "
+          f"{summary['social_score']:.1f} over {summary['episodes']} episode(s)")
+    print(f"results: {summary['out']}")
