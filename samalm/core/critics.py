@@ -20,9 +20,9 @@ Settled readings (DESIGN.md) and the choices made here where the paper is silent
   (more than ``n_th`` humans inside their ``dis_s``) at t+k.
 * With ``suggest=True`` a failing result names the nearest velocity (to the proposed one) from
   the robot's velocity set (:mod:`samalm.core.velocity_set`) that passes the clauses the action
-  can change; among passing velocities, those that keep every human outside ``dis_s`` at every
-  step up to t+k come first. When none passes, the least penalised one is named, marked
-  "(least bad)".
+  can change (t+1, t+k). Among equally penalised velocities, those that keep every human
+  outside ``dis_s`` at every step up to t+k come first, then those that intrude least, then
+  the nearest. When none passes, the least penalised one is named, marked "(least bad)".
 """
 
 from __future__ import annotations
@@ -155,9 +155,10 @@ def suggest_velocity(obs: Observation, action: Velocity, params: CriticParams,
     pen = chk.action_penalty(params.n_th)
     if extra_penalty is not None:
         pen = pen + extra_penalty
-    unsafe = chk.clearance < 0.0
+    # How far inside some human's dis_s the velocity gets within k steps (0: never).
+    intrusion = np.maximum(0.0, -chk.clearance)
     dist = np.hypot(candidates[:, 0] - action.vx, candidates[:, 1] - action.vy)
-    best = int(np.lexsort((dist, unsafe, pen))[0])
+    best = int(np.lexsort((dist, intrusion, pen))[0])
     vx, vy = candidates[best]
     return Velocity(_cm(vx), _cm(vy)), bool(pen[best] > 0)
 

@@ -249,8 +249,9 @@ def _hints(obs: Observation, k: int, n_th: int, samples: int) -> Hints:
         cc = local_check(obs, cand, k=k)
         pen = cc.action_penalty(n_th)
         dist = np.hypot(cand[:, 0] - gv[0], cand[:, 1] - gv[1])
-        # Safe over the whole horizon first, then unpenalised, then closest to the goal velocity.
-        best = int(np.lexsort((dist, pen, cc.clearance < 0.0))[0])
+        # Least intrusion into any dis_s up to t+k first (0 = safe), then unpenalised, then
+        # closest to the goal velocity.
+        best = int(np.lexsort((dist, pen, np.maximum(0.0, -cc.clearance)))[0])
         safer = (float(cand[best, 0]), float(cand[best, 1]))
         safer_from = sorted(int(h) for h in chk.ids[chk.human_clearance[0] < 0.0])
     return Hints(goal_velocity=gv, humans=humans, safer_velocity=safer, safer_from=safer_from)
