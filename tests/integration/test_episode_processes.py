@@ -1,0 +1,169 @@
+"""Whole episodes over real processes: router, simulator and one process per robot."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import time
+
+import msgspec
+import pytest
+
+from samalm.config import load_config
+from samalm.runtime.launcher import run_episode, write_config_json
+from samalm.runtime.procs import samalm_argv, start_child, stop_children
+from samalm.sim.env import CrowdEnv
+from samalm.sim.policies import goal_policy
+from samalm.sim.records import read_record
+from tests.helpers.llm_servers import fake_llm_server, fake_stats
+
+SHORT = ["sim.time_limit=2.5", "runtime.step_deadline_s=5.0", "runtime.round_deadline_s=2.0"]
+
+
+def _in_process(cfg, seed):
+    """The same episode in one process, with the same scripted (goal) actions."""
+    env = CrowdEnv(cfg.sim)
+    obs = env.reset(seed)
+    while not env.done:
+        obs, _, _ = env.step({r: goal_policy(obs[r]) for r in env.agents})
+    return env.record()
+
+
+async def test_goal_episode_over_processes_equals_in_process_run(router, tmp_path):
+    cfg = load_config("fov360_h5_r3", overrides=["method=goal", *SHORT])
+    rec = await run_episode(cfg, 3, run="it-goal", llm_url=None, connect=router,
+                            out_dir=tmp_path)
+    ref = _in_process(cfg, 3)
+    assert rec.status == "completed", rec.error
+    assert rec.steps == ref.steps  # every robot and human position, bit for bit
+    assert rec.events == ref.events
+    assert rec.metrics == ref.metrics
+    assert len(rec.decisions) == rec.metrics.steps
+    assert (tmp_path / "episode_3.msgpack").exists()
+
+
+async def test_proposals_and_decisions_travel_hop_by_hop(router, tmp_path):
+    cfg = load_config("fov360_h5_r3", overrides=["method=samalm", "sim.time_limit=1.0",
+                                                 "runtime.step_deadline_s=5.0"])
+    with fake_llm_server(latency=0.0) as url:
+        rec = await run_episode(cfg, 0, run="it-hops", llm_url=url, connect=router,
+                                out_dir=tmp_path)
+    assert rec.status == "completed", rec.error
+    assert len(rec.decisions) == 4
+    for d in rec.decisions:
+        chain = d["chain"]
+        assert sorted(chain) == [0, 1, 2] and chain[0] == 0 == d["leader"]
+        # Up: the tail's bundle goes to the middle robot, the middle robot's to the leader.
+        ups = [(h[2], h[3]) for h in d["rounds"][0]["hops"] if h[0] == "bundle"]
+        assert ups == [(chain[2], chain[1]), (chain[1], chain[0])]
+        # Down: the tail's command arrived through the middle robot.
+        tail = d["commands"][str(chain[2])]
+        assert [(h[2], h[3]) for h in tail["hops"]] == [(chain[0], chain[1]),
+                                                        (chain[1], chain[2])]
+        assert [(h[2], h[3]) for h in d["commands"][str(chain[1])]["hops"]] == [
+            (chain[0], chain[1])]
+        assert all(c["source"] == "decision" and c["leader"] == 0
+                   for c in d["commands"].values())
+        # The leader's round trace holds every robot's proposal, score and the fusion.
+        r0 = d["rounds_trace"]["rounds"][0]
+        assert sorted(p["robot"] for p in r0["proposals"]) == [0, 1, 2]
+        assert r0["z"] is not None and r0["omega"] is not None
+        entry = d["rounds"][0]["entries"][1]
+        assert entry["actor"]["messages"] and entry["actor"]["answer_text"]
+
+
+async def test_round_past_its_deadline_still_commands_every_robot(router, tmp_path):
+    # The LLM answers after 2 s; a round may take 0.4 s and a step 0.8 s.
+    cfg = load_config("fov360_h5_r3", overrides=[
+        "method=samalm", "sim.time_limit=0.75", "runtime.step_deadline_s=0.8",
+        "runtime.round_deadline_s=0.4", "llm.timeout_s=5.0"])
+    with fake_llm_server(latency=2.0) as url:
+        t0 = time.monotonic()
+        rec = await run_episode(cfg, 0, run="it-deadline", llm_url=url, connect=router,
+                                out_dir=tmp_path)
+        wall = time.monotonic() - t0
+    assert rec.status == "completed", rec.error
+    assert rec.metrics.steps == 3 and rec.metrics.missing_commands == 0
+    for d in rec.decisions:
+        assert sorted(d["commands"]) == ["0", "1", "2"]  # every robot sent its command
+        assert d["sim_fallback"] == [] and d["missing"] == []
+        assert d["sim"]["wait_s"] < 0.8 + 0.3
+        # Each actor gave up at its deadline and used the configured fallback.
+        kinds = {v["kind"] for v in d["fallbacks"].values()}
+        assert kinds == {"safe_heading"}
+    assert wall < 3 * 1.4 + 15  # three bounded steps plus process start-up
+
+
+async def _wait_state_step(connect, run, step, timeout_s=60.0):
+    from samalm.config import ZenohConfig
+    from samalm.runtime.keys import Keys
+    from samalm.runtime.messages import Codec, StateMsg
+    from samalm.runtime.transport import Transport
+
+    t = await Transport.open(ZenohConfig(connect=connect))
+    codec = Codec()
+    reached = asyncio.Event()
+
+    def on_state(key, payload):
+        m = codec.decode(payload, (StateMsg,))
+        if m is not None and m.step >= step:
+            reached.set()
+
+    try:
+        t.subscribe(Keys(run).state, on_state)
+        await asyncio.wait_for(reached.wait(), timeout_s)
+    finally:
+        await t.close()
+
+
+async def test_killing_the_leader_hands_the_chain_to_the_next_id(router, tmp_path):
+    cfg = load_config("fov360_h5_r3", overrides=[
+        "method=samalm", "sim.time_limit=3.0", "runtime.step_deadline_s=3.0",
+        "runtime.round_deadline_s=1.5"])
+    run = "it-leader"
+    with fake_llm_server(latency=0.15) as url:
+        cfg = msgspec.structs.replace(cfg, llm=msgspec.structs.replace(cfg.llm, base_url=url),
+                                      zenoh=msgspec.structs.replace(cfg.zenoh, connect=router))
+        conf = write_config_json(cfg, tmp_path / "cfg.json")
+        common = ["--config-json", str(conf), "--run", run]
+        path = tmp_path / "ep.msgpack"
+        sim = start_child("sim", samalm_argv("sim", *common, "--seed", "0", "--record",
+                                             str(path)), log_path=tmp_path / "sim.log")
+        robots = [start_child(f"r{i}", samalm_argv("robot", *common, "--id", str(i)),
+                              log_path=tmp_path / f"r{i}.log") for i in range(3)]
+        try:
+            await _wait_state_step(router, run, 3)
+            robots[0].signal(signal.SIGKILL)
+            assert await sim.wait(60.0) == 0, sim.log_tail()
+            for r in robots[1:]:  # the others leave on the episode result
+                assert await r.wait(10.0) == 0, r.log_tail()
+        finally:
+            await stop_children([sim, *robots])
+        assert fake_stats(url)["requests"] > 0
+    rec = read_record(path)
+    failed = [e for e in rec.events if e.kind == "robot_failed"]
+    assert [e.robot for e in failed] == [0]
+    after = [d for d in rec.decisions if d["step"] > failed[0].step]
+    assert after, "the episode went on after the leader died"
+    assert all(d.get("leader") == 1 and 0 not in d["chain"] for d in after
+               if "leader" in d)
+    assert all(sorted(d["commands"]) == ["1", "2"] for d in after)
+    assert rec.decisions[0]["leader"] == 0
+
+
+@pytest.mark.parametrize("method", ["ablation", "centralized", "orca"])
+async def test_other_methods_run_through_the_same_runtime(router, tmp_path, method):
+    cfg = load_config("fov360_h5_r3", overrides=[f"method={method}", "sim.time_limit=0.75",
+                                                 "runtime.step_deadline_s=5.0"])
+    with fake_llm_server(latency=0.0) as url:
+        rec = await run_episode(cfg, 1, run=f"it-{method}", llm_url=url, connect=router,
+                                out_dir=tmp_path)
+    assert rec.status == "completed", rec.error
+    assert rec.metrics.missing_commands == 0
+    for d in rec.decisions:
+        assert d["method"] == method
+        assert all(c["source"] == "decision" for c in d["commands"].values())
+        if method == "centralized":
+            assert d["central"]["actor"]["messages"]
+        else:
+            assert "rounds_trace" not in d  # no critics, first proposal executed
