@@ -70,6 +70,7 @@ class LLMActor:
         few_shot: bool = True,
         fallback: str = "safe_heading",
         max_tokens: int | None = None,
+        hints: bool | None = None,
     ) -> None:
         if fallback not in FALLBACKS:
             raise ValueError(f"unknown fallback {fallback!r}; expected one of {FALLBACKS}")
@@ -77,6 +78,9 @@ class LLMActor:
         self.few_shot = few_shot
         self.fallback = fallback
         self.max_tokens = max_tokens
+        # T̄ carries the hint legend when the world model has hints: the enhanced profile, the
+        # same switch as few_shot unless told otherwise.
+        self.hints = few_shot if hints is None else hints
 
     async def propose(
         self,
@@ -91,7 +95,8 @@ class LLMActor:
 
         ``last`` is the command to hold for the ``hold`` fallback (default: current velocity).
         """
-        messages = actor_messages(obs, world_text, feedback, few_shot=self.few_shot)
+        messages = actor_messages(obs, world_text, feedback, few_shot=self.few_shot,
+                                  hints=self.hints)
         try:
             done = await self.client.complete(
                 messages, ActorAnswer, deadline, max_tokens=self.max_tokens

@@ -25,13 +25,15 @@ __all__ = ["CentralizedActor"]
 
 class CentralizedActor:
     def __init__(self, client: LLMClient, *, few_shot: bool = True,
-                 fallback: str = "safe_heading", max_tokens: int | None = None) -> None:
+                 fallback: str = "safe_heading", max_tokens: int | None = None,
+                 hints: bool | None = None) -> None:
         if fallback not in FALLBACKS:
             raise ValueError(f"unknown fallback {fallback!r}; expected one of {FALLBACKS}")
         self.client = client
         self.few_shot = few_shot
         self.fallback = fallback
         self.max_tokens = max_tokens
+        self.hints = few_shot if hints is None else hints
 
     def _max_tokens(self, n: int) -> int:
         # ~20 tokens per {"id", "vx", "vy"} entry plus the reason.
@@ -44,7 +46,8 @@ class CentralizedActor:
         deadline: Deadline,
     ) -> dict[int, ActorResult]:
         ids = sorted(observations)
-        messages = central_messages(observations, texts, few_shot=self.few_shot)
+        messages = central_messages(observations, texts, few_shot=self.few_shot,
+                                    hints=self.hints)
         try:
             done = await self.client.complete(messages, CentralAnswer, deadline,
                                               max_tokens=self._max_tokens(len(ids)))

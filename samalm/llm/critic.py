@@ -15,11 +15,11 @@ In both modes the rule critic runs first (it is cheap and exact): it is the fall
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import msgspec
 
+from samalm.core.critics import CriticResult, local_critic, validate_score
 from samalm.deadline import Deadline
 from samalm.errors import LLMError
 from samalm.llm.answers import REASONING_MAX, CriticAnswer, ReasonAnswer
@@ -52,8 +52,8 @@ class LLMLocalCritic:
         self.stats = CriticStats()
         self.last_trace: dict[str, Any] = {}  # the latest call, for the decision record
 
-    async def score(self, obs: Observation, action: Velocity, deadline: Deadline) -> Any:
-        from samalm.core.critics import CriticResult, local_critic
+    async def score(self, obs: Observation, action: Velocity, deadline: Deadline
+                    ) -> CriticResult:
 
         self.stats.calls += 1
         rule = local_critic(obs, action, self.params, suggest=self.suggest)
@@ -74,12 +74,14 @@ class LLMLocalCritic:
         self.last_trace["answer_text"] = done.text
         if self.mode == "llm":
             ans: CriticAnswer = done.value
-            if not (math.isfinite(ans.score) and ans.score <= 100.0):
+            try:
+                score = validate_score(ans.score)  # finite and <= 100
+            except ValueError as exc:
                 self.stats.invalid_scores += 1
-                return self._fallback(rule, f"invalid llm score {ans.score!r}")
+                return self._fallback(rule, f"invalid llm score: {exc}")
             self.stats.llm_used += 1
             self.last_trace["source"] = "llm"
-            return CriticResult(score=float(ans.score), reason=self._reason(ans.reason, rule),
+            return CriticResult(score=score, reason=self._reason(ans.reason, rule),
                                 penalties=[], suggested=rule.suggested)
         reason: ReasonAnswer = done.value
         self.stats.llm_used += 1
@@ -89,15 +91,16 @@ class LLMLocalCritic:
 
     # --- private ---------------------------------------------------------------------------
 
-    def _fallback(self, rule: Any, why: str) -> Any:
+    def _fallback(self, rule: CriticResult, why: str) -> CriticResult:
         self.stats.rule_fallbacks += 1
         self.last_trace["source"] = "rule"
         self.last_trace["fallback"] = why
         return rule
 
-    def _reason(self, text: str, rule: Any) -> str:
+    def _reason(self, text: str, rule: CriticResult) -> str:
         text = " ".join(text.split())[:REASONING_MAX]
         s = rule.suggested
-        if self.suggest and s is not None and "passing velocity" not in text:
-            text = f"{text} Nearest passing velocity: ({s.vx:.2f}, {s.vy:.2f}).".strip()
+        if self.suggest and s is not None and "try [" not in text:
+            # The rule critic's wording, which the actor prompt's examples and hints share.
+            text = f"{text.rstrip('.')}; try [{s.vx:.2f}, {s.vy:.2f}]".lstrip("; ")
         return text

@@ -7,9 +7,9 @@ user-facing command; its answers are rules, not a model.
 
 Answer policy (read from the *last* user turn, so few-shot turns do not leak in):
 
-* actor: the first velocity found, in this order, of "passing velocity" (critic feedback),
-  "safer velocity", "suggested velocity", "heading velocity"; else straight to the parsed
-  ``goal (x, y)`` from ``position (x, y)`` at the parsed "preferred speed"; else (0, 0);
+* actor: the first velocity found, in this order, of the local critic's ``try [vx, vy]``
+  (re-query feedback), "safer velocity", "goal velocity"; else straight from the ``me`` line's
+  ``p(x,y)`` to its ``g(x,y)`` at the parsed "preferred speed"; else (0, 0);
 * critic: the Eq. 5 checklist applied to the distances listed in the prompt;
 * hybrid reason: a fixed sentence naming the score;
 * centralized: the actor policy per ``Robot <id> —`` block.
@@ -69,7 +69,10 @@ _MAX_BODY = 4_000_000
 
 _NUM = r"(-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?)"
 _PAIR = rf"[\(\[]\s*{_NUM}\s*,\s*{_NUM}\s*[\)\]]"
-_HINTS = ("passing velocity", "safer velocity", "suggested velocity", "heading velocity")
+# Velocity mentions, strongest first: the local critic's "try [vx, vy]" (re-query feedback),
+# the world model's "safer velocity", then its "goal velocity" (older wordings accepted).
+_HINTS = (r"local critic:[^\n]*?\btry", r"passing velocity", r"safer velocity",
+          r"suggested velocity", r"goal velocity", r"heading velocity")
 
 
 # --- the answer policy (pure) ---------------------------------------------------------------------
@@ -79,12 +82,16 @@ def actor_velocity(text: str) -> tuple[float, float, str]:
     """The fake actor's answer for one observation text: (vx, vy, why)."""
     low = text.lower()
     for hint in _HINTS:
-        found = list(re.finditer(re.escape(hint) + r"[^\(\[\n]*" + _PAIR, low))
+        found = list(re.finditer(hint + r"[^\(\[\n]*" + _PAIR, low))
         if found:  # the last mention wins (feedback comes after the observation)
             m = found[-1]
-            return float(m.group(1)), float(m.group(2)), f"copied the {hint}"
-    pos = re.search(r"position[^\(\[\n]*" + _PAIR, low)
-    goal = re.search(r"goal[^\(\[\n\d-]*" + _PAIR, low)
+            name = "local critic's suggestion" if "try" in hint else hint
+            return float(m.group(1)), float(m.group(2)), f"copied the {name}"
+    # faithful world-model text: "me robot-0 mobile p(x,y) v(x,y) g(x,y) ..."
+    me_line = re.search(r"\bme robot-[^\n]*", low)
+    scope = me_line.group(0) if me_line else low
+    pos = re.search(r"\bp" + _PAIR, scope) or re.search(r"position[^\(\[\n]*" + _PAIR, low)
+    goal = re.search(r"\bg" + _PAIR, scope) or re.search(r"goal[^\(\[\n\d-]*" + _PAIR, low)
     speed = re.search(r"preferred speed\s*:?\s*" + _NUM, low)
     if pos and goal:
         dx = float(goal.group(1)) - float(pos.group(1))

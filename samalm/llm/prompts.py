@@ -23,12 +23,19 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from samalm.state import Observation
+from samalm.core.world_model import (
+    TASK_DESCRIPTION,
+    build_world_model,
+    render_text,
+    task_description,
+)
+from samalm.state import HumanObs, Observation, SelfState
 
 __all__ = [
     "PROMPT_VERSION",
     "TASK_DESCRIPTION",
     "actor_messages",
+    "auto_cot",
     "central_messages",
     "critic_messages",
     "hybrid_reason_messages",
@@ -36,17 +43,6 @@ __all__ = [
 ]
 
 PROMPT_VERSION = "samalm-prompts/1"
-
-try:  # the core owns T̄; this fallback only keeps the LLM layer importable without it
-    from samalm.core.world_model import TASK_DESCRIPTION
-except ImportError:  # pragma: no cover - exercised only before samalm.core.world_model exists
-    TASK_DESCRIPTION = (
-        "You are the controller of one robot in a team of robots crossing a crowd of humans. "
-        "Every step you choose the robot's velocity [vx, vy] in m/s (world frame, x to the "
-        "right, y up). Reach your goal quickly while keeping your social distance from every "
-        "human, never colliding with humans or other robots, and never exceeding your "
-        "preferred speed."
-    )
 
 Message = dict[str, str]
 
@@ -60,48 +56,53 @@ ACTOR_FORMAT = (
 
 AUTO_COT = (
     "Let's think step by step, briefly: where is the goal, which human is nearest, is a "
-    "safer velocity given? Then give the velocity as JSON."
+    "safer velocity given? Then answer with the JSON object."
 )
+AUTO_COT_FAITHFUL = (
+    "Let's think step by step, briefly: where is the goal, which human is nearest and is it "
+    "coming closer? Then answer with the JSON object."
+)
+
+
+def auto_cot(hints: bool) -> str:
+    """The Auto-CoT instruction, last in the prompt; the faithful one names no hint."""
+    return AUTO_COT if hints else AUTO_COT_FAITHFUL
 
 # --- few-shot examples (static; the same for every robot) ---------------------------------------
+#
+# The example observations are rendered by the core's own world model, so the examples always
+# have exactly the format of the real T_i, and their answers are the hint values it computed.
 
-_EXAMPLE_1_USER = (
-    "You are robot 0, a mobile robot: preferred speed 1.25 m/s (never faster), social "
-    "distance 0.45 m.\n"
-    "Observation:\n"
-    "step 4, time 1.00 s\n"
-    "self: position (0.00, -3.00), velocity (0.00, 1.20), goal (0.00, 4.00), "
-    "distance to goal 7.00 m\n"
-    "heading velocity toward the goal: (0.00, 1.25)\n"
-    "humans in view: human 2 at (2.50, 1.00), distance 4.72 m, velocity (-0.30, 0.00)\n"
-    "nearest human is outside your social distance\n\n"
-    + AUTO_COT
-)
-_EXAMPLE_1_ANSWER = (
-    '{"vx": 0.0, "vy": 1.25, "reasoning": "No human is close, so I take the heading velocity '
-    'toward the goal."}'
-)
-_EXAMPLE_2_USER = (
-    "You are robot 1, a robot dog: preferred speed 1.00 m/s (never faster), social "
-    "distance 0.30 m.\n"
-    "Observation:\n"
-    "step 9, time 2.25 s\n"
-    "self: position (-1.00, 0.50), velocity (0.90, 0.00), goal (4.00, 0.50), "
-    "distance to goal 5.00 m\n"
-    "heading velocity toward the goal: (1.00, 0.00)\n"
-    "humans in view: human 4 at (-0.20, 0.60), distance 0.81 m, velocity (-0.60, 0.00)\n"
-    "WARNING: human 4 is inside your social distance\n"
-    "safer velocity: (0.31, -0.57)\n\n"
-    + AUTO_COT
-)
-_EXAMPLE_2_ANSWER = (
-    '{"vx": 0.31, "vy": -0.57, "reasoning": "Human 4 is too close ahead, so I take the safer '
-    'velocity."}'
-)
-ACTOR_EXAMPLES: tuple[tuple[str, str], ...] = (
-    (_EXAMPLE_1_USER, _EXAMPLE_1_ANSWER),
-    (_EXAMPLE_2_USER, _EXAMPLE_2_ANSWER),
-)
+
+def _example_obs(rid: int, rtype: str, v_pref: float, rho_pref: float, p: tuple[float, float],
+                 v: tuple[float, float], g: tuple[float, float],
+                 human: tuple[float, float, float, float]) -> Observation:
+    me = SelfState(id=rid, type=rtype, px=p[0], py=p[1], vx=v[0], vy=v[1], gx=g[0], gy=g[1],
+                   radius=0.3, v_pref=v_pref, rho_pref=rho_pref,
+                   heading=math.atan2(g[1] - p[1], g[0] - p[0]))
+    h = HumanObs(id=2, px=human[0], py=human[1], vx=human[2], vy=human[3], radius=0.3)
+    return Observation(step=4, time=1.0, dt=0.25, me=me, humans=(h,))
+
+
+def _example(obs: Observation, why: str) -> tuple[str, str]:
+    wm = build_world_model(obs, None, hints=True)
+    assert wm.hints is not None
+    vel = wm.hints.safer_velocity or wm.hints.goal_velocity
+    user = "\n".join([personality_text(obs), "Observation:", render_text(wm), "", AUTO_COT])
+    answer = (f'{{"vx": {round(vel[0], 2) + 0.0}, "vy": {round(vel[1], 2) + 0.0}, '
+              f'"reasoning": "{why}"}}')
+    return user, answer
+
+
+def _examples() -> tuple[tuple[str, str], ...]:
+    free = _example_obs(0, "mobile", 1.25, 0.45, (0.0, -3.0), (0.0, 1.2), (0.0, 4.0),
+                        (2.5, 1.0, -0.3, 0.0))
+    close = _example_obs(1, "dog", 1.0, 0.3, (-1.0, 0.5), (0.9, 0.0), (4.0, 0.5),
+                         (-0.1, 0.6, -0.6, 0.0))
+    return (
+        _example(free, "No human is close, so I take the goal velocity."),
+        _example(close, "human-2 is too close ahead, so I take the safer velocity."),
+    )
 
 
 def personality_text(obs: Observation) -> str:
@@ -131,9 +132,15 @@ def actor_messages(
     feedback: Any | None = None,
     *,
     few_shot: bool = True,
+    hints: bool = True,
 ) -> list[Message]:
-    """The chat of one actor query (Eq. 2). ``feedback`` has ``local_reason``/``global_reason``."""
-    msgs: list[Message] = [{"role": "system", "content": TASK_DESCRIPTION + "\n\n" + ACTOR_FORMAT}]
+    """The chat of one actor query (Eq. 2). ``feedback`` has ``local_reason``/``global_reason``.
+
+    ``hints`` selects T̄ with the hint legend (enhanced) or without it (faithful).
+    """
+    msgs: list[Message] = [
+        {"role": "system", "content": task_description(hints) + "\n\n" + ACTOR_FORMAT}
+    ]
     if few_shot:
         for user, answer in ACTOR_EXAMPLES:
             msgs.append({"role": "user", "content": user})
@@ -144,7 +151,7 @@ def actor_messages(
         parts.append(feedback_text(getattr(feedback, "local_reason", ""),
                                    getattr(feedback, "global_reason", "")))
     parts.append("")
-    parts.append(AUTO_COT)
+    parts.append(auto_cot(hints))
     msgs.append({"role": "user", "content": "\n".join(parts)})
     return msgs
 
@@ -231,15 +238,21 @@ CENTRAL_FORMAT = (
     '"<one short sentence>"}, with one entry per robot.'
 )
 
-_CENTRAL_EXAMPLE_USER = (
-    "Robot 0 — " + _EXAMPLE_1_USER.split("\n\n")[0]
-    + "\n\nRobot 1 — " + _EXAMPLE_2_USER.split("\n\n")[0]
-    + "\n\n" + AUTO_COT
-)
-_CENTRAL_EXAMPLE_ANSWER = (
-    '{"actions": [{"id": 0, "vx": 0.0, "vy": 1.25}, {"id": 1, "vx": 0.31, "vy": -0.57}], '
-    '"reasoning": "Robot 0 is free and heads to its goal; robot 1 takes its safer velocity."}'
-)
+
+
+def _central_example() -> tuple[str, str]:
+    blocks = []
+    actions = []
+    for user, answer in ACTOR_EXAMPLES:
+        head, _, _ = user.partition("\n\n" + AUTO_COT)
+        rid = int(head.split("robot ", 1)[1].split(",", 1)[0])
+        blocks.append(f"Robot {rid} — {head}")
+        a = answer.split('"reasoning"')[0]
+        actions.append(f'{{"id": {rid}, {a.strip()[1:].rstrip(", ")}}}')
+    user = "\n\n".join(blocks) + "\n\nAnswer for robots 0, 1. " + AUTO_COT
+    answer = ('{"actions": [' + ", ".join(actions) + '], "reasoning": "robot 0 is free and '
+              'takes its goal velocity; robot 1 takes its safer velocity."}')
+    return user, answer
 
 
 def central_messages(
@@ -247,14 +260,16 @@ def central_messages(
     texts: Mapping[int, str],
     *,
     few_shot: bool = True,
+    hints: bool = True,
 ) -> list[Message]:
     """One prompt with every robot's E_i and T_i; the answer lists every robot's velocity."""
     msgs: list[Message] = [
-        {"role": "system", "content": TASK_DESCRIPTION + "\n\n" + CENTRAL_FORMAT}
+        {"role": "system", "content": task_description(hints) + "\n\n" + CENTRAL_FORMAT}
     ]
     if few_shot:
-        msgs.append({"role": "user", "content": _CENTRAL_EXAMPLE_USER})
-        msgs.append({"role": "assistant", "content": _CENTRAL_EXAMPLE_ANSWER})
+        user, answer = CENTRAL_EXAMPLE
+        msgs.append({"role": "user", "content": user})
+        msgs.append({"role": "assistant", "content": answer})
     blocks = []
     for rid in sorted(observations):
         obs = observations[rid]
@@ -263,7 +278,7 @@ def central_messages(
         )
     ids = ", ".join(str(r) for r in sorted(observations))
     msgs.append({"role": "user", "content": "\n\n".join(blocks)
-                 + f"\n\nAnswer for robots {ids}. " + AUTO_COT})
+                 + f"\n\nAnswer for robots {ids}. " + auto_cot(hints)})
     return msgs
 
 
@@ -273,3 +288,8 @@ def central_messages(
 def _dist_after(px: float, py: float, ax: float, ay: float, hx: float, hy: float,
                 hvx: float, hvy: float, t: float) -> float:
     return math.hypot((hx + hvx * t) - (px + ax * t), (hy + hvy * t) - (py + ay * t))
+
+
+# Built last: the examples use personality_text and the core's world model.
+ACTOR_EXAMPLES: tuple[tuple[str, str], ...] = _examples()
+CENTRAL_EXAMPLE: tuple[str, str] = _central_example()
