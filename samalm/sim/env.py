@@ -57,6 +57,10 @@ class CrowdEnv:
     metadata: ClassVar[dict[str, Any]] = {"name": "samalm_crowd_v1"}
 
     def __init__(self, cfg: SimConfig, *, scenario: Scenario | None = None) -> None:
+        if scenario is not None:  # the scenario decides how many agents there are
+            cfg = msgspec.structs.replace(
+                cfg, robots=len(scenario.robot_starts), humans=len(scenario.human_starts)
+            )
         self.cfg = cfg
         self._fixed = scenario
         self.possible_agents: list[int] = list(range(cfg.robots))
@@ -69,9 +73,6 @@ class CrowdEnv:
     @classmethod
     def from_scenario(cls, cfg: SimConfig, scenario: Scenario) -> CrowdEnv:
         """An env whose every reset starts from ``scenario`` (robot/human counts taken from it)."""
-        cfg = msgspec.structs.replace(
-            cfg, robots=len(scenario.robot_starts), humans=len(scenario.human_starts)
-        )
         return cls(cfg, scenario=scenario)
 
     # -----------------------------------------------------------------------------------------

@@ -7,6 +7,10 @@ Kinds:
 * ``collision_human``: centre distance robot–human fell below ``r_robot + r_human`` at some
   instant of the step; ``other`` is the human id. Ends the episode.
 * ``collision_robot``: the same between two robots; ``robot < other``. Ends the episode.
+
+  Collisions are checked for robots navigating at the start of the step; a human brushing a
+  robot already parked at its goal (or a failed one) is not a robot collision, but a
+  navigating robot driving into a parked teammate is.
 * ``timeout``: sim time reached ``time_limit``; one event per robot still navigating.
 * ``human_overlap``: two humans started to overlap (ORCA is not collision-free). Counted,
   never ends the episode; ``robot`` is -1, ``human`` and ``other`` are the two humans.

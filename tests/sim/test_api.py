@@ -39,9 +39,15 @@ def _check_obs(env: CrowdEnv, obs: dict[int, Observation]) -> None:
         assert _obs_dec.decode(msgspec.msgpack.encode(o)) == o  # a clean wire boundary
 
 
-@pytest.mark.parametrize("preset", PRESETS)
-def test_parallel_api(preset):
-    cfg = load_config(preset).sim
+VARIANTS = [(p, []) for p in PRESETS] + [
+    ("fov90_h5_r3", ["sim.scenario=square_crossing", "sim.robots_visible=false"]),
+    ("fov360_h10_r5", ["sim.robot_types=['dog']", "sim.goal_change_prob=0.5"]),
+]
+
+
+@pytest.mark.parametrize(("preset", "overrides"), VARIANTS)
+def test_parallel_api(preset, overrides):
+    cfg = load_config(preset, overrides=overrides).sim
     env = CrowdEnv(cfg)
     rng = np.random.Generator(np.random.PCG64(0))
     for seed in (0, 1):
