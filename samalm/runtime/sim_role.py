@@ -164,10 +164,15 @@ class SimNode:
         agents = self.env.agents
         team = tuple(TeamMember(r, self.obs[r].me.px, self.obs[r].me.py) for r in agents)
         step = self.env.step_index
+        rt = self.cfg.runtime
+        budget = rt.step_deadline_s
+        if rt.mode == "realtime":
+            # A decision must not outlive the wall-clock window it was made for.
+            budget = min(budget, rt.decision_period * self.cfg.sim.dt * rt.realtime_rate)
         for r in agents:
             self.t.publish(self.keys.obs(r), self.codec.encode(ObsMsg(
                 episode=self.seed, step=step, obs=self.obs[r], team=team,
-                step_deadline_s=self.cfg.runtime.step_deadline_s)))
+                step_deadline_s=budget)))
 
     def _fallback(self, rid: int) -> Velocity:
         from samalm.llm.fallback import fallback_velocity

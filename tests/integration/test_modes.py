@@ -1,0 +1,136 @@
+"""decision_period, real-time mode, the simulator vanishing, and `samalm up` end to end."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import msgspec
+
+from samalm.config import load_config
+from samalm.runtime.launcher import run_episode, write_config_json
+from samalm.runtime.procs import samalm_argv, start_child, stop_children
+from tests.helpers.llm_servers import fake_llm_server, fake_stats
+
+
+async def test_decision_period_holds_the_committed_command(router, tmp_path):
+    cfg = load_config("fov360_h5_r3", overrides=[
+        "method=ablation", "sim.time_limit=1.5", "runtime.decision_period=3",
+        "runtime.step_deadline_s=5.0"])
+    with fake_llm_server(latency=0.0) as url:
+        rec = await run_episode(cfg, 0, run="it-period", llm_url=url, connect=router,
+                                out_dir=tmp_path)
+        calls = fake_stats(url)["chat_requests"]
+    assert rec.status == "completed", rec.error
+    steps = rec.metrics.steps
+    assert steps == 6
+    decided = [d["step"] for d in rec.decisions if "leader" in d]
+    assert decided == [0, 3]  # one decision every 3 steps
+    assert calls == 3 * 2  # 3 robots, 2 decisions
+    for d in rec.decisions:
+        if d["step"] % 3:
+            held = rec.decisions[d["step"] - d["step"] % 3]["commands"]
+            for rid, c in d["commands"].items():
+                assert c["source"] == "hold"
+                assert c["action"] == held[rid]["action"]
+
+
+async def test_realtime_mode_steps_at_a_fixed_rate(router, tmp_path):
+    # 0.25 s of sim time per 0.1 s of wall time; robots act on the latest observation.
+    cfg = load_config("fov360_h5_r3", overrides=[
+        "method=goal", "sim.time_limit=2.0", "runtime.mode=realtime",
+        "runtime.realtime_rate=0.4"])
+    t0 = time.monotonic()
+    rec = await run_episode(cfg, 2, run="it-realtime", llm_url=None, connect=router,
+                            out_dir=tmp_path)
+    assert rec.status == "completed", rec.error
+    assert time.monotonic() - t0 < 30
+    n = rec.metrics.steps
+    assert n >= 4
+    # After the first tick every robot's latest command is in (they answer in milliseconds).
+    with_cmd = [d for d in rec.decisions if sorted(d["commands"]) == ["0", "1", "2"]]
+    assert len(with_cmd) >= n - 2
+    assert all(d["sim"]["period_s"] == 0.1 for d in rec.decisions)
+
+
+async def test_robots_exit_cleanly_when_the_simulator_vanishes(router, tmp_path):
+    cfg = load_config("fov360_h5_r3", overrides=[
+        "method=goal", "sim.time_limit=30", "runtime.sim_wait_s=1.0",
+        "runtime.mode=realtime", "runtime.realtime_rate=1.0"])
+    cfg = msgspec.structs.replace(cfg, zenoh=msgspec.structs.replace(cfg.zenoh, connect=router))
+    conf = write_config_json(cfg, tmp_path / "cfg.json")
+    common = ["--config-json", str(conf), "--run", "it-simgone"]
+    sim = start_child("sim", samalm_argv("sim", *common, "--record", str(tmp_path / "e.msgpack")),
+                      log_path=tmp_path / "sim.log")
+    robots = [start_child(f"r{i}", samalm_argv("robot", *common, "--id", str(i)),
+                          log_path=tmp_path / f"r{i}.log") for i in range(3)]
+    try:
+        time.sleep(3.0)
+        assert sim.alive() and all(r.alive() for r in robots)
+        sim.signal(signal.SIGKILL)
+        t0 = time.monotonic()
+        for r in robots:
+            assert await r.wait(10.0) == 0, r.log_tail()
+        assert time.monotonic() - t0 < 1.0 + 5.0
+    finally:
+        await stop_children([sim, *robots])
+
+
+def test_samalm_up_writes_records_and_gif_and_a_json_summary(tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "samalm.cli", "up", "--llm", "fake", "--episodes", "2",
+         "--out", str(out), "--json", "--set", "sim.time_limit=1.0",
+         "--set", "runtime.step_deadline_s=5.0"],
+        capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.strip().splitlines()
+    summary = json.loads(lines[-1])
+    assert summary["out"] == str(out.resolve()) and summary["episodes"] == 2
+    assert 0.0 <= summary["success_rate"] <= 1.0
+    assert any(f"results: {out.resolve()}" in line for line in lines)
+    for seed in (0, 1):
+        assert (out / f"episode_{seed}.msgpack").stat().st_size > 0
+        assert (out / f"episode_{seed}.gif").read_bytes()[:6] in (b"GIF89a", b"GIF87a")
+    assert json.loads((out / "summary.json").read_text())["episodes"] == 2
+
+
+def test_samalm_up_ctrl_c_stops_every_child(tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "samalm.cli", "up", "--llm", "fake", "--fake-latency", "0.2",
+         "--out", str(out), "--set", "sim.time_limit=60", "--no-gif"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list((out / "logs").glob("*-robot2.log")) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(2.0)  # the episode is running
+        children = _children_of(proc.pid)
+        assert len(children) >= 5  # router, fake LLM, sim, 3 robots
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 130, err[-2000:]
+        assert "interrupted" in err
+        time.sleep(0.5)
+        assert [p for p in children if _running(p)] == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def _children_of(pid: int) -> list[int]:
+    out = subprocess.run(["ps", "-eo", "pid=,ppid="], capture_output=True, text=True).stdout
+    return [int(a) for a, b in (line.split() for line in out.splitlines()) if int(b) == pid]
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
