@@ -20,7 +20,7 @@ import msgspec
 from samalm.config import Config
 from samalm.eval.store import EvalFolder
 
-__all__ = ["Stack", "crashed_record_fn", "episode_fn", "open_stack"]
+__all__ = ["Stack", "crashed_record_fn", "episode_fn", "episode_timeout_s", "open_stack"]
 
 
 class Stack(msgspec.Struct):
@@ -49,8 +49,20 @@ def _run_name(label: str, case: int) -> str:
     return f"eval-{safe}-c{case}-{os.getpid()}-{os.urandom(3).hex()}"
 
 
-def episode_fn(cfg: Config, stack: Stack, folder: EvalFolder, label: str
-               ) -> Callable[[int], Awaitable[Any]]:
+def episode_timeout_s(cfg: Config) -> float:
+    """The runtime's bound on one episode's wall time (every step may use its deadline)."""
+    from samalm.runtime.launcher import episode_timeout_s as bound
+
+    return float(bound(cfg))
+
+
+def episode_fn(cfg: Config, stack: Stack, folder: EvalFolder, label: str, *,
+               timeout_s: float | None = None) -> Callable[[int], Awaitable[Any]]:
+    """``episode(case)``: case ``k`` (seed ``k``) through the runtime, in its own namespace.
+
+    The children's logs and exact configuration stay in ``<folder>/.work/case-<k>/`` for
+    post-mortems; the record itself is stored by the runner as ``case-<k>.msgpack``.
+    """
     from samalm.runtime.launcher import run_episode
 
     work = folder.path / ".work"
@@ -58,8 +70,13 @@ def episode_fn(cfg: Config, stack: Stack, folder: EvalFolder, label: str
     async def episode(case: int) -> Any:
         out_dir = work / f"case-{case}"
         out_dir.mkdir(parents=True, exist_ok=True)
-        return await run_episode(cfg, case, run=_run_name(label, case), llm_url=stack.llm_url,
-                                 connect=stack.connect, out_dir=out_dir)
+        tmp_record = out_dir / "episode.msgpack"
+        rec = await run_episode(cfg, case, run=_run_name(label, case), llm_url=stack.llm_url,
+                                connect=stack.connect, out_dir=out_dir, timeout_s=timeout_s,
+                                record_path=tmp_record)
+        with contextlib.suppress(FileNotFoundError):
+            tmp_record.unlink()  # the runner keeps the one copy that counts
+        return rec
 
     return episode
 

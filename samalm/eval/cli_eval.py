@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -70,8 +69,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot-case", type=int, default=None, metavar="K",
                         help="per-step Z/ω/rounds plot of case K (default: first case)")
     parser.add_argument("--episode-timeout", type=float, default=None, metavar="S",
-                        help="wall seconds before an episode counts as crashed "
-                             "(default: steps x runtime.step_deadline_s + 120)")
+                        help="wall seconds before an episode is stopped and counts as crashed "
+                             "(default: the runtime's bound, every step at its deadline)")
     parser.add_argument("--no-progress", action="store_true", help="no progress output")
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
 
@@ -140,11 +139,6 @@ def prepare_folder(root: str | Path, preset: str, label: str, cfg: Config, cases
     return folder, manifest
 
 
-def _default_timeout(cfg: Config) -> float:
-    steps = math.ceil(cfg.sim.time_limit / cfg.sim.dt) + 1
-    return steps * cfg.runtime.step_deadline_s + 120.0
-
-
 def run(args: argparse.Namespace) -> int:
     from samalm.eval import backend
     from samalm.eval.runner import run_cases
@@ -158,15 +152,22 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--label: {label!r} must be letters, digits, '-', '_' or '.'")
     preset = args.preset
     llm_spec = None if cfg.method in LLM_FREE else args.llm
-    timeout = args.episode_timeout or _default_timeout(cfg)
+    timeout = args.episode_timeout or backend.episode_timeout_s(cfg)
 
     t0 = time.monotonic()
+    # Refuse a mismatching folder before any process starts.
+    folder, manifest = prepare_folder(args.out, preset, label, cfg, cases, llm_spec or "",
+                                      force=args.force)
     with backend.open_stack(cfg, llm_spec) as stack:
-        folder, manifest = prepare_folder(args.out, preset, label, cfg, cases,
-                                          stack.llm_url or "", force=args.force)
+        if stack.llm_url:
+            manifest.llm_url = redact_url(stack.llm_url)
+            if llm_spec == "embedded":
+                manifest.llm_url = f"embedded ({manifest.llm_url})"
+            folder.write_manifest(manifest)
         result = asyncio.run(run_cases(
-            folder, cases, backend.episode_fn(cfg, stack, folder, label),
-            backend.crashed_record_fn(cfg), parallel=args.parallel, timeout_s=timeout,
+            folder, cases, backend.episode_fn(cfg, stack, folder, label, timeout_s=timeout),
+            # the runtime stops a late episode itself; this bound only catches a stuck launcher
+            backend.crashed_record_fn(cfg), parallel=args.parallel, timeout_s=timeout + 60.0,
             progress=not args.no_progress))
     manifest.finished = utc_now()
     manifest.wall_s = round(time.monotonic() - t0, 3)

@@ -54,6 +54,7 @@ class EpisodeSummary(msgspec.Struct, kw_only=True):
     deadline_misses: int = 0
     missing_commands: int = 0
     shield_interventions: int = 0
+    stop_reasons: dict[str, int] = {}  # why each step's rounds ended (threshold, round_limit..)
 
     @property
     def tokens(self) -> int:
@@ -114,10 +115,21 @@ def summarize(record: Any, case: int | None = None) -> EpisodeSummary:
     return s
 
 
-def decision_figures(decisions: Iterable[Any]) -> dict[str, int]:
-    """Sum the LLM figures of a list of per-step decision traces."""
-    out = dict(decision_steps=0, llm_calls=0, prompt_tokens=0, completion_tokens=0, rounds=0,
-               requery_rounds=0, fallbacks=0, deadline_misses=0, shield_interventions=0)
+def decision_figures(decisions: Iterable[Any]) -> dict[str, Any]:
+    """Sum the LLM figures of a list of per-step decision traces.
+
+    The runtime's trace of one step (samalm.runtime.leader + sim_role) holds ``rounds`` (a list
+    of ``{"round", "requested", "entries": [{"robot", "actor": ActorResult-as-dict,
+    "critic": {...}}], "missed"}``), ``central`` (centralized: ``{"actor", "fallbacks"}``),
+    ``rounds_trace`` (core's RoundTrace: per-round Z, ω, ``stop_reason``), ``sim_fallback``
+    (robots whose command missed the step deadline) and ``commands`` (``source`` tells a shield
+    intervention). A trace may instead carry the totals directly (``llm_calls``,
+    ``prompt_tokens``, ``completion_tokens``, ``fallbacks`` as numbers); those win.
+    """
+    out: dict[str, Any] = dict(decision_steps=0, llm_calls=0, prompt_tokens=0,
+                               completion_tokens=0, rounds=0, requery_rounds=0, fallbacks=0,
+                               deadline_misses=0, shield_interventions=0)
+    stops: dict[str, int] = {}
     for d in decisions:
         if not isinstance(d, Mapping):
             d = msgspec.to_builtins(d) if isinstance(d, msgspec.Struct) else {}
@@ -125,21 +137,20 @@ def decision_figures(decisions: Iterable[Any]) -> dict[str, int]:
         rounds = _rounds_of(d)
         out["rounds"] += rounds
         out["requery_rounds"] += _int(d.get("requery_rounds"), max(rounds - 1, 0))
-        calls = _first_int(d, ("llm_calls", "calls", "n_calls"))
-        out["llm_calls"] += calls if calls is not None else _count_calls(d)
-        for key in ("prompt_tokens", "completion_tokens"):
-            v = _first_int(d, (key,))
-            out[key] += v if v is not None else _deep_sum(d, key)
-        fb = _first_int(d, ("fallbacks", "n_fallbacks"))
-        out["fallbacks"] += fb if fb is not None else _count_truthy(d, "fallback_used")
-        dm = _first_int(d, ("deadline_misses", "missed"))
-        out["deadline_misses"] += dm if dm is not None else 0
-        sh = d.get("shield")
-        if isinstance(sh, Mapping):
-            out["shield_interventions"] += sum(
-                1 for v in sh.values() if (_num(v) or 0.0) > 1e-9)
-        elif isinstance(sh, list):
-            out["shield_interventions"] += sum(1 for v in sh if (_num(v) or 0.0) > 1e-9)
+        calls, p_tok, c_tok, fb, missed = _trace_calls(d)
+        for key, walked in (("llm_calls", calls), ("prompt_tokens", p_tok),
+                            ("completion_tokens", c_tok), ("fallbacks", fb)):
+            explicit = _first_int(d, (key,))
+            out[key] += explicit if explicit is not None else walked
+        explicit = _first_int(d, ("deadline_misses",))
+        out["deadline_misses"] += explicit if explicit is not None else missed
+        out["shield_interventions"] += sum(
+            1 for c in _mapping(d.get("commands")).values()
+            if "+shield" in str(_mapping(c).get("source", "")))
+        stop = _mapping(d.get("rounds_trace")).get("stop_reason")
+        if isinstance(stop, str):
+            stops[stop] = stops.get(stop, 0) + 1
+    out["stop_reasons"] = stops
     return out
 
 
@@ -150,16 +161,20 @@ def step_series(record: Any) -> list[StepPoint]:
         if not isinstance(d, Mapping):
             d = msgspec.to_builtins(d) if isinstance(d, msgspec.Struct) else {}
         rounds = _rounds_of(d)
-        round_list = _round_list(d)
-        round_z = [z for z in (_num(_get(r, "z", None)) for r in round_list) if z is not None]
+        rt = _mapping(d.get("rounds_trace"))
+        fused = [_mapping(r) for r in rt.get("rounds") or []] if rt else _round_list(d)
+        round_z = [z for z in (_num(_get(r, "z", None)) for r in fused) if z is not None]
         if not round_z and isinstance(d.get("round_z"), list):
             round_z = [z for z in map(_num, d["round_z"]) if z is not None]
         z = _num(d.get("z"))
-        omega = _num(d.get("omega"))
+        if z is None:
+            z = _num(rt.get("z")) if rt else None
         if z is None and round_z:
             z = round_z[-1]
-        if omega is None and round_list:
-            omega = _num(_get(round_list[-1], "omega", None))
+        omega = _num(d.get("omega"))
+        if omega is None:
+            omegas = [w for w in (_num(_get(r, "omega", None)) for r in fused) if w is not None]
+            omega = omegas[-1] if omegas else None
         points.append(StepPoint(step=_int(d.get("step"), i), z=z, omega=omega, rounds=rounds,
                                 requery_rounds=_int(d.get("requery_rounds"), max(rounds - 1, 0)),
                                 round_z=round_z))
@@ -225,39 +240,45 @@ def _rounds_of(d: Mapping) -> int:
     return len(_round_list(d))
 
 
-def _deep_sum(obj: Any, key: str) -> int:
-    total = 0
-    if isinstance(obj, Mapping):
-        for k, v in obj.items():
-            if k == key and isinstance(v, int | float) and not isinstance(v, bool):
-                total += int(v)
-            else:
-                total += _deep_sum(v, key)
-    elif isinstance(obj, list):
-        total += sum(_deep_sum(v, key) for v in obj)
-    return total
+def _mapping(v: Any) -> Mapping:
+    return v if isinstance(v, Mapping) else {}
 
 
-def _count_truthy(obj: Any, key: str) -> int:
-    n = 0
-    if isinstance(obj, Mapping):
-        for k, v in obj.items():
-            if k == key:
-                n += 1 if v else 0
-            else:
-                n += _count_truthy(v, key)
-    elif isinstance(obj, list):
-        n += sum(_count_truthy(v, key) for v in obj)
-    return n
+def _tokens(call: Mapping) -> tuple[int, int]:
+    return (_int(call.get("prompt_tokens"), 0), _int(call.get("completion_tokens"), 0))
 
 
-def _count_calls(obj: Any) -> int:
-    """LLM calls in a trace without an explicit count: entries that carry an answer."""
-    n = 0
-    if isinstance(obj, Mapping):
-        if "answer_text" in obj or "latency_s" in obj:
-            return 1
-        n += sum(_count_calls(v) for v in obj.values())
-    elif isinstance(obj, list):
-        n += sum(_count_calls(v) for v in obj)
-    return n
+def _trace_calls(d: Mapping) -> tuple[int, int, int, int, int]:
+    """(LLM calls, prompt tokens, completion tokens, fallbacks, deadline misses) of a step."""
+    calls = p_tok = c_tok = fallbacks = missed = 0
+    for rd in d.get("rounds") if isinstance(d.get("rounds"), list) else []:
+        rd = _mapping(rd)
+        missed += len(rd.get("missed") or [])
+        for e in rd.get("entries") or []:
+            e = _mapping(e)
+            actor = _mapping(e.get("actor"))
+            if actor:  # one actor call (a failed call is a call too)
+                calls += 1
+                p, c = _tokens(actor)
+                p_tok, c_tok = p_tok + p, c_tok + c
+                fallbacks += 1 if actor.get("fallback_used") else 0
+            critic = _mapping(e.get("critic"))
+            if critic.get("messages"):  # the LLM/hybrid critic asked its model
+                calls += 1
+                p, c = _tokens(critic)
+                p_tok, c_tok = p_tok + p, c_tok + c
+    central = _mapping(d.get("central"))
+    if central:
+        actor = _mapping(central.get("actor"))
+        if actor:
+            calls += 1
+            n = max(1, len(_mapping(central.get("actions"))))
+            if "prompt_tokens" in central:  # the call's totals, when the runtime gives them
+                p, c = _tokens(central)
+            else:  # the first robot's share of the one call, times the robots sharing it
+                p, c = _tokens(actor)
+                p, c = p * n, c * n
+            p_tok, c_tok = p_tok + p, c_tok + c
+        fallbacks += len(_mapping(central.get("fallbacks")))
+    missed += len(d.get("sim_fallback") or []) if isinstance(d.get("sim_fallback"), list) else 0
+    return calls, p_tok, c_tok, fallbacks, missed

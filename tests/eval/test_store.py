@@ -105,3 +105,21 @@ def test_record_cases_lists_only_case_files(tmp_path: Path) -> None:
     for name in ("case-2.msgpack", "case-10.msgpack", "case-1.gif", ".case-3.msgpack.x.tmp"):
         (f.path / name).write_bytes(b"")
     assert f.record_cases() == [2, 10]
+
+
+def test_eval_cli_refuses_other_config_before_starting_anything(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from samalm.cli import main
+
+    cfg = load_config("fov90_h5_r3", None, ["method=\"goal\""])
+    prepare_folder(tmp_path, "fov90_h5_r3", "goal", cfg, [0], "", force=False)
+    rc = main(["eval", "--preset", "fov90_h5_r3", "--method", "goal", "--cases", "0:1",
+               "--out", str(tmp_path), "--set", "sim.humans=9"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert "sim.humans: 5 -> 9" in err[0] and "--force" in err[0]
+    for bad in (["--cases", "x"], ["--llm", "ftp://nope"], ["--parallel", "0"]):
+        assert main(["eval", "--preset", "fov90_h5_r3", "--method", "goal", "--out",
+                     str(tmp_path / "other"), *bad]) == 2
+    assert main(["eval", "--preset", "fov90_h5_r3", "--method", "samalm", "--out",
+                 str(tmp_path / "o2"), "--label", "../evil"]) == 2

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from samalm.eval.summary import EpisodeSummary, decision_figures, summarize
+from samalm.eval.summary import EpisodeSummary, decision_figures, step_series, summarize
 from samalm.eval.table import aggregate, csv_text, json_payload, markdown, preset_title, wilson
 
 
@@ -127,18 +127,55 @@ def test_summarize_plain_record_and_crash() -> None:
     assert crashed.crashed and not crashed.success and crashed.social_score == 0.0
 
 
-def test_decision_figures_nested_traces_and_missing_fields() -> None:
-    # No explicit counters: tokens summed from the nested calls, fallbacks counted
-    trace = {"rounds": [
-        {"z": 70.0, "proposals": {"0": {"prompt_tokens": 10, "completion_tokens": 2,
-                                        "latency_s": 0.1, "fallback_used": None},
-                                  "1": {"prompt_tokens": 20, "completion_tokens": 4,
-                                        "latency_s": 0.1, "fallback_used": "hold"}}},
-        {"z": 92.0, "proposals": {"1": {"prompt_tokens": 30, "completion_tokens": 6,
-                                        "latency_s": 0.2, "fallback_used": None}}},
-    ]}
-    f = decision_figures([trace, {}, "garbage"])
-    assert f["decision_steps"] == 3
-    assert f["rounds"] == 2 and f["requery_rounds"] == 1
-    assert f["prompt_tokens"] == 60 and f["completion_tokens"] == 12
-    assert f["llm_calls"] == 3 and f["fallbacks"] == 1
+def _actor(p: int, c: int, fallback: str | None = None) -> dict:
+    return {"action": [0.1, 0.0], "ok": fallback is None, "fallback_used": fallback,
+            "answer_text": "{}", "prompt_tokens": p, "completion_tokens": c, "latency_s": 0.5}
+
+
+def test_decision_figures_from_runtime_traces() -> None:
+    """The trace shape of samalm.runtime.leader/sim_role, figures hand-counted."""
+    samalm_step = {
+        "step": 4, "method": "samalm",
+        "rounds": [
+            {"round": 0, "requested": [0, 1, 2], "missed": [2], "entries": [
+                {"robot": 0, "actor": _actor(100, 20)},
+                {"robot": 1, "actor": _actor(110, 0, "safe_heading"),
+                 "critic": {"mode": "hybrid", "messages": [{"role": "user"}],
+                            "answer_text": "x"}},
+            ]},
+            {"round": 1, "requested": [1], "missed": [], "entries": [
+                {"robot": 1, "actor": _actor(130, 25)},
+            ]},
+        ],
+        "rounds_trace": {"rounds": [{"index": 0, "z": 61.5, "omega": 0.98},
+                                    {"index": 1, "z": 93.0, "omega": 0.97}],
+                         "stop_reason": "threshold", "z": 93.0},
+        "commands": {"0": {"source": "decision"}, "1": {"source": "decision+shield"}},
+        "sim_fallback": [2],
+    }
+    central_step = {
+        "step": 5, "method": "centralized",
+        "rounds": [{"round": 0, "requested": [0, 1], "missed": [], "entries": [
+            {"robot": 0}, {"robot": 1}]}],
+        "central": {"actor": _actor(150, 30), "actions": {"0": [0, 0], "1": [0, 0]},
+                    "fallbacks": {"1": "hold"}},
+    }
+    sim_only = {"step": 6, "commands": {}, "sim_fallback": [], "missing": []}
+    f = decision_figures([samalm_step, central_step, sim_only, "garbage"])
+    assert f["decision_steps"] == 4
+    assert f["rounds"] == 3 and f["requery_rounds"] == 1  # 2 rounds, then 1 round, then none
+    # actor calls 0, 1, 1 again, the hybrid critic of 1, the centralized call
+    assert f["llm_calls"] == 5
+    # the centralized call's tokens are the first robot's share times the 2 robots
+    assert f["prompt_tokens"] == 100 + 110 + 130 + 2 * 150
+    assert f["completion_tokens"] == 20 + 0 + 25 + 2 * 30
+    assert f["fallbacks"] == 2  # robot 1's actor, robot 1 in the centralized answer
+    assert f["deadline_misses"] == 2  # robot 2 missed round 0 and the step
+    assert f["shield_interventions"] == 1
+    assert f["stop_reasons"] == {"threshold": 1}
+    [p1, p2, p3] = step_series({"decisions": [samalm_step, central_step, sim_only]})
+    assert (p1.step, p1.z, p1.omega, p1.rounds, p1.requery_rounds) == (4, 93.0, 0.97, 2, 1)
+    assert p1.round_z == [61.5, 93.0]
+    assert (p2.z, p2.rounds, p3.rounds) == (None, 1, 0)
+    # a trace with explicit totals wins over walking it
+    assert decision_figures([{"llm_calls": 7, "prompt_tokens": 9}])["llm_calls"] == 7
