@@ -12,7 +12,8 @@ Settled readings (DESIGN.md) and the choices made here where the paper is silent
 * Short-term clauses are evaluated *now* (positions as observed; the same for every action) and
   at *t+1* (after one step of the action). The long-term clause counts the humans inside
   ``dis_s`` at *t+k* and fires when more than ``n_th`` are (penalty ``5 * (n - n_th)``).
-* Global: robot pairs closer than ``rho_r + rho_r' + 0.1`` now and at t+1, 10 each; a time
+* Global: robot pairs closer than ``rho_r + rho_r' + 0.1`` now and at t+1 (optionally up to
+  t+``pair_steps``), 10 each; a time
   penalty ``1.25 * max(0, t - t_m)`` once ``t > time_penalty_after``, where ``t`` is the sim
   time and ``t_m`` the mean of the ``t_m`` of the types of the robots still navigating (the
   clamp at 0 keeps a type with ``t_m > t`` from earning a bonus or a penalty); and
@@ -66,6 +67,10 @@ class CriticParams(msgspec.Struct, frozen=True, kw_only=True):
     time_penalty_rate: float = 1.25
     collision_margin: float = COLLISION_MARGIN
     velocity_samples: int = 48
+    # Robot pairs are checked at t+1 (the paper); > 1 also checks t+2 .. t+pair_steps under the
+    # constant joint action (an option beyond the paper: two robots closing at 2.5 m/s are
+    # 0.6 m nearer each step, so a t+1 check alone fires when it is too late to turn).
+    pair_steps: int = 1
 
     @classmethod
     def from_config(cls, critic_cfg: CriticConfig, sim_cfg: SimConfig | None = None
@@ -254,26 +259,30 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
     rad = np.array([o.me.radius for o, _ in nav], dtype=np.float64)
     dt = nav[0][0].dt
     limit = rad[:, None] + rad[None, :] + params.collision_margin
-    nxt = pos + act * dt
+    traj = _trajectory(pos, act, dt, params.pair_steps)  # (S, R, 2), S = pair_steps
 
     penalties: list[Penalty] = []
     sentences: list[str] = []
     conflicted: set[int] = set()
-    for clause, p, when in (("robot_collision_now", pos, "now"),
-                            ("robot_collision_next", nxt, "t+1")):
-        d = _pairwise(p)
-        for i, j in zip(*np.triu_indices(len(nav), 1), strict=True):
-            if d[i, j] < limit[i, j]:
-                penalties.append(Penalty(clause=clause, amount=10.0, count=1,
-                                         robots=[ids[i], ids[j]], distance=float(d[i, j]),
-                                         limit=float(limit[i, j])))
-                lead = (f"robot-{ids[i]} and robot-{ids[j]} are {d[i, j]:.2f} m apart now"
-                        if when == "now" else
-                        f"joint action brings robot-{ids[i]} and robot-{ids[j]} within "
-                        f"{d[i, j]:.2f} m at t+1")
-                sentences.append(f"{lead}; collision limit is {limit[i, j]:.2f} m (-10)")
-                if when == "t+1":
-                    conflicted.update((int(i), int(j)))
+    d_now = _pairwise(pos)
+    d_fut = np.stack([_pairwise(p) for p in traj])  # (S, R, R)
+    first = np.argmax(d_fut < limit[None], axis=0)  # first step inside the limit (or 0)
+    for i, j in zip(*np.triu_indices(len(nav), 1), strict=True):
+        if d_now[i, j] < limit[i, j]:
+            penalties.append(Penalty(clause="robot_collision_now", amount=10.0, count=1,
+                                     robots=[ids[i], ids[j]], distance=float(d_now[i, j]),
+                                     limit=float(limit[i, j])))
+            sentences.append(f"robot-{ids[i]} and robot-{ids[j]} are {d_now[i, j]:.2f} m "
+                             f"apart now; collision limit is {limit[i, j]:.2f} m (-10)")
+        s = int(first[i, j])
+        if d_fut[s, i, j] < limit[i, j]:
+            penalties.append(Penalty(clause="robot_collision_next", amount=10.0, count=1,
+                                     robots=[ids[i], ids[j]], distance=float(d_fut[s, i, j]),
+                                     limit=float(limit[i, j])))
+            sentences.append(f"joint action brings robot-{ids[i]} and robot-{ids[j]} within "
+                             f"{d_fut[s, i, j]:.2f} m at t+{s + 1}; collision limit is "
+                             f"{limit[i, j]:.2f} m (-10)")
+            conflicted.update((int(i), int(j)))
 
     if time > params.time_penalty_after:
         t_m = float(np.mean([params.t_m.get(o.me.type, params.default_t_m) for o, _ in nav]))
@@ -301,7 +310,7 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
     suggestions: dict[int, Velocity] = {}
     if suggest and conflicted:
         for i in sorted(conflicted):
-            v = _pair_suggestion(i, nav, nxt, rad, dt, params)
+            v = _pair_suggestion(i, nav, traj, rad, dt, params)
             if v is not None:
                 suggestions[ids[i]] = v
                 sentences.append(f"robot-{ids[i]} try [{v.vx:.2f}, {v.vy:.2f}]")
@@ -312,21 +321,27 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
                         suggestions=suggestions)
 
 
+def _trajectory(pos: np.ndarray, act: np.ndarray, dt: float, steps: int) -> np.ndarray:
+    """Positions at t+1 .. t+steps under constant velocities: ``(steps, R, 2)``."""
+    s = np.arange(1, max(1, steps) + 1, dtype=np.float64)[:, None, None] * dt
+    return pos[None] + s * act[None]
+
+
 def _pairwise(p: np.ndarray) -> np.ndarray:
     diff = p[:, None, :] - p[None, :, :]
     return np.sqrt((diff * diff).sum(axis=-1))
 
 
-def _pair_suggestion(i: int, nav: list[tuple[Observation, Velocity]], nxt: np.ndarray,
+def _pair_suggestion(i: int, nav: list[tuple[Observation, Velocity]], traj: np.ndarray,
                      rad: np.ndarray, dt: float, params: CriticParams) -> Velocity | None:
-    """Robot i's nearest velocity that clears the other robots' t+1 positions (and Eq. 5)."""
+    """Robot i's nearest velocity that clears the others' predicted positions (and Eq. 5)."""
     obs, action = nav[i]
     cand = _candidates(obs, params)
-    here = np.array([obs.me.px, obs.me.py])
-    mine = here[None, :] + cand * dt  # (M, 2)
+    here = np.array([[obs.me.px, obs.me.py]])
+    mine = _trajectory(here.repeat(len(cand), 0), cand, dt, len(traj))  # (S, M, 2)
     others = np.delete(np.arange(len(nav)), i)
-    diff = mine[:, None, :] - nxt[others][None, :, :]
-    d = np.sqrt((diff * diff).sum(axis=-1))  # (M, R-1)
+    diff = mine[:, :, None, :] - traj[:, others][:, None, :, :]  # (S, M, R-1, 2)
+    d = np.sqrt((diff * diff).sum(axis=-1)).min(axis=0)  # (M, R-1)
     lim = rad[i] + rad[others] + params.collision_margin
     extra = 10.0 * (d < lim[None, :]).sum(axis=1)
     v, _ = suggest_velocity(obs, action, params, extra_penalty=extra, candidates=cand)

@@ -109,8 +109,15 @@ ScoreGlobal = Callable[[dict[int, Velocity]], Awaitable[CriticResult]]
 
 async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
                      score_global: ScoreGlobal, *, z_th: float, round_limit: int,
-                     deadline: Deadline, kappa: float = 1.0) -> Decision:
-    """Run Algorithm 1 for one control step; see the module docstring for the rules."""
+                     deadline: Deadline, kappa: float = 1.0,
+                     global_floor: float | None = None) -> Decision:
+    """Run Algorithm 1 for one control step; see the module docstring for the rules.
+
+    ``global_floor`` (not in the paper; None = faithful) also requires ``Q̄ >= global_floor``
+    to commit, and re-queries the robots the global critic names when it fails: with near-equal
+    local scores omega is ~1 and the fusion all but ignores Q̄ (a robot-robot conflict alone
+    never lowers Z below the threshold).
+    """
     t_start = time.monotonic()
     ids = sorted(set(robot_ids))
     latest: dict[int, tuple[int, ScoredProposal]] = {}
@@ -166,13 +173,15 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
         rec.global_score, rec.global_reason = g.score, g.reason
         rec.z, rec.omega, rec.entropy = fusion.z, fusion.omega, fusion.entropy
         rec.duration_s = time.monotonic() - t0
-        if fusion.z >= z_th:
+        global_ok = global_floor is None or g.score >= global_floor
+        if fusion.z >= z_th and global_ok:
             stop, committed = "threshold", True
             break
         if r == round_limit:
             stop = "round_limit"
             break
-        requests = _requery(ids, latest, g, fusion.z)
+        requests = _requery(ids, latest, g, fusion.z, z_low=fusion.z < z_th,
+                            global_low=not global_ok)
 
     chosen = latest if committed else best
     if not chosen:
@@ -186,12 +195,15 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
 
 
 def _requery(ids: list[int], latest: dict[int, tuple[int, ScoredProposal]],
-             g: CriticResult, z: float) -> dict[int, Feedback | None]:
+             g: CriticResult, z: float, *, z_low: bool = True, global_low: bool = False
+             ) -> dict[int, Feedback | None]:
     """Who is asked again, and with which D_i = [R_i, R̄]."""
     scores = {rid: p.local.score for rid, (_, p) in latest.items()}
-    low = [rid for rid, q in scores.items() if q < z]
+    named = {rid for pen in g.penalties for rid in pen.robots}
+    low = [rid for rid, q in scores.items() if q < z] if z_low else []
+    if global_low:
+        low = sorted(set(low) | (named & scores.keys()))
     if not low:
-        named = {rid for pen in g.penalties for rid in pen.robots}
         low = [rid for rid in scores if rid in named]
     if not low:
         worst = min(scores.values())

@@ -127,7 +127,7 @@ class WorldModel(msgspec.Struct, frozen=True):
 
 TASK_DESCRIPTION = (
     "You drive one robot of a team that crosses a crowd of walking humans. Every step "
-    "(0.25 s) choose the robot's velocity [vx, vy] in m/s, x to the right, y up. Reach the "
+    "choose the robot's velocity [vx, vy] in m/s, x to the right, y up. Reach the "
     "goal quickly; never collide with a human or robot; keep humans outside your social "
     "distance; never exceed your preferred speed.\n"
     "Observation lines: t = time in s. 'me': your position p, velocity v, goal g and distance "

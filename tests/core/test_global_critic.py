@@ -137,3 +137,15 @@ async def test_rule_global_critic_implements_the_protocol():
     assert isinstance(c, GlobalCritic)
     res = await c.score([entry(0, 0, 0, 1.0), entry(1, 1.0, 0, -1.0)], 0.0, Deadline.after(1))
     assert res.score == 90.0
+
+
+def test_pair_steps_looks_further_ahead():
+    # 2.0 m apart, closing at 2 m/s: t+1 1.50, t+2 1.00, t+3 0.50 m (< 0.70).
+    es = [entry(0, 0, 0, 1.0), entry(1, 2.0, 0, -1.0)]
+    assert global_critic(es, 0.0, P, suggest=True).score == 100.0  # the paper: t+1 only
+    far = CriticParams(pair_steps=4)
+    res = global_critic(es, 0.0, far, suggest=True)
+    assert clauses(res) == [("robot_collision_next", 10.0)]
+    assert res.reason.startswith("joint action brings robot-0 and robot-1 within 0.50 m at t+3")
+    fixed = [es[0], (es[1][0], res.suggestions[1])]
+    assert global_critic(fixed, 0.0, far, suggest=False).score == 100.0

@@ -243,3 +243,29 @@ async def test_trace_is_plain_data():
     assert b["stop_reason"] == "threshold" and len(b["rounds"]) == 2
     back = msgspec.json.decode(msgspec.json.encode(d), type=Decision)
     assert back.actions == d.actions and back.trace.rounds[0].z == d.trace.rounds[0].z
+
+
+async def test_global_floor_vetoes_a_commit_and_requeries_the_named_robots():
+    # locals [100, 100] -> omega 1, Z = 100 whatever Q̄ is: the paper commits at once even
+    # though the global critic found a robot pair too close (Q̄ = 90).
+    s = Script({0: always_good, 1: always_good})
+    d = await decide(s, [0, 1], g=global_ok(90.0, robots=[1]))
+    assert d.trace.stop_reason == "threshold" and len(d.trace.rounds) == 1
+
+    # With global_floor = 95 the commit also needs Q̄ >= 95: robot 1 (named) is re-queried.
+    calls = {"n": 0}
+
+    async def improving_global(actions):
+        calls["n"] += 1
+        bad = calls["n"] == 1
+        return CriticResult(score=90.0 if bad else 100.0, reason="g",
+                            penalties=[Penalty(clause="robot_collision_next", amount=10.0,
+                                               robots=[0, 1])] if bad else [])
+
+    s = Script({0: always_good, 1: always_good})
+    dl = Deadline.after(5.0)
+    d = await run_rounds([0, 1], rounds_from_callables(s.propose, s.score, deadline=dl),
+                         improving_global, z_th=90.0, round_limit=3, deadline=dl,
+                         global_floor=95.0)
+    assert [r.requested for r in d.trace.rounds] == [[0, 1], [0, 1]]
+    assert d.trace.stop_reason == "threshold"
