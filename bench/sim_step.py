@@ -2,7 +2,8 @@
 
 Run: ``.venv/bin/python bench/sim_step.py [--steps 300]``. Prints one JSON object per line
 (``{"humans": N, "ms_per_step": ...}``) and a last line with the 2 ms target check at 200
-humans. Pin it to one core with ``taskset -c 0`` to measure "one core".
+humans. ``ms_per_step`` is the median wall time (see ``samalm.sim.bench``). Pin it to one core
+with ``taskset -c 0`` to measure "one core".
 """
 
 from __future__ import annotations

@@ -5,6 +5,10 @@ stays at :data:`DENSITY` humans per m² (a Table I circle cannot hold 1000 peopl
 (every human within range is observed: the worst case for observations). Robots drive
 straight to their goals; only :meth:`CrowdEnv.step` is timed, and a finished episode is reset
 (untimed) with the next seed until ``--steps`` steps have been measured.
+
+``ms_per_step`` is the median wall time of one step: these shared VMs stall at random for
+10–60 ms, which wrecks a mean (given too, with the p90). ``cpu_ms_per_step`` is the process
+CPU time per step, which preemption by other processes does not inflate.
 """
 
 from __future__ import annotations
@@ -38,27 +42,32 @@ def bench_config(humans: int, robots: int = 5, base: SimConfig | None = None) ->
 
 
 def measure(cfg: SimConfig, steps: int, seed: int = 0, warmup: int = 5) -> dict[str, float]:
-    """Time ``steps`` calls of ``env.step``; returns mean/median/p90 ms per step."""
+    """Time ``steps`` calls of ``env.step``: median (``ms_per_step``), mean, p90, CPU ms."""
     env = CrowdEnv(cfg)
     obs = env.reset(seed)
     times: list[float] = []
+    cpu = 0.0
     n = 0
     while len(times) < steps:
         actions = {i: goal_policy(obs[i]) for i in env.agents}
+        c0 = time.process_time()
         t0 = time.perf_counter()
         obs, _, done = env.step(actions)
         dt = time.perf_counter() - t0
+        dc = time.process_time() - c0
         n += 1
         if n > warmup:
             times.append(dt)
+            cpu += dc
         if done:
             seed += 1
             obs = env.reset(seed)
     ms = sorted(t * 1e3 for t in times)
     return {
-        "ms_per_step": statistics.fmean(ms),
-        "median_ms": statistics.median(ms),
+        "ms_per_step": statistics.median(ms),
+        "mean_ms": statistics.fmean(ms),
         "p90_ms": ms[int(0.9 * (len(ms) - 1))],
+        "cpu_ms_per_step": cpu * 1e3 / len(ms),
     }
 
 
@@ -85,5 +94,6 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(out))
     else:
         print(f"{args.humans} humans, {args.robots} robots: {res['ms_per_step']:.3f} ms/step "
-              f"(median {res['median_ms']:.3f}, p90 {res['p90_ms']:.3f})")
+              f"median (mean {res['mean_ms']:.3f}, p90 {res['p90_ms']:.3f}, "
+              f"CPU {res['cpu_ms_per_step']:.3f})")
     return 0

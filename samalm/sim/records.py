@@ -16,11 +16,12 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+import numpy as np
 
 from samalm.config import SimConfig
 from samalm.errors import SamalmError
 from samalm.sim.events import Event
-from samalm.sim.metrics import EpisodeMetrics
+from samalm.sim.metrics import EpisodeMetrics, compute_metrics
 
 __all__ = [
     "RECORD_VERSION",
@@ -30,6 +31,7 @@ __all__ = [
     "decode_record",
     "encode_record",
     "read_record",
+    "recompute_metrics",
     "write_record",
 ]
 
@@ -130,6 +132,28 @@ def read_record(path: str | os.PathLike[str]) -> EpisodeRecord:
     except OSError as exc:
         raise RecordError(f"{p}: cannot read ({exc.strerror})") from None
     return decode_record(data, source=str(p))
+
+
+def recompute_metrics(record: EpisodeRecord) -> EpisodeMetrics:
+    """The metrics of a record computed again from its states and events.
+
+    Equal to ``record.metrics`` for a record written by this build; lets an evaluation check
+    stored results, or rescore old records after a metric is added.
+    """
+    if not record.steps:
+        raise RecordError("recompute_metrics: the record holds no steps")
+    R, H = len(record.steps[0].robot_pos), len(record.steps[0].human_pos)
+    return compute_metrics(
+        robot_pos=np.array([s.robot_pos for s in record.steps], dtype=np.float64).reshape(-1, R, 2),
+        human_pos=np.array([s.human_pos for s in record.steps], dtype=np.float64).reshape(-1, H, 2),
+        robot_status=np.array([s.robot_status for s in record.steps]),
+        robot_goals=np.array(record.steps[0].robot_goal, dtype=np.float64).reshape(R, 2),
+        robot_types=record.robot_types,
+        events=record.events,
+        robot_radius=record.sim.robot_radius,
+        human_radius=record.sim.human_radius,
+        dt=record.sim.dt,
+    )
 
 
 def write_atomic(target: Path, data: bytes) -> None:

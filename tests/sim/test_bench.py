@@ -17,7 +17,7 @@ def test_bench_world_scales_with_the_crowd():
     cfg = bench_config(1000)
     assert cfg.humans == 1000 and cfg.robots == 5 and cfg.square_width > 60
     res = measure(bench_config(3, robots=2), steps=10)
-    assert set(res) == {"ms_per_step", "median_ms", "p90_ms"}
+    assert set(res) == {"ms_per_step", "mean_ms", "p90_ms", "cpu_ms_per_step"}
 
 
 def test_sim_bench_rejects_bad_flags():

@@ -7,7 +7,7 @@ import sys
 
 from samalm.config import load_config
 from samalm.sim.env import CrowdEnv
-from samalm.sim.records import encode_record
+from samalm.sim.records import encode_record, recompute_metrics
 
 from .scenes import run_orca
 
@@ -17,7 +17,7 @@ import hashlib, sys
 from samalm.config import load_config
 from samalm.sim.env import CrowdEnv
 from samalm.sim.policies import OrcaRobotPolicy
-from samalm.sim.records import encode_record
+from samalm.sim.records import encode_record, recompute_metrics
 env = CrowdEnv(load_config(sys.argv[1]).sim)
 obs = env.reset(int(sys.argv[2])); pol = OrcaRobotPolicy(env.cfg); done = False
 while not done:
@@ -34,6 +34,9 @@ def record_bytes(seed: int, preset: str = PRESET) -> bytes:
 
 def test_same_seed_same_bytes_different_seeds_differ():
     a, b = record_bytes(3), record_bytes(3)
+    rec = CrowdEnv(load_config(PRESET).sim)
+    run_orca(rec, 3)
+    assert recompute_metrics(rec.record()) == rec.metrics()  # metrics follow from the states
     assert a == b
     assert record_bytes(4) != a
 

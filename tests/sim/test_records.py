@@ -12,6 +12,7 @@ from samalm.sim.records import (
     decode_record,
     encode_record,
     read_record,
+    recompute_metrics,
     write_record,
 )
 
@@ -40,6 +41,7 @@ def test_record_holds_every_step_and_round_trips(tmp_path, record):
     path = write_record(tmp_path / "sub" / "ep.msgpack", record)
     assert read_record(path) == record
     assert decode_record(encode_record(record)) == record
+    assert recompute_metrics(read_record(path)) == record.metrics
     assert oct(path.stat().st_mode & 0o777) == "0o644"
 
 
