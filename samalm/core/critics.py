@@ -155,7 +155,7 @@ def suggest_velocity(obs: Observation, action: Velocity, params: CriticParams,
     ``extra_penalty`` (one value per candidate) lets the global critic add its own clauses.
     """
     if candidates is None:
-        candidates = _candidates(obs, params)
+        candidates = _candidates(obs, params, action)
     chk = local_check(obs, candidates, k=params.k, margin=params.collision_margin)
     pen = chk.action_penalty(params.n_th)
     if extra_penalty is not None:
@@ -168,10 +168,17 @@ def suggest_velocity(obs: Observation, action: Velocity, params: CriticParams,
     return Velocity(_cm(vx), _cm(vy)), bool(pen[best] > 0)
 
 
-def _candidates(obs: Observation, params: CriticParams) -> np.ndarray:
+def _candidates(obs: Observation, params: CriticParams, action: Velocity) -> np.ndarray:
+    """The robot's velocity set plus the proposal itself (clipped to v_pref), so that a
+    suggestion is never worse than the proposal."""
     me = obs.me
     heading0 = math.atan2(me.gy - me.py, me.gx - me.px)
-    return velocity_set(me.v_pref, params.velocity_samples, heading0=heading0)
+    own = np.array([action.vx, action.vy])
+    norm = float(np.hypot(*own))
+    if norm > me.v_pref > 0:
+        own = own * (me.v_pref / norm)
+    vs = velocity_set(me.v_pref, params.velocity_samples, heading0=heading0)
+    return np.vstack([vs, own[None, :]])
 
 
 def _local_penalties(chk: LocalCheck, n_th: int) -> list[Penalty]:
@@ -336,7 +343,7 @@ def _pair_suggestion(i: int, nav: list[tuple[Observation, Velocity]], traj: np.n
                      rad: np.ndarray, dt: float, params: CriticParams) -> Velocity | None:
     """Robot i's nearest velocity that clears the others' predicted positions (and Eq. 5)."""
     obs, action = nav[i]
-    cand = _candidates(obs, params)
+    cand = _candidates(obs, params, action)
     here = np.array([[obs.me.px, obs.me.py]])
     mine = _trajectory(here.repeat(len(cand), 0), cand, dt, len(traj))  # (S, M, 2)
     others = np.delete(np.arange(len(nav)), i)
