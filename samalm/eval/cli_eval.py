@@ -218,6 +218,9 @@ def _report(args: argparse.Namespace, folder: EvalFolder, cases: list[int], resu
     row = aggregate(folder.preset, folder.label, summaries, method=man.method,
                     profile=man.profile, model=man.model)
     print(markdown([row]))
+    for k in result.crashed:
+        s = result.summaries[k]
+        print(f"samalm eval: case {k} {s.status}: {s.error}", file=sys.stderr)
     print(f"records: {folder.path} (ran {len(result.ran)}, resumed {len(result.skipped)}, "
           f"re-run unreadable {len(result.rerun_unreadable)}, crashed {len(result.crashed)}; "
           f"{result.wall_s:.1f} s)", file=sys.stderr)

@@ -25,7 +25,14 @@ from samalm.eval.store import (
 from samalm.eval.summary import EpisodeSummary, summarize
 from samalm.eval.table import Row, aggregate, csv_text, json_payload, markdown
 
-__all__ = ["collect_rows", "configure_parser", "folder_summaries", "run", "write_steps_plot"]
+__all__ = [
+    "collect_rows",
+    "configure_parser",
+    "episodes_text",
+    "folder_summaries",
+    "run",
+    "write_steps_plot",
+]
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -37,6 +44,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="bar chart of SR/SS (default DIR/table1.png)")
     parser.add_argument("--steps-plot", metavar="RECORD",
                         help="per-step Z, ω and re-query rounds of one case-K.msgpack")
+    parser.add_argument("--episodes", action="store_true",
+                        help="also list every episode (outcome, steps, SS, LLM figures, error)")
     parser.add_argument("--cases", metavar="SPEC",
                         help="only these cases, e.g. 0:5 (a paired comparison on a prefix)")
 
@@ -76,6 +85,17 @@ def collect_rows(paths: Sequence[str | Path], cases: Sequence[int] | None = None
     return rows
 
 
+def episodes_text(paths: Sequence[str | Path], cases: Sequence[int] | None = None) -> str:
+    from samalm.eval.table import episodes_markdown
+
+    parts = []
+    for folder in find_folders(list(paths)):
+        summaries, _ = folder_summaries(folder, cases)
+        if summaries:
+            parts.append(episodes_markdown(f"{folder.preset}/{folder.label}", summaries))
+    return "\n".join(parts)
+
+
 def write_steps_plot(record_path: str | Path, out: str | Path | None = None) -> Path:
     from samalm.eval.plots import steps_plot
     from samalm.eval.summary import step_series
@@ -108,6 +128,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"no eval records under {', '.join(args.dirs)}")
     if rows:
         md = markdown(rows)
+        if args.episodes:
+            md += "\n" + episodes_text(args.dirs, cases)
         print(md)
         if args.markdown:
             atomic_write_bytes(args.markdown, md.encode())

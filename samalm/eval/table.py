@@ -24,8 +24,10 @@ __all__ = [
     "Row",
     "aggregate",
     "csv_text",
+    "episodes_markdown",
     "json_payload",
     "markdown",
+    "outcome",
     "preset_title",
     "profiles_text",
     "row_grid",
@@ -209,6 +211,34 @@ def markdown(rows: Sequence[Row]) -> str:
                 f"| {_f(r.llm_calls_per_step, 2)} | {_f(r.tokens_per_step, 0)} "
                 f"| {_f(r.requery_rounds_per_step, 2)} | {_f(r.fallbacks_per_step, 3)} |"
             )
+    return "\n".join(out) + "\n"
+
+
+def outcome(s: EpisodeSummary) -> str:
+    """One word per episode: success, collision (human/robot), timeout, crashed, failed."""
+    if s.crashed:
+        return s.status if s.status not in ("", "completed") else "crashed"
+    if s.success:
+        return "success"
+    if s.collision:
+        kind = "human" if s.collision_human else "robot" if s.collision_robot else ""
+        return f"collision-{kind}" if kind else "collision"
+    return "timeout" if s.timeout else "failed"
+
+
+def episodes_markdown(title: str, summaries: Sequence[EpisodeSummary]) -> str:
+    """One line per episode, so every cell of Table I can be traced to its cases."""
+    out = [f"Episodes — {title}", "",
+           "| Case | Outcome | Steps | Nav time (s) | SS | Min human dist (m) | Discomfort "
+           "| LLM calls | Tokens | Re-query rounds | Fallbacks | Deadline misses | Note |",
+           "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for s in sorted(summaries, key=lambda s: s.case):
+        stops = ", ".join(f"{k} {v}" for k, v in sorted(s.stop_reasons.items()))
+        note = s.error[:80] if s.error else (f"stops: {stops}" if stops else "")
+        out.append(
+            f"| {s.case} | {outcome(s)} | {s.steps} | {_f(s.nav_time, 2)} | {_f(s.social_score)} "
+            f"| {_f(s.min_human_distance, 2)} | {_f(s.discomfort_frequency, 3)} | {s.llm_calls} "
+            f"| {s.tokens} | {s.requery_rounds} | {s.fallbacks} | {s.deadline_misses} | {note} |")
     return "\n".join(out) + "\n"
 
 

@@ -179,3 +179,18 @@ def test_decision_figures_from_runtime_traces() -> None:
     assert (p2.z, p2.rounds, p3.rounds) == (None, 1, 0)
     # a trace with explicit totals wins over walking it
     assert decision_figures([{"llm_calls": 7, "prompt_tokens": 9}])["llm_calls"] == 7
+
+
+def test_episode_listing_names_each_outcome() -> None:
+    from samalm.eval.table import episodes_markdown, outcome
+
+    cases = [_s(0, success=True, nav_time=9.5, social_score=71.0, steps=38),
+             _s(1, collision=True, collision_human=True),
+             _s(2, timeout=True),
+             _s(3, status="crashed", crashed=True, error="simulator exited with status -9"),
+             _s(4, status="aborted", crashed=True)]
+    assert [outcome(s) for s in cases] == ["success", "collision-human", "timeout", "crashed",
+                                           "aborted"]
+    text = episodes_markdown("p/samalm", cases)
+    assert "| 0 | success | 38 | 9.50 | 71.0 |" in text
+    assert "simulator exited with status -9" in text
