@@ -79,7 +79,9 @@ class CriticParams(msgspec.Struct, frozen=True, kw_only=True):
         del sim_cfg
         return cls(k=critic_cfg.k, n_th=critic_cfg.n_th, t_m=dict(critic_cfg.t_m),
                    time_penalty_after=critic_cfg.time_penalty_after,
-                   velocity_samples=critic_cfg.velocity_samples)
+                   velocity_samples=critic_cfg.velocity_samples,
+                   # not (yet) a CriticConfig field: the paper's t+1 unless configured
+                   pair_steps=int(getattr(critic_cfg, "pair_steps", 1)))
 
 
 class Penalty(msgspec.Struct, frozen=True, kw_only=True):
@@ -253,43 +255,53 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
                   params: CriticParams, *, suggest: bool) -> CriticResult:
     """Eq. 6 on the joint action; ``entries`` holds each robot's observation and action.
 
-    Robots whose observation says ``arrived`` are left out (they no longer navigate).
+    Robots whose observation says ``arrived`` no longer navigate: they count in no clause
+    of their own, but a parked robot (an arrived entry, or an arrived teammate in any entry's
+    observation) is still an obstacle for the pair clauses, standing still.
     """
     nav = [(o, a) for o, a in entries if not o.me.arrived]
     if not nav:
         return CriticResult(score=100.0, reason="ok: no robot is navigating")
     ids = [o.me.id for o, _ in nav]
-    pos = np.array([(o.me.px, o.me.py) for o, _ in nav], dtype=np.float64)
-    act = np.array([(a.vx, a.vy) for _, a in nav], dtype=np.float64)
+    parked = _parked(entries, set(ids))
+    pos = np.array([(o.me.px, o.me.py) for o, _ in nav] + [(p[1], p[2]) for p in parked],
+                   dtype=np.float64)
+    act = np.array([(a.vx, a.vy) for _, a in nav] + [(0.0, 0.0)] * len(parked),
+                   dtype=np.float64)
     if not np.isfinite(act).all():
         raise ValueError("global_critic: actions must be finite")
-    rad = np.array([o.me.radius for o, _ in nav], dtype=np.float64)
+    rad = np.array([o.me.radius for o, _ in nav] + [p[3] for p in parked], dtype=np.float64)
+    names = ids + [p[0] for p in parked]
+    n_nav = len(nav)
     dt = nav[0][0].dt
     limit = rad[:, None] + rad[None, :] + params.collision_margin
-    traj = _trajectory(pos, act, dt, params.pair_steps)  # (S, R, 2), S = pair_steps
+    traj = _trajectory(pos, act, dt, params.pair_steps)  # (S, B, 2), S = pair_steps
 
     penalties: list[Penalty] = []
     sentences: list[str] = []
     conflicted: set[int] = set()
     d_now = _pairwise(pos)
-    d_fut = np.stack([_pairwise(p) for p in traj])  # (S, R, R)
+    d_fut = np.stack([_pairwise(p) for p in traj])  # (S, B, B)
     first = np.argmax(d_fut < limit[None], axis=0)  # first step inside the limit (or 0)
-    for i, j in zip(*np.triu_indices(len(nav), 1), strict=True):
+    for i, j in zip(*np.triu_indices(len(pos), 1), strict=True):
+        if i >= n_nav:  # two parked robots: nobody's action
+            continue
+        a, b = names[i], names[j]
         if d_now[i, j] < limit[i, j]:
             penalties.append(Penalty(clause="robot_collision_now", amount=10.0, count=1,
-                                     robots=[ids[i], ids[j]], distance=float(d_now[i, j]),
+                                     robots=[a, b], distance=float(d_now[i, j]),
                                      limit=float(limit[i, j])))
-            sentences.append(f"robot-{ids[i]} and robot-{ids[j]} are {d_now[i, j]:.2f} m "
-                             f"apart now; collision limit is {limit[i, j]:.2f} m (-10)")
-        s = int(first[i, j])
-        if d_fut[s, i, j] < limit[i, j]:
+            sentences.append(f"robot-{a} and robot-{b} are {d_now[i, j]:.2f} m apart now; "
+                             f"collision limit is {limit[i, j]:.2f} m (-10)")
+        st = int(first[i, j])
+        if d_fut[st, i, j] < limit[i, j]:
             penalties.append(Penalty(clause="robot_collision_next", amount=10.0, count=1,
-                                     robots=[ids[i], ids[j]], distance=float(d_fut[s, i, j]),
+                                     robots=[a, b], distance=float(d_fut[st, i, j]),
                                      limit=float(limit[i, j])))
-            sentences.append(f"joint action brings robot-{ids[i]} and robot-{ids[j]} within "
-                             f"{d_fut[s, i, j]:.2f} m at t+{s + 1}; collision limit is "
+            sentences.append(f"joint action brings robot-{a} and robot-{b} within "
+                             f"{d_fut[st, i, j]:.2f} m at t+{st + 1}; collision limit is "
                              f"{limit[i, j]:.2f} m (-10)")
-            conflicted.update((int(i), int(j)))
+            conflicted.update(k for k in (int(i), int(j)) if k < n_nav)
 
     if time > params.time_penalty_after:
         t_m = float(np.mean([params.t_m.get(o.me.type, params.default_t_m) for o, _ in nav]))
@@ -309,8 +321,8 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
         amount = 15.0 * len(risky)
         penalties.append(Penalty(clause="team_high_risk", amount=amount, count=len(risky),
                                  robots=risky, limit=len(nav) / 2))
-        names = ", ".join(f"robot-{r}" for r in risky)
-        sentences.append(f"at t+{params.k} {len(risky)} of {len(nav)} robots ({names}) have "
+        who = ", ".join(f"robot-{r}" for r in risky)
+        sentences.append(f"at t+{params.k} {len(risky)} of {len(nav)} robots ({who}) have "
                          f"more than {params.n_th} humans inside social distance "
                          f"(-{_amt(amount)})")
 
@@ -326,6 +338,20 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
         f"ok: {len(nav)} robots keep apart and fewer than half are in high-risk areas")
     return CriticResult(score=100.0 - total, reason=reason, penalties=penalties,
                         suggestions=suggestions)
+
+
+def _parked(entries: Sequence[tuple[Observation, Velocity]], navigating: set[int]
+            ) -> list[tuple[int, float, float, float]]:
+    """Arrived robots as ``(id, x, y, radius)``, from the entries and their observations."""
+    out: dict[int, tuple[int, float, float, float]] = {}
+    for o, _ in entries:
+        if o.me.arrived:
+            out[o.me.id] = (o.me.id, o.me.px, o.me.py, o.me.radius)
+    for o, _ in entries:
+        for r in o.robots:
+            if r.arrived and r.id not in navigating and r.id not in out:
+                out[r.id] = (r.id, r.px, r.py, r.radius)
+    return [out[k] for k in sorted(out)]
 
 
 def _trajectory(pos: np.ndarray, act: np.ndarray, dt: float, steps: int) -> np.ndarray:
@@ -346,9 +372,9 @@ def _pair_suggestion(i: int, nav: list[tuple[Observation, Velocity]], traj: np.n
     cand = _candidates(obs, params, action)
     here = np.array([[obs.me.px, obs.me.py]])
     mine = _trajectory(here.repeat(len(cand), 0), cand, dt, len(traj))  # (S, M, 2)
-    others = np.delete(np.arange(len(nav)), i)
-    diff = mine[:, :, None, :] - traj[:, others][:, None, :, :]  # (S, M, R-1, 2)
-    d = np.sqrt((diff * diff).sum(axis=-1)).min(axis=0)  # (M, R-1)
+    others = np.delete(np.arange(traj.shape[1]), i)  # every other body, parked ones included
+    diff = mine[:, :, None, :] - traj[:, others][:, None, :, :]  # (S, M, B-1, 2)
+    d = np.sqrt((diff * diff).sum(axis=-1)).min(axis=0)  # (M, B-1)
     lim = rad[i] + rad[others] + params.collision_margin
     extra = 10.0 * (d < lim[None, :]).sum(axis=1)
     v, _ = suggest_velocity(obs, action, params, extra_penalty=extra, candidates=cand)

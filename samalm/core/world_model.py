@@ -75,6 +75,7 @@ class AgentNode(msgspec.Struct, frozen=True):
     v: Vec
     radius: float
     type: str = ""  # robot type; "" for humans
+    arrived: bool = False  # a teammate parked at its goal
 
 
 class SpatialEdge(msgspec.Struct, frozen=True):
@@ -171,8 +172,8 @@ def build_world_model(obs: Observation, prev: Observation | None, *, hints: bool
 
     humans = sorted((AgentNode("human", h.id, (h.px, h.py), (h.vx, h.vy), h.radius)
                      for h in obs.humans), key=lambda n: n.id)
-    robots = sorted((AgentNode("robot", r.id, (r.px, r.py), (r.vx, r.vy), r.radius, r.type)
-                     for r in obs.robots), key=lambda n: n.id)
+    robots = sorted((AgentNode("robot", r.id, (r.px, r.py), (r.vx, r.vy), r.radius, r.type,
+                               r.arrived) for r in obs.robots), key=lambda n: n.id)
     spatial: list[SpatialEdge] = []
     temporal: list[TemporalEdge] = []
     for n in (*humans, *robots):
@@ -211,7 +212,8 @@ def render_text(wm: WorldModel) -> str:
     cpa = {h.id: h for h in wm.hints.humans} if wm.hints else {}
     for n in (*wm.humans, *wm.robots):
         e, t = edges[n.kind, n.id], temps[n.kind, n.id]
-        name = f"human-{n.id}" if n.kind == "human" else f"robot-{n.id} {n.type}"
+        name = (f"human-{n.id}" if n.kind == "human" else
+                f"robot-{n.id} {n.type}{' arrived' if n.arrived else ''}")
         trend = e.trend if e.trend == "stable" else f"{e.trend} {_f(abs(e.rate))}"
         dv = "" if t.speed_change is None else f" dv{_s(t.speed_change)}"
         line = f"{name} p{_v(n.p)} v{_v(n.v)} d{_f(e.distance)} {trend}{dv} next{_v(t.next_p)}"

@@ -149,3 +149,28 @@ def test_pair_steps_looks_further_ahead():
     assert res.reason.startswith("joint action brings robot-0 and robot-1 within 0.50 m at t+3")
     fixed = [es[0], (es[1][0], res.suggestions[1])]
     assert global_critic(fixed, 0.0, far, suggest=False).score == 100.0
+
+
+def test_a_parked_robot_is_still_an_obstacle():
+    # robot-1 arrived and parks at (1, 0). robot-0 at the origin drives (1.6, 0): t+1 at
+    # (0.4, 0), 0.60 m from the parked robot (< 0.70) -> -10.  Parked robots add no time
+    # penalty of their own (t_m from navigating robots only) and are never suggested to move.
+    from .scenes import robot
+
+    es = [entry(0, 0, 0, 1.6), entry(1, 1.0, 0.0, arrived=True)]
+    res = global_critic(es, 0.0, P, suggest=True)
+    assert clauses(res) == [("robot_collision_next", 10.0)]
+    assert res.penalties[0].robots == [0, 1] and set(res.suggestions) == {0}
+    # the same when the parked robot is known only from robot-0's observation
+    o0 = obs(me(0.0, 0.0, id=0), robots=[robot(1, 1.0, 0.0, type="mobile")])
+    o0 = obs(o0.me, robots=[msgspec_replace(o0.robots[0], arrived=True)])
+    res2 = global_critic([(o0, Velocity(1.6, 0.0))], 0.0, P, suggest=False)
+    assert clauses(res2) == [("robot_collision_next", 10.0)]
+    # slower, it keeps clear: t+1 at (0.25, 0), 0.75 m
+    assert global_critic([(o0, Velocity(1.0, 0.0))], 0.0, P, suggest=False).score == 100.0
+
+
+def msgspec_replace(x, **kw):
+    import msgspec
+
+    return msgspec.structs.replace(x, **kw)

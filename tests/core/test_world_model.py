@@ -130,3 +130,11 @@ def test_task_description_is_static():
     assert task_description(True) == TASK_DESCRIPTION_HINTS
     assert TASK_DESCRIPTION_HINTS.startswith(TASK_DESCRIPTION)
     assert "safer velocity" in TASK_DESCRIPTION_HINTS and "safer" not in TASK_DESCRIPTION
+
+
+def test_arrived_teammates_are_marked():
+    import msgspec
+
+    mate = msgspec.structs.replace(robot(1, 0.0, 2.0), arrived=True)
+    text = render_text(build_world_model(obs(me(), robots=[mate]), None, hints=False))
+    assert "robot-1 dog arrived p(0.00,2.00)" in text
