@@ -41,7 +41,11 @@ SERVER_PID=""
 cleanup() { if [ -n "$SERVER_PID" ]; then kill "$SERVER_PID" 2>/dev/null || true; wait "$SERVER_PID" 2>/dev/null || true; fi; }
 trap cleanup EXIT INT TERM
 
-if [ "$LLM" = "embedded" ]; then
+NEEDS_LLM=0
+for v in $VARIANTS; do case "${v%%:*}" in goal|orca) ;; *) NEEDS_LLM=1 ;; esac; done
+
+LLM_URL="$LLM"
+if [ "$LLM" = "embedded" ] && [ "$NEEDS_LLM" = 1 ]; then
   # One embedded server for the whole sweep instead of one per eval.
   PORT=$("$HERE/.venv/bin/python" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
   "$SAMALM" llm serve --host 127.0.0.1 --port "$PORT" >"$OUT/llm-server.log" 2>&1 &
@@ -52,8 +56,6 @@ if [ "$LLM" = "embedded" ]; then
     sleep 0.5
   done
   LLM_URL="http://127.0.0.1:$PORT/v1"
-else
-  LLM_URL="$LLM"
 fi
 
 lo=$START
@@ -63,7 +65,8 @@ while [ "$lo" -lt "$STOP" ]; do
     for v in $VARIANTS; do
       IFS=: read -r method profile critic shield <<<"$v"
       args=(eval --preset "$preset" --method "$method" --cases "$START:$hi" --out "$OUT"
-            --parallel "$PARALLEL" --llm "$LLM_URL" --no-progress)
+            --parallel "$PARALLEL" --no-progress)
+      case "$method" in goal|orca) ;; *) args+=(--llm "$LLM_URL") ;; esac
       [ -n "${profile:-}" ] && args+=(--profile "$profile")
       [ -n "${critic:-}" ] && args+=(--critic "$critic")
       [ -n "${shield:-}" ] && args+=(--shield "$shield")
