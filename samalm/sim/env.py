@@ -137,8 +137,10 @@ class CrowdEnv:
                                     detail="absent" if raw is None else "invalid"))
                 continue
             cmd[rid] = v
-        self.dropped_actions += sum(1 for k in actions if not (k in self.robot_types and
-                                                               nav[k]))
+        self.dropped_actions += sum(
+            1 for k in actions
+            if not (isinstance(k, int | np.integer) and k in self.robot_types and nav[int(k)])
+        )
         speed = np.hypot(cmd[:, 0], cmd[:, 1])
         over = speed > self._vpref
         if over.any():

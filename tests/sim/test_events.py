@@ -113,6 +113,9 @@ def test_missing_and_invalid_commands_leave_the_robot_standing():
     assert [(e.robot, e.detail) for e in ev] == [(0, "invalid"), (1, "invalid")]
     assert obs[1].me.px == 0.25
     assert env.metrics().missing_commands == 3
+    # commands for robots that do not exist are counted and dropped
+    env.step({0: (0.0, 0.0), 1: (0.0, 0.0), 7: (1.0, 0.0), 1.5: (1.0, 0.0), "x": (1.0, 0.0)})
+    assert env.dropped_actions == 3
 
 
 def test_robot_failed_stops_it_and_fails_the_episode():
