@@ -1,0 +1,69 @@
+"""Ctrl-C in the middle of `samalm eval` keeps every finished record, leaves no process behind,
+and the same command resumes with only the missing cases (real runtime, no LLM needed)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from samalm.sim.records import read_record
+
+pytestmark = pytest.mark.slow
+
+
+def _procs_mentioning(text: str) -> list[int]:
+    pids = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if text in cmd:
+            pids.append(int(entry))
+    return pids
+
+
+def test_sigint_keeps_finished_cases_and_resume_runs_the_rest(tmp_path: Path) -> None:
+    out = tmp_path / "runs"
+    argv = [sys.executable, "-m", "samalm.cli", "eval", "--preset", "fov90_h5_r3",
+            "--method", "orca", "--cases", "0:6", "--out", str(out), "--no-progress",
+            "--render", "none", "--json"]
+    folder = out / "fov90_h5_r3" / "orca"
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        end = time.monotonic() + 120
+        while not (folder / "case-0.msgpack").exists() and time.monotonic() < end:
+            time.sleep(0.1)
+        assert (folder / "case-0.msgpack").exists(), proc.stderr.read().decode()[-2000:]
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode != 0  # interrupted, not finished
+    done = sorted(int(p.stem.split("-")[1]) for p in folder.glob("case-*.msgpack"))
+    assert 0 in done and len(done) < 6
+    for k in done:
+        assert read_record(folder / f"case-{k}.msgpack").seed == k
+    assert not list(folder.glob(".*.tmp"))  # no partial file
+    time.sleep(1.0)
+    assert _procs_mentioning(str(out)) == []  # sim and robots were stopped
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["finished"] == ""
+
+    res = subprocess.run(argv, capture_output=True, timeout=300)
+    assert res.returncode == 0, res.stderr.decode()[-2000:]
+    last = json.loads(res.stdout.decode().strip().splitlines()[-1])
+    assert last["skipped"] == done and last["ran"] == [k for k in range(6) if k not in done]
+    assert last["episodes"] == 6
+    assert json.loads((folder / "manifest.json").read_text())["finished"] != ""
