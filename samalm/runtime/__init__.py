@@ -1,0 +1,21 @@
+"""The distributed runtime: every robot its own process, talking over Zenoh along a chain.
+
+Modules (one job each)::
+
+    transport     the only module importing zenoh: sessions, pub/sub, liveliness, asyncio bridge
+    keys          the key-expression schema of one run namespace (samalm/<run>/...)
+    messages      versioned msgspec wire messages and the strict codec with drop counters
+    chain         pure chain order (leader = lowest alive id, then nearest neighbour)
+    agent         one robot's world model, actor and local critic; the leader's planner
+    leader        what the leader does in a step (rounds, global critic, fusion, decision)
+    robot_role    `samalm robot`: the chain protocol of one robot process
+    sim_role      `samalm sim`: the simulator process (lock-step and real-time)
+    router_role   `samalm router`: a Zenoh router
+    launcher      LocalStack (router + LLM) and run_episode (sim + robots of one episode)
+    up            `samalm up`: the main job on one machine
+    procs         child processes, ports and signals
+    common_args   the flags and environment variables every role takes
+
+Environment (flags override it): SAMALM_RUN, SAMALM_CONNECT, SAMALM_LISTEN, SAMALM_ZENOH_MODE,
+SAMALM_ROBOT_ID, SAMALM_LLM_URL, and the password variable named by ``zenoh.password_env``.
+"""

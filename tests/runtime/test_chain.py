@@ -1,0 +1,59 @@
+"""Chain order and the key schema, hand-computed."""
+
+from __future__ import annotations
+
+import pytest
+
+from samalm.errors import ConfigError
+from samalm.runtime.chain import below, chain_order, child, depth, leader_of, parent
+from samalm.runtime.keys import Keys, validate_run
+
+POS = {0: (0.0, 0.0), 1: (4.0, 0.0), 2: (1.0, 0.0), 3: (1.0, 2.5), 4: (-3.0, 0.0)}
+
+
+def test_leader_is_lowest_alive_id_then_greedy_nearest_neighbour():
+    # From 0: nearest is 2 (1.0). From 2 (1,0): 3 at 2.5, 1 at 3.0 -> 3. From 3 (1,2.5):
+    # 1 at hypot(3,2.5)=3.91, 4 at hypot(4,2.5)=4.72 -> 1. Then 4.
+    assert chain_order(POS, POS) == [0, 2, 3, 1, 4]
+    assert leader_of(POS) == 0
+
+
+def test_dead_robots_leave_the_chain_and_the_next_id_leads():
+    assert chain_order(POS, {1, 2, 3, 4}) == [1, 2, 3, 4]  # from 1 (4,0): 2 at 3.0, 3 at 3.9
+    assert chain_order(POS, {3, 4}) == [3, 4]
+    assert chain_order(POS, set()) == []
+    assert chain_order(POS, {7}) == []  # no position, no place in the chain
+
+
+def test_ties_go_to_the_lower_id():
+    pos = {0: (0.0, 0.0), 2: (1.0, 0.0), 1: (-1.0, 0.0)}
+    assert chain_order(pos, pos) == [0, 1, 2]
+
+
+def test_neighbours_along_the_chain():
+    order = [0, 2, 3, 1, 4]
+    assert parent(order, 0) is None and parent(order, 3) == 2
+    assert child(order, 1) == 4 and child(order, 4) is None
+    assert depth(order, 1) == 3 and depth(order, 9) == 5
+    assert below(order, 3) == [3, 1, 4]
+    assert parent(order, 9) is None and child(order, 9) is None
+
+
+def test_keys_of_a_run_namespace():
+    k = Keys("ep-7")
+    assert k.obs(3) == "samalm/ep-7/sim/obs/3"
+    assert k.cmd(12) == "samalm/ep-7/robot/12/cmd"
+    assert k.chain(0) == "samalm/ep-7/chain/0"
+    assert k.alive("robot", 2) == "samalm/ep-7/alive/robot/2"
+    assert k.result(4) == "samalm/ep-7/episode/4/result"
+    assert Keys.robot_from_key("samalm/ep-7/robot/12/cmd", k.cmd_prefix, "/cmd") == 12
+    assert Keys.robot_from_key("samalm/ep-7/robot/x/cmd", k.cmd_prefix, "/cmd") is None
+    assert Keys.robot_from_key("samalm/other/robot/1/cmd", k.cmd_prefix, "/cmd") is None
+    assert k.alive_from_key("samalm/ep-7/alive/sim/0") == ("sim", "0")
+    assert k.alive_from_key("samalm/ep-8/alive/sim/0") is None
+
+
+@pytest.mark.parametrize("bad", ["", "a/b", "a*", "$x", "a b", "x" * 65])
+def test_bad_run_names_are_config_errors(bad):
+    with pytest.raises(ConfigError, match="--run"):
+        validate_run(bad)
