@@ -154,24 +154,27 @@ def run(args: argparse.Namespace) -> int:
     llm_spec = None if cfg.method in LLM_FREE else args.llm
     timeout = args.episode_timeout or backend.episode_timeout_s(cfg)
 
-    t0 = time.monotonic()
-    # Refuse a mismatching folder before any process starts.
-    folder, manifest = prepare_folder(args.out, preset, label, cfg, cases, llm_spec or "",
-                                      force=args.force)
-    with backend.open_stack(cfg, llm_spec) as stack:
-        if stack.llm_url:
-            manifest.llm_url = redact_url(stack.llm_url)
-            if llm_spec == "embedded":
-                manifest.llm_url = f"embedded ({manifest.llm_url})"
-            folder.write_manifest(manifest)
-        result = asyncio.run(run_cases(
-            folder, cases, backend.episode_fn(cfg, stack, folder, label, timeout_s=timeout),
-            # the runtime stops a late episode itself; this bound only catches a stuck launcher
-            backend.crashed_record_fn(cfg), parallel=args.parallel, timeout_s=timeout + 60.0,
-            progress=not args.no_progress))
-    manifest.finished = utc_now()
-    manifest.wall_s = round(time.monotonic() - t0, 3)
-    folder.write_manifest(manifest)
+    folder = EvalFolder(args.out, preset, label)
+    with folder.lock():
+        t0 = time.monotonic()
+        # Refuse a mismatching folder before any process starts.
+        folder, manifest = prepare_folder(args.out, preset, label, cfg, cases, llm_spec or "",
+                                          force=args.force)
+        with backend.open_stack(cfg, llm_spec) as stack:
+            if stack.llm_url:
+                manifest.llm_url = redact_url(stack.llm_url)
+                if llm_spec == "embedded":
+                    manifest.llm_url = f"embedded ({manifest.llm_url})"
+                folder.write_manifest(manifest)
+            result = asyncio.run(run_cases(
+                folder, cases, backend.episode_fn(cfg, stack, folder, label, timeout_s=timeout),
+                # the runtime stops a late episode itself; this bound only catches a stuck
+                # launcher
+                backend.crashed_record_fn(cfg), parallel=args.parallel, timeout_s=timeout + 60.0,
+                progress=not args.no_progress))
+        manifest.finished = utc_now()
+        manifest.wall_s = round(time.monotonic() - t0, 3)
+        folder.write_manifest(manifest)
     _pictures(args, cfg, folder, cases, result.ran)
     return _report(args, folder, cases, result)
 

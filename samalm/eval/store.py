@@ -23,6 +23,7 @@ import os
 import platform
 import re
 import tempfile
+from collections.abc import Iterator
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -242,6 +243,28 @@ class EvalFolder:
             if m:
                 found.append(int(m.group(1)))
         return sorted(found)
+
+    @contextlib.contextmanager
+    def lock(self) -> Iterator[None]:
+        """Hold the folder for one eval; a second eval on it fails at once (one line)."""
+        import fcntl
+
+        from samalm.errors import ConfigError
+
+        self.path.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                other = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+                raise ConfigError(f"{self.path}: another samalm eval (pid {other}) is writing "
+                                  "here; wait for it or use another --out") from None
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, str(os.getpid()).encode(), 0)
+            yield
+        finally:
+            os.close(fd)  # releases the lock
 
     def read_manifest(self) -> Manifest | None:
         """The manifest, or None when there is none. An unreadable one raises ConfigError."""

@@ -123,3 +123,15 @@ def test_eval_cli_refuses_other_config_before_starting_anything(
                      str(tmp_path / "other"), *bad]) == 2
     assert main(["eval", "--preset", "fov90_h5_r3", "--method", "samalm", "--out",
                  str(tmp_path / "o2"), "--label", "../evil"]) == 2
+
+
+def test_second_eval_on_a_folder_fails_at_once(tmp_path: Path) -> None:
+    f = EvalFolder(tmp_path, "p", "l")
+    with f.lock():
+        # a second process: another open file description on the same lock file
+        other = EvalFolder(tmp_path, "p", "l")
+        with pytest.raises(ConfigError) as err, other.lock():
+            pass
+        assert f"pid {os.getpid()}" in str(err.value)
+    with f.lock():  # released
+        pass
