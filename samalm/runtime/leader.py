@@ -157,7 +157,9 @@ async def _samalm(node: RobotNode, st: StepState, commit_by: Deadline, note_roun
 def _start_requery(node: RobotNode, st: StepState, index: int, requests: dict[int, Any]
                    ) -> RoundState:
     """Open round ``index`` here and send the re-query down the chain."""
+    st.rounds.pop(index, None)  # a round an earlier (now dead) leader opened here
     rs = node._round(st, index, requested=node.id in requests)
+    rs.leader = node.id
     feedback = {r: FeedbackWire(fb.local_reason, fb.global_reason)
                 for r, fb in requests.items() if fb is not None}
     nxt = node._next_down(st.chain)

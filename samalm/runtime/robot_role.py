@@ -89,6 +89,7 @@ class RoundState:
         self.hop_deadline = deadline
         self.feedback: dict[int, FeedbackWire] = {}
         self.requested_ids: set[int] | None = None  # leader: who was asked (None: everyone)
+        self.leader = -1  # the leader that opened this round (re-query rounds)
 
     def add_hops(self, hops: tuple[Hop, ...] | list[Hop]) -> None:
         for h in hops:
@@ -334,10 +335,15 @@ class RobotNode:
         self._pump(st, rs)
 
     def _on_requery(self, st: StepState, msg: RequeryMsg) -> None:
-        if st.decided or (msg.round in st.rounds and st.rounds[msg.round].forwarded_to is not None):
-            return
-        if st.leading:
-            return  # an old leader's re-query after we took over
+        if st.decided or st.leading:
+            return  # (leading: an old leader's re-query that crossed our take-over)
+        leader = msg.chain[0] if msg.chain else msg.sender
+        old = st.rounds.get(msg.round)
+        if old is not None:
+            if old.leader == leader and old.forwarded_to is not None:
+                return  # a duplicate
+            if old.leader != leader:
+                del st.rounds[msg.round]  # a new leader restarted the rounds after a death
         hop_in = list(msg.hops)
         nxt = self._next_down(msg.chain)
         if nxt is not None:  # forward first: the robots below start their calls sooner
@@ -345,6 +351,7 @@ class RobotNode:
             self._send(nxt, msgspec.structs.replace(msg, sender=self.id, hops=hops))
         asked = self.id in msg.requested
         rs = self._round(st, msg.round, requested=asked)
+        rs.leader = leader
         rs.add_hops(hop_in)
         if asked:
             from samalm.core.rounds import Feedback
