@@ -71,13 +71,16 @@ class CriticParams(msgspec.Struct, frozen=True, kw_only=True):
     # constant joint action (an option beyond the paper: two robots closing at 2.5 m/s are
     # 0.6 m nearer each step, so a t+1 check alone fires when it is too late to turn).
     pair_steps: int = 1
+    # The robot's field of view (from SimConfig): suggestions prefer velocities inside the
+    # cone around its heading, where the humans it has not seen cannot be (360 = no effect).
+    fov_deg: float = 360.0
 
     @classmethod
     def from_config(cls, critic_cfg: CriticConfig, sim_cfg: SimConfig | None = None
                     ) -> CriticParams:
-        # sim_cfg is accepted for the contract; robot and human sizes come from observations.
-        del sim_cfg
-        return cls(k=critic_cfg.k, n_th=critic_cfg.n_th, t_m=dict(critic_cfg.t_m),
+        # Robot and human sizes come from observations; only the FOV is taken from sim_cfg.
+        return cls(fov_deg=sim_cfg.fov_deg if sim_cfg is not None else 360.0,
+                   k=critic_cfg.k, n_th=critic_cfg.n_th, t_m=dict(critic_cfg.t_m),
                    time_penalty_after=critic_cfg.time_penalty_after,
                    velocity_samples=critic_cfg.velocity_samples,
                    # not (yet) a CriticConfig field: the paper's t+1 unless configured
@@ -164,10 +167,21 @@ def suggest_velocity(obs: Observation, action: Velocity, params: CriticParams,
         pen = pen + extra_penalty
     # How far inside some human's dis_s the velocity gets within k steps (0: never).
     intrusion = np.maximum(0.0, -chk.clearance)
+    blind = _outside_fov(candidates, obs.me.heading, params.fov_deg)
     dist = np.hypot(candidates[:, 0] - action.vx, candidates[:, 1] - action.vy)
-    best = int(np.lexsort((dist, intrusion, pen))[0])
+    best = int(np.lexsort((dist, blind, intrusion, pen))[0])
     vx, vy = candidates[best]
     return Velocity(_cm(vx), _cm(vy)), bool(pen[best] > 0)
+
+
+def _outside_fov(v: np.ndarray, heading: float, fov_deg: float) -> np.ndarray:
+    """(M,) True where a (non-zero) velocity points outside the FOV cone around ``heading``."""
+    if fov_deg >= 360.0:
+        return np.zeros(len(v), dtype=bool)
+    ang = np.arctan2(v[:, 1], v[:, 0]) - heading
+    off = np.abs((ang + np.pi) % (2.0 * np.pi) - np.pi)
+    moving = np.hypot(v[:, 0], v[:, 1]) > 1e-9
+    return moving & (off > math.radians(fov_deg) / 2.0 + 1e-9)
 
 
 def _candidates(obs: Observation, params: CriticParams, action: Velocity) -> np.ndarray:

@@ -134,7 +134,8 @@ TASK_DESCRIPTION = (
     "Observation lines: t = time in s. 'me': your position p, velocity v, goal g and distance "
     "to it. One line per human (human-N) and teammate (robot-N) you see: p, v, d = distance "
     "to you and its trend (shrinking/stable/growing) with the rate in m/s, dv = change of "
-    "speed since the last step, next = its position next step. Metres, m/s."
+    "speed since the last step, next = its position next step; 'arrived' = a teammate parked "
+    "at its goal. Metres, m/s."
 )
 
 _HINTS_LEGEND = (

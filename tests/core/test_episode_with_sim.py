@@ -14,6 +14,7 @@ import pytest
 
 from samalm.config import SimConfig, load_config
 from samalm.core.critics import CriticParams, RuleLocalCritic, global_critic
+from samalm.core.memory import HumanMemory
 from samalm.core.rounds import rounds_from_callables, run_rounds
 from samalm.deadline import Deadline
 from samalm.sim.env import CrowdEnv
@@ -71,11 +72,13 @@ def run_goal_policy(env: CrowdEnv, seed: int = 0):
 
 
 async def run_with_critics(env: CrowdEnv, params: CriticParams, *, z_th: float,
-                           round_limit: int, global_floor: float | None = None, seed: int = 0):
+                           round_limit: int, global_floor: float | None = None, seed: int = 0,
+                           memory_s: float | None = None):
     obs = env.reset(seed)
+    memory = {i: HumanMemory(memory_s) for i in obs} if memory_s is not None else None
     traces = []
     while not env.done:
-        nav = {i: obs[i] for i in env.agents}
+        nav = {i: obs[i] if memory is None else memory[i].update(obs[i]) for i in env.agents}
         actions, tr = await decide(nav, env.time, params, z_th=z_th, round_limit=round_limit,
                                    global_floor=global_floor)
         traces.append(tr)
