@@ -28,15 +28,16 @@ def swept_min_distance(
     ...                    np.array([0.0, 0.5]), np.array([0.0, 0.5])).item()
     0.5
     """
-    d0 = a0 - b0
-    dv = (a1 - a0) - (b1 - b0)
-    vv = np.einsum("...i,...i->...", dv, dv)
-    dd = np.einsum("...i,...i->...", d0, dv)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(vv > 0.0, -dd / np.where(vv > 0.0, vv, 1.0), 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    closest = d0 + t[..., None] * dv
-    return np.sqrt(np.einsum("...i,...i->...", closest, closest))
+    # Component-wise: much faster than einsum on broadcast views.
+    d0x = a0[..., 0] - b0[..., 0]
+    d0y = a0[..., 1] - b0[..., 1]
+    dvx = (a1[..., 0] - a0[..., 0]) - (b1[..., 0] - b0[..., 0])
+    dvy = (a1[..., 1] - a0[..., 1]) - (b1[..., 1] - b0[..., 1])
+    vv = dvx * dvx + dvy * dvy
+    moving = vv > 0.0
+    t = -(d0x * dvx + d0y * dvy) / np.where(moving, vv, 1.0)
+    t = np.clip(np.where(moving, t, 0.0), 0.0, 1.0)
+    return np.hypot(d0x + t * dvx, d0y + t * dvy)
 
 
 def segment_point_min(
