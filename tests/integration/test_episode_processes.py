@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import signal
 import time
 
@@ -167,3 +168,32 @@ async def test_other_methods_run_through_the_same_runtime(router, tmp_path, meth
             assert d["central"]["actor"]["messages"]
         else:
             assert "rounds_trace" not in d  # no critics, first proposal executed
+
+
+async def test_requery_travels_down_with_feedback_and_back_up(router, tmp_path):
+    # z_th = 100: any penalty triggers a re-query (seed 0 has a human inside robot 1's social
+    # distance at step 0, hand-checked: local score 95).
+    cfg = load_config("fov360_h10_r5", overrides=[
+        "method=samalm", "critic.z_th=100", "critic.round_limit=1", "sim.time_limit=0.5",
+        "runtime.step_deadline_s=5.0"])
+    with fake_llm_server(latency=0.0) as url:
+        rec = await run_episode(cfg, 0, run="it-requery", llm_url=url, connect=router,
+                                out_dir=tmp_path)
+    assert rec.status == "completed", rec.error
+    d = rec.decisions[0]
+    chain = d["chain"]
+    rt = d["rounds_trace"]
+    assert len(rt["rounds"]) == 2 and rt["stop_reason"] == "round_limit"
+    r0 = rt["rounds"][0]
+    low = sorted(p["robot"] for p in r0["proposals"] if p["score"] < r0["z"])
+    assert low and d["rounds"][1]["requested"] == low
+    hops = [(h[0], h[2], h[3]) for h in d["rounds"][1]["hops"]]
+    down = [("requery", a, b) for a, b in itertools.pairwise(chain)]
+    up = [("bundle", b, a) for a, b in reversed(list(itertools.pairwise(chain)))]
+    assert [h for h in hops if h[0] == "requery"] == down
+    assert [h for h in hops if h[0] == "bundle"] == up
+    reasons = {e["robot"]: e["reason"] for e in d["rounds"][0]["entries"]}
+    for e in d["rounds"][1]["entries"]:
+        prompt = e["actor"]["messages"][-1]["content"]
+        assert reasons[e["robot"]] in prompt  # D_i = [R_i, R̄] reached the actor
+        assert rt["rounds"][0]["global_reason"] in prompt
