@@ -594,8 +594,8 @@ async def _main(cfg: Config, rid: int, run_ns: str, startup_wait_s: float) -> in
         install_stop_signals(asyncio.get_running_loop(), node.stop)
         node.start()
         code = await node.run_until_done(startup_wait_s)
-        log.info("robot_exit", robot=rid, dropped=dict(node.codec.dropped),
-                 stats=dict(node.stats))
+        emit = log.warning if node.codec.dropped else log.info
+        emit("robot_exit", robot=rid, dropped=dict(node.codec.dropped), stats=dict(node.stats))
         return code
     finally:
         if node is not None:

@@ -308,8 +308,10 @@ async def run_episode_process(cfg: Config, run_ns: str, seed: int, record_path: 
         node.t.publish(node.keys.result(seed), node.codec.encode(ResultMsg(
             episode=seed, status=status, metrics=metrics, record=str(record_path),
             error=error)))
-        log.info("episode_done", seed=seed, status=status, steps=node.env.step_index,
-                 dropped=dict(node.codec.dropped))
+        # Dropped messages are worth a warning: someone sends what nobody asked for.
+        emit = log.warning if node.codec.dropped else log.info
+        emit("episode_done", seed=seed, status=status, steps=node.env.step_index,
+             dropped=dict(node.codec.dropped))
         await asyncio.sleep(0.1)  # let the result leave before the session closes
         return 0 if status == "completed" else 1
     finally:

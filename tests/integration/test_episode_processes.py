@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import json
 import signal
 import time
 
@@ -197,3 +198,51 @@ async def test_requery_travels_down_with_feedback_and_back_up(router, tmp_path):
         prompt = e["actor"]["messages"][-1]["content"]
         assert reasons[e["robot"]] in prompt  # D_i = [R_i, R̄] reached the actor
         assert rt["rounds"][0]["global_reason"] in prompt
+
+
+async def test_garbage_on_every_key_changes_nothing(router, tmp_path):
+    """Random bytes, wrong versions and spoofed commands are dropped; the run is unchanged."""
+    import random
+
+    from samalm.config import ZenohConfig
+    from samalm.runtime.keys import Keys
+    from samalm.runtime.messages import CmdMsg, Codec
+    from samalm.runtime.transport import Transport
+    from samalm.state import Velocity
+
+    cfg = load_config("fov360_h5_r3", overrides=["method=goal", *SHORT])
+    run = "it-garbage"
+    k = Keys(run)
+    keys = [k.obs(0), k.obs(1), k.cmd(0), k.cmd(2), k.chain(0), k.chain(1), k.chain(2), k.trace,
+            k.state, k.result(3)]
+    codec = Codec()
+    spoof = codec.encode(CmdMsg(step=0, robot=1, action=Velocity(1.0, 0.0)))  # on robot 2's key
+    newer = codec.encode(CmdMsg(step=0, robot=0, action=Velocity(1.0, 0.0))).replace(
+        b"\xa1v\x01", b"\xa1v\x07")
+    rng = random.Random(7)
+    t = await Transport.open(ZenohConfig(connect=router))
+    stop = asyncio.Event()
+
+    async def spray():
+        while not stop.is_set():
+            for key in keys:
+                t.publish(key, rng.randbytes(rng.randint(0, 64)))
+            t.publish(k.cmd(2), spoof)
+            t.publish(k.cmd(0), newer)
+            await asyncio.sleep(0.005)
+
+    task = asyncio.create_task(spray())
+    try:
+        rec = await run_episode(cfg, 3, run=run, llm_url=None, connect=router, out_dir=tmp_path)
+    finally:
+        stop.set()
+        await task
+        await t.close()
+    ref = _in_process(cfg, 3)
+    assert rec.status == "completed", rec.error
+    assert rec.steps == ref.steps and rec.events == ref.events
+    sim_log = json.loads((tmp_path / "logs" / f"{run}-sim.log").read_text().splitlines()[-1])
+    dropped = sim_log["dropped"]
+    assert dropped["malformed"] > 0 and dropped["sender"] > 0 and dropped["version"] > 0
+    robot_log = (tmp_path / "logs" / f"{run}-robot0.log").read_text().splitlines()[-1]
+    assert json.loads(robot_log)["dropped"]["malformed"] > 0
