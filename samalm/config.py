@@ -125,15 +125,42 @@ class CriticConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         default_factory=lambda: {"mobile": 30.0, "dog": 30.0, "drone": 30.0}
     )
     time_penalty_after: float = 30.0  # the "t > 30" of Eq. 6
-    z_th: float = 90.0
+    # The four options below default by profile (Config.__post_init__ fills them): the faithful
+    # profile uses the paper's rule alone; the enhanced one adds what the decision-core tests
+    # showed the fusion needs. With near-equal local scores omega ~ 1 and Z ~ mean(Q_i), so a
+    # robot-robot conflict alone never lowers Z below z_th = 90 (3 robots, 20 seeds: 19 robot
+    # collisions); z_th 99, a global floor of 95 and a 4-step pair check gave 17/20 successes.
+    z_th: float | msgspec.UnsetType = msgspec.UNSET  # faithful 90, enhanced 99
+    global_floor: float | None | msgspec.UnsetType = msgspec.UNSET  # faithful None, enhanced 95
+    pair_steps: int | msgspec.UnsetType = msgspec.UNSET  # faithful 1 (t+1), enhanced 4
+    human_memory_s: float | msgspec.UnsetType = msgspec.UNSET  # faithful 0, enhanced 2 s
     kappa: float = 1.0
     round_limit: int = 3  # re-query rounds after the first proposal round
     velocity_samples: int = 48  # for the "nearest passing velocity" hint
 
+    def resolve(self, profile: str) -> None:
+        """Fill the profile-dependent options the user left unset."""
+        enhanced = profile == "enhanced"
+        if self.z_th is msgspec.UNSET:
+            self.z_th = 99.0 if enhanced else 90.0
+        if self.global_floor is msgspec.UNSET:
+            self.global_floor = 95.0 if enhanced else None
+        if self.pair_steps is msgspec.UNSET:
+            self.pair_steps = 4 if enhanced else 1
+        if self.human_memory_s is msgspec.UNSET:
+            self.human_memory_s = 2.0 if enhanced else 0.0
+
     def __post_init__(self) -> None:
         _require(self.k >= 1, "critic.k", "must be >= 1")
         _require(self.n_th >= 0, "critic.n_th", "must be >= 0")
-        _require(self.z_th <= 100.0, "critic.z_th", "must be <= 100")
+        _require(self.z_th is msgspec.UNSET or self.z_th <= 100.0, "critic.z_th",
+                 "must be <= 100")
+        _require(self.global_floor in (None, msgspec.UNSET) or self.global_floor <= 100.0,
+                 "critic.global_floor", "must be <= 100")
+        _require(self.pair_steps is msgspec.UNSET or self.pair_steps >= 1, "critic.pair_steps",
+                 "must be >= 1")
+        _require(self.human_memory_s is msgspec.UNSET or self.human_memory_s >= 0,
+                 "critic.human_memory_s", "must be >= 0")
         _require(self.kappa > 0, "critic.kappa", "must be > 0")
         _require(self.round_limit >= 0, "critic.round_limit", "must be >= 0")
         _require(self.velocity_samples >= 4, "critic.velocity_samples", "must be >= 4")
@@ -236,6 +263,7 @@ class Config(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         return self.robot_llm.get(robot_id, self.llm)
 
     def __post_init__(self) -> None:
+        self.critic.resolve(self.profile)
         if self.profile == "faithful":
             _require(self.shield == "none", "shield", "the faithful profile has no shield")
         for rid in self.robot_llm:

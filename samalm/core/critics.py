@@ -83,8 +83,9 @@ class CriticParams(msgspec.Struct, frozen=True, kw_only=True):
                    k=critic_cfg.k, n_th=critic_cfg.n_th, t_m=dict(critic_cfg.t_m),
                    time_penalty_after=critic_cfg.time_penalty_after,
                    velocity_samples=critic_cfg.velocity_samples,
-                   # not (yet) a CriticConfig field: the paper's t+1 unless configured
-                   pair_steps=int(getattr(critic_cfg, "pair_steps", 1)))
+                   # unset outside a Config (profile not known): the paper's t+1
+                   pair_steps=critic_cfg.pair_steps
+                   if isinstance(critic_cfg.pair_steps, int) else 1)
 
 
 class Penalty(msgspec.Struct, frozen=True, kw_only=True):

@@ -150,7 +150,8 @@ async def _samalm(node: RobotNode, st: StepState, commit_by: Deadline, note_roun
 
     decision = await run_rounds(list(st.chain), propose_round, score_global,
                                 z_th=cfg.critic.z_th, round_limit=cfg.critic.round_limit,
-                                deadline=commit_by, kappa=cfg.critic.kappa)
+                                deadline=commit_by, kappa=cfg.critic.kappa,
+                                global_floor=cfg.critic.global_floor)
     return dict(decision.actions), msgspec.to_builtins(decision.trace)
 
 
