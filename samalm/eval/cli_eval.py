@@ -37,11 +37,9 @@ from samalm.eval.store import (
     utc_now,
     versions,
 )
-from samalm.logs import get_logger
 
 __all__ = ["build_config", "configure_parser", "prepare_folder", "run"]
 
-_log = get_logger("samalm.eval.cli")
 LLM_FREE = ("orca", "goal")
 
 

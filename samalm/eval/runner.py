@@ -23,7 +23,10 @@ from samalm.logs import get_logger
 
 __all__ = ["RunResult", "plan", "run_cases"]
 
-_log = get_logger("samalm.eval.runner")
+
+
+def _log():  # looked up per use: logging may be reconfigured after import (tests, CLI)
+    return get_logger("samalm.eval.runner")
 
 EpisodeFn = Callable[[int], Awaitable[Any]]
 CrashFn = Callable[[int, str], Any]
@@ -51,7 +54,7 @@ def plan(folder: EvalFolder, cases: Sequence[int]) -> tuple[dict[int, EpisodeSum
             continue
         rec = load_record(path)
         if rec is None:
-            _log.warning("rerun_unreadable_record", case=k, path=str(path))
+            _log().warning("rerun_unreadable_record", case=k, path=str(path))
             unreadable.append(k)
             todo.append(k)
         else:
@@ -92,7 +95,7 @@ async def run_cases(
                 rec = crashed(k, f"episode exceeded the eval timeout of {timeout_s:.0f} s")
             except Exception as exc:  # a crashed episode is a result, never dropped
                 tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
-                _log.warning("episode_crashed", case=k, error=tb)
+                _log().warning("episode_crashed", case=k, error=tb)
                 rec = crashed(k, tb)
             save_record(folder.case_path(k), rec)
             s = summarize(rec, case=k)

@@ -54,7 +54,10 @@ __all__ = [
 MANIFEST_NAME = "manifest.json"
 MANIFEST_VERSION = 1
 _CASE_RE = re.compile(r"^case-(\d+)\.msgpack$")
-_log = get_logger("samalm.eval.store")
+
+
+def _log():  # looked up per use: logging may be reconfigured after import (tests, CLI)
+    return get_logger("samalm.eval.store")
 
 
 class Manifest(msgspec.Struct, kw_only=True):
@@ -324,5 +327,5 @@ def load_record(path: str | Path) -> Any | None:
     except FileNotFoundError:
         return None
     except Exception as exc:  # any decode/validation/OS error: the case is simply not done
-        _log.warning("unreadable_record", path=str(path), error=f"{type(exc).__name__}: {exc}")
+        _log().warning("unreadable_record", path=str(path), error=f"{type(exc).__name__}: {exc}")
         return None
