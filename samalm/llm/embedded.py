@@ -103,6 +103,22 @@ def wait_ready(url: str, timeout_s: float, proc: subprocess.Popen | None = None)
         time.sleep(0.2)
 
 
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM it when the parent dies (Linux PR_SET_PDEATHSIG).
+
+    A parent killed without running its ``finally`` (SIGKILL, or SIGTERM without a handler)
+    would otherwise leave a server holding two CPU cores.
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 class EmbeddedServer:
     """The llama.cpp server as a child process; use as a context manager.
 
@@ -142,12 +158,14 @@ class EmbeddedServer:
         cmd = server_command(model, host=self.host, port=self.port, n_threads=self.n_threads,
                              cache=self.cache)
         if self.inherit_output:
-            self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, start_new_session=True)
+            self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, start_new_session=True,
+                                         preexec_fn=_die_with_parent)
         else:
             assert self.log_path is not None
             with open(self.log_path, "ab") as log:
                 self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log,
-                                             stderr=subprocess.STDOUT, start_new_session=True)
+                                             stderr=subprocess.STDOUT, start_new_session=True,
+                                             preexec_fn=_die_with_parent)
         try:
             wait_ready(self.url, self.ready_timeout_s, self.proc)
         except BaseException as exc:
