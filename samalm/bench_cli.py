@@ -1,0 +1,205 @@
+"""``samalm bench KIND``: runtime benchmarks (issue 9); each prints figures, then ONE JSON line.
+
+Kinds (see :mod:`samalm.benchmarks` for what each measures)::
+
+    samalm bench step --robots 5 --latency 0.1 --rounds 2 --json
+    samalm bench overhead --robots 5 --json
+    samalm bench latency --json
+    samalm bench sweep --cases 2 --json
+    samalm bench llm --json
+
+The fake LLM server these start is the TEST DOUBLE ``samalm llm fake``. Figures from these
+shared 2-core VMs are noisy (10-60 ms stalls): run a benchmark a few times and quote medians
+(``python bench/perf_report.py`` does that for the whole set).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import sys
+from typing import Any
+
+from samalm.errors import ConfigError
+
+__all__ = ["configure_parser", "run"]
+
+
+def _positive_int(name: str):
+    def conv(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected an integer, got {text!r}"
+                                             ) from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name}: must be >= 1, got {v}")
+        return v
+    return conv
+
+
+def _nonneg_float(name: str):
+    def conv(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected a number, got {text!r}"
+                                             ) from None
+        if not math.isfinite(v) or v < 0:
+            raise argparse.ArgumentTypeError(f"{name}: must be a finite number >= 0")
+        return v
+    return conv
+
+
+def _team_args(p: argparse.ArgumentParser, robots: int) -> None:
+    p.add_argument("--robots", type=_positive_int("--robots"), default=robots,
+                   help=f"robots in the team (default {robots})")
+    p.add_argument("--steps", type=_positive_int("--steps"), default=12,
+                   help="simulator steps per episode (default 12; step 0 is not measured)")
+    p.add_argument("--episodes", type=_positive_int("--episodes"), default=1,
+                   help="episodes (seeds 0..K-1), one after another (default 1)")
+    p.add_argument("--preset", default="default", help="base preset (default: default)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra configuration override (repeatable)")
+    p.add_argument("--json", action="store_true", help="(always on) last line is JSON")
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="kind", required=True)
+
+    p = sub.add_parser("step", help="step wall time vs the LLM critical path; sequential design")
+    _team_args(p, 5)
+    p.add_argument("--latency", type=_nonneg_float("--latency"), default=0.1,
+                   help="fake LLM seconds per answer (default 0.1)")
+    p.add_argument("--rounds", type=_positive_int("--rounds"), default=1,
+                   help="rounds forced per step (default 1)")
+    p.add_argument("--critic", default="rule", choices=["rule", "llm", "hybrid"])
+    p.add_argument("--method", default="samalm", choices=["samalm", "ablation", "centralized"])
+    p.add_argument("--seq-steps", type=int, default=3,
+                   help="steps of the sequential in-process design (0: skip; default 3)")
+
+    p = sub.add_parser("overhead", help="framework ms and Zenoh messages per step (latency 0)")
+    _team_args(p, 5)
+    p.add_argument("--rounds", type=_positive_int("--rounds"), default=1)
+    p.add_argument("--method", default="samalm",
+                   choices=["samalm", "ablation", "centralized", "goal", "orca"])
+
+    p = sub.add_parser("latency", help="observation-to-command round trip over Zenoh")
+    _team_args(p, 1)
+    p.set_defaults(steps=200)
+    p.add_argument("--method", default="goal", choices=["goal", "orca"],
+                   help="a zero-latency actor (default goal)")
+
+    p = sub.add_parser("sweep", help="wall time of the Table I sweep with the zero-latency fake")
+    p.add_argument("--cases", type=_positive_int("--cases"), default=50,
+                   help="cases per cell (default 50, the whole sweep)")
+    p.add_argument("--presets", default="fov90_h5_r3,fov360_h5_r3,fov360_h10_r5")
+    p.add_argument("--methods", default="centralized,ablation,samalm")
+    p.add_argument("--parallel", type=_positive_int("--parallel"), default=2,
+                   help="episodes at once per eval (default 2)")
+    p.add_argument("--out", default=None, help="keep the eval folders here (default: temp)")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("llm", help="seconds and tokens per decision with the embedded model")
+    p.add_argument("--url", default=None, help="an already running server (default: start one)")
+    p.add_argument("--calls", type=_positive_int("--calls"), default=6)
+    p.add_argument("--json", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    kind = args.kind
+    if kind == "step":
+        from samalm.benchmarks.step import run_step
+
+        out = asyncio.run(run_step(
+            robots=args.robots, latency=args.latency, rounds=args.rounds, steps=args.steps,
+            episodes=args.episodes, seq_steps=args.seq_steps, critic=args.critic,
+            method=args.method, preset=args.preset, extra=args.set))
+        _lines_step(out)
+    elif kind == "overhead":
+        from samalm.benchmarks.overhead import run_overhead
+
+        out = asyncio.run(run_overhead(robots=args.robots, rounds=args.rounds, steps=args.steps,
+                                       episodes=args.episodes, method=args.method,
+                                       preset=args.preset, extra=args.set))
+        _lines_overhead(out)
+    elif kind == "latency":
+        from samalm.benchmarks.latency import run_latency
+
+        out = asyncio.run(run_latency(robots=args.robots, steps=args.steps,
+                                      episodes=args.episodes, method=args.method,
+                                      preset=args.preset, extra=args.set))
+        _lines_latency(out)
+    elif kind == "sweep":
+        from samalm.benchmarks.sweep import run_sweep
+
+        out = run_sweep(cases=args.cases, presets=_csv(args.presets), methods=_csv(args.methods),
+                        parallel=args.parallel, out=args.out)
+        _lines_sweep(out)
+    elif kind == "llm":
+        from samalm.benchmarks.llm import run_llm
+
+        out = run_llm(url=args.url, calls=args.calls)
+        _lines_llm(out)
+    else:  # argparse guarantees a kind
+        raise ConfigError(f"bench: unknown kind {kind!r}")
+    print(json.dumps(out, separators=(",", ":")), flush=True)
+    return 0 if out.get("ok", True) else 1
+
+
+def _csv(text: str) -> list[str]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    if not items:
+        raise ConfigError(f"expected a comma-separated list, got {text!r}")
+    return items
+
+
+def _p(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def _ms(x: Any) -> str:
+    return "-" if x is None else f"{1000 * x:.1f} ms"
+
+
+def _lines_step(o: dict[str, Any]) -> None:
+    _p(f"step: {o['robots']} robots, latency {o['latency_s']} s, {o['rounds']} round(s) forced "
+       f"(seen {o['rounds_seen']}), {o['calls_per_round']} LLM call(s) per round on the chain")
+    _p(f"  runtime step        {_ms(o['step_s'])}  (median of {o['steps_measured']} steps, "
+       f"{o['degraded_steps']} degraded)")
+    _p(f"  critical path       {_ms(o['critical_path_s'])}   ratio {o['ratio']}")
+    _p(f"  sequential design   {_ms(o['sequential_step_s'])}   speed-up {o['speedup']}")
+    _p(f"  in-process, concurrent (no Zenoh) {_ms(o.get('inprocess_concurrent_step_s'))}")
+    _p(f"  fake server: {o['fake_requests']} requests, up to {o['fake_max_in_flight']} at once")
+
+
+def _lines_overhead(o: dict[str, Any]) -> None:
+    m = o["messages"]
+    _p(f"overhead: {o['robots']} robots, method {o['method']}, latency 0 "
+       f"({o['steps_measured']} steps)")
+    _p(f"  framework time per step  p50 {o['ms_per_step']} ms  p90 {o['step_ms'].get('p90')} ms")
+    _p(f"  Zenoh messages per step  {m['messages']}  {m['by_kind']}  ({m['kbytes']} KiB)")
+
+
+def _lines_latency(o: dict[str, Any]) -> None:
+    _p(f"latency: observation -> command over Zenoh, {o['robots']} robot(s), method "
+       f"{o['method']}, {o['rtt_ms'].get('n')} steps")
+    _p(f"  p50 {o['p50_ms']} ms  p90 {o['p90_ms']} ms  p99 {o['p99_ms']} ms")
+
+
+def _lines_sweep(o: dict[str, Any]) -> None:
+    _p(f"sweep: {len(o['cells'])} cells x {o['cases']} cases, parallel {o['parallel']}: "
+       f"{o['wall_s']} s ({o['episodes']} episodes, {o['s_per_episode']} s each)")
+    if o.get("extrapolated"):
+        _p(f"  EXTRAPOLATED to the whole sweep (3 x 50 x 3 = 450 episodes): "
+           f"{o['full_sweep_s_extrapolated']} s")
+
+
+def _lines_llm(o: dict[str, Any]) -> None:
+    _p(f"llm: {o.get('model')}: {o.get('decision_s')} s per decision, "
+       f"{o.get('prompt_tokens')} prompt + {o.get('completion_tokens')} completion tokens")
+    _p(f"  without prefix reuse {o.get('decision_s_no_cache')} s "
+       f"(speed-up {o.get('cache_speedup')}); prefill {o.get('prefill_s')} s vs "
+       f"{o.get('prefill_s_no_cache')} s")

@@ -1,0 +1,124 @@
+"""Run benchmark episodes through the real runtime and read per-step timings from the records.
+
+:func:`run_runtime` starts a router and the fake LLM server (TEST DOUBLE, fixed latency) with
+``samalm.runtime.launcher.LocalStack``, then runs each seed with ``run_episode``: one simulator
+and one process per robot, talking over Zenoh exactly as in an evaluation. Timings come from
+the simulator's own per-step trace in the record (``decisions[i]["sim"]``): ``wait_s`` is from
+publishing the observations to holding every command, ``env_step_s`` the physics step.
+
+:func:`step_timings` is pure (record in, rows out), so tests can check it on any record.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from samalm.config import Config
+
+__all__ = ["EpisodeRun", "StepTiming", "fake_server_stats", "run_runtime", "step_timings"]
+
+
+class StepTiming(msgspec.Struct, frozen=True):
+    step: int
+    wall_s: float  # observations published -> every command in -> env stepped
+    wait_s: float
+    rounds: int  # rounds the leader ran (0: no trace, e.g. a non-deciding step)
+    degraded: bool  # some command was a fallback/own proposal/late, not the decision
+
+
+class EpisodeRun(msgspec.Struct):
+    seed: int
+    status: str
+    steps: list[StepTiming]
+    wall_s: float  # whole episode incl. process start-up and shutdown
+    messages: dict[str, Any] | None = None
+    error: str = ""
+
+
+def step_timings(record: Any) -> list[StepTiming]:
+    """One row per simulator step that has the simulator's timing."""
+    out: list[StepTiming] = []
+    for d in record.decisions:
+        sim = d.get("sim") or {}
+        if "wait_s" not in sim:
+            continue
+        cmds = d.get("commands") or {}
+        degraded = bool(d.get("sim_fallback") or d.get("missing")) or any(
+            str(c.get("source", "")).split("+")[0] != "decision" for c in cmds.values())
+        rounds = len(d.get("rounds") or [])
+        out.append(StepTiming(step=int(d.get("step", -1)),
+                              wall_s=float(sim["wait_s"]) + float(sim.get("env_step_s", 0.0)),
+                              wait_s=float(sim["wait_s"]), rounds=rounds, degraded=degraded))
+    return out
+
+
+def fake_server_stats(url: str) -> dict[str, Any]:
+    """The fake server's counters (``GET /fake/stats``), or {} if unreachable."""
+    import httpx
+
+    try:
+        return dict(httpx.get(url.rstrip("/") + "/fake/stats", timeout=5.0).json())
+    except (httpx.HTTPError, ValueError):
+        return {}
+
+
+async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
+                      count_messages: bool = False, out_dir: Path | None = None,
+                      llm: str = "fake") -> tuple[list[EpisodeRun], dict[str, Any]]:
+    """Run ``seeds`` one after another through the runtime; returns the runs and fake stats.
+
+    ``llm``: "fake" (the TEST DOUBLE with ``latency`` seconds per answer) or "none" (for the
+    non-LLM methods).
+    """
+    from samalm.runtime.launcher import LocalStack
+
+    tmp = None
+    if out_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="samalm-bench-")
+        out_dir = Path(tmp.name)
+    stack = LocalStack(cfg, None if llm == "none" else llm, log_dir=out_dir / "logs",
+                       fake_latency=latency)
+    runs: list[EpisodeRun] = []
+    stats: dict[str, Any] = {}
+    try:
+        await asyncio.to_thread(stack.start)
+        try:
+            for seed in seeds:
+                runs.append(await _one(cfg, seed, stack, out_dir, count_messages))
+            if stack.llm_url:
+                stats = await asyncio.to_thread(fake_server_stats, stack.llm_url)
+        finally:
+            await asyncio.shield(asyncio.to_thread(stack.stop))
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    return runs, stats
+
+
+async def _one(cfg: Config, seed: int, stack: Any, out_dir: Path, count: bool) -> EpisodeRun:
+    from samalm.benchmarks.counter import MessageCounter
+    from samalm.runtime.launcher import run_episode
+
+    run = f"bench-{os.getpid()}-{seed}-{time.monotonic_ns() % 100000}"
+    t0 = time.monotonic()
+    if count:
+        async with MessageCounter(stack.connect, run) as counter:
+            rec = await run_episode(cfg, seed, run=run, llm_url=stack.llm_url,
+                                    connect=stack.connect, out_dir=out_dir)
+            await asyncio.sleep(0.2)  # the last state/trace messages may still be on their way
+        steps = step_timings(rec)
+        messages: dict[str, Any] | None = counter.per_step(len(steps))
+    else:
+        rec = await run_episode(cfg, seed, run=run, llm_url=stack.llm_url,
+                                connect=stack.connect, out_dir=out_dir)
+        steps = step_timings(rec)
+        messages = None
+    return EpisodeRun(seed=seed, status=rec.status, steps=steps,
+                      wall_s=time.monotonic() - t0, messages=messages, error=rec.error)

@@ -1,0 +1,94 @@
+"""Benchmark configurations: team size, episode length, and forced re-query rounds (pure).
+
+Forcing r rounds. The runtime has no switch for "always re-query"; ``critic.z_th`` is capped at
+100 and ``Z`` reaches 100 whenever no critic finds a penalty, and with equal local scores
+``omega = 1`` so the global score never lowers ``Z``. These overrides make every step after
+step 0 re-query until the round limit with the real rule critics, through the real runtime:
+
+* ``critic.round_limit = r - 1``  (round 0 plus r - 1 re-query rounds);
+* ``critic.kappa = 1e-9``         entropy ~0, so ``omega ~ 0`` and ``Z ~ Q̄``;
+* ``critic.time_penalty_after = -1`` and ``critic.t_m = 0`` for every type: the global time
+  penalty ``1.25 * t`` holds from the first step on, so ``Q̄ < 100 = z_th`` whenever t > 0,
+  and it names every navigating robot, so every robot is re-queried each round.
+
+At step 0 (t = 0) the time penalty is 0, so step 0 may commit after one round; the benchmarks
+read the rounds each step really ran from its trace and leave step 0 out anyway (cold start).
+
+>>> forced_rounds_overrides(1)
+['critic.round_limit=0']
+>>> len(forced_rounds_overrides(3))
+5
+>>> arena_radius(3, 5), arena_radius(50, 5)
+(4.0, 6.88)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from samalm.config import ROBOT_TYPES, Config, load_config
+from samalm.errors import ConfigError
+
+__all__ = ["arena_radius", "bench_config", "calls_per_round", "forced_rounds_overrides"]
+
+
+def forced_rounds_overrides(rounds: int) -> list[str]:
+    """``--set`` items that make every step (t > 0) run exactly ``rounds`` rounds."""
+    if rounds < 1:
+        raise ConfigError(f"--rounds: must be >= 1, got {rounds}")
+    out = [f"critic.round_limit={rounds - 1}"]
+    if rounds > 1:
+        t_m = ", ".join(f"{t} = 0.0" for t in ROBOT_TYPES)
+        out += ["critic.z_th=100.0", "critic.kappa=1e-9", "critic.time_penalty_after=-1.0",
+                f"critic.t_m={{ {t_m} }}"]
+    return out
+
+
+def arena_radius(robots: int, humans: int) -> float:
+    """A circle-crossing radius on which ``robots + humans`` agents can be placed (>= 4 m).
+
+    Measured: 55 agents need about 6 m (seeds 0-4 all place at 6 m, two of five at 5 m).
+    """
+    return round(max(4.0, 0.125 * (robots + humans)), 2)
+
+
+def calls_per_round(cfg: Config) -> int:
+    """LLM calls on the longest chain of dependent calls in one round of ``cfg.method``.
+
+    samalm: actor then (llm/hybrid) critic of the same robot, one after the other; the robots'
+    chains run side by side. ablation: the actor only. centralized: one call for the team.
+    """
+    if cfg.method == "samalm":
+        return 2 if cfg.critic.mode in ("llm", "hybrid") else 1
+    if cfg.method in ("ablation", "centralized"):
+        return 1
+    return 0
+
+
+def bench_config(*, robots: int, rounds: int = 1, steps: int = 20, method: str = "samalm",
+                 critic: str = "rule", preset: str = "default", humans: int | None = None,
+                 extra: list[str] | None = None) -> Config:
+    """The configuration of one benchmark episode (``steps`` simulator steps at most)."""
+    if robots < 1:
+        raise ConfigError(f"--robots: must be >= 1, got {robots}")
+    if steps < 2:
+        raise ConfigError(f"--steps: must be >= 2, got {steps}")
+    base = load_config(preset)
+    h = base.sim.humans if humans is None else humans
+    over: list[str] = [
+        f"method={method}", f"critic.mode={critic}", f"sim.robots={robots}", f"sim.humans={h}",
+        f"sim.circle_radius={max(base.sim.circle_radius, arena_radius(robots, h))}",
+        # The episode ends by timeout after `steps` steps unless every robot arrives first.
+        f"sim.time_limit={steps * base.sim.dt + base.sim.dt / 2}",
+        "name=bench",
+    ]
+    if method == "samalm":
+        over += forced_rounds_overrides(rounds)
+    over += list(extra or [])
+    return load_config(preset, None, over)
+
+
+def describe(cfg: Config) -> dict[str, Any]:
+    """The configuration facts a benchmark JSON line carries."""
+    return {"method": cfg.method, "critic": cfg.critic.mode, "profile": cfg.profile,
+            "humans": cfg.sim.humans, "robots": cfg.sim.robots}

@@ -1,0 +1,113 @@
+"""``samalm bench step``: is a step as long as its LLM calls, and no longer?
+
+N robots through the real runtime (router, simulator, N robot processes over Zenoh) against the
+fake LLM server (TEST DOUBLE) answering every call after exactly ``latency`` seconds, with r
+re-query rounds forced per step (:mod:`samalm.benchmarks.setup`). For each step after step 0:
+
+* ``step_s``: simulator time from publishing the observations to holding all N commands,
+  plus the physics step (medians over steps of all episodes);
+* ``critical_path_s = rounds x calls_per_round x latency``: the LLM calls on the longest
+  chain of dependent calls (actor, then an LLM critic when ``--critic llm|hybrid``); the
+  robots' calls in a round are independent, so they can overlap;
+* ``ratio = step_s / critical_path_s`` (median of the per-step ratios; >= 1 by construction);
+* ``sequential_step_s``: the naive design, the same decision code with the robots called one
+  after another in one process (:mod:`samalm.benchmarks.sequential`), same server and config;
+  ``speedup = sequential_step_s / step_s``.
+
+The fake server's ``max_in_flight`` shows it served the robots' calls concurrently.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from samalm.benchmarks.episodes import EpisodeRun, run_runtime
+from samalm.benchmarks.setup import bench_config, calls_per_round, describe
+from samalm.benchmarks.stats import machine, median, summary
+from samalm.config import Config
+from samalm.errors import ConfigError
+
+__all__ = ["aggregate", "run_step"]
+
+
+def aggregate(runs: list[EpisodeRun], latency: float, cpr: int) -> dict[str, Any]:
+    """Medians over the steps (step 0 left out) of every run; pure."""
+    walls, ratios, rounds, degraded = [], [], [], 0
+    for run in runs:
+        for s in run.steps:
+            if s.step == 0:
+                continue  # cold start: first HTTP connections, first imports on the path
+            walls.append(s.wall_s)
+            rounds.append(s.rounds)
+            degraded += s.degraded
+            cp = s.rounds * cpr * latency
+            if cp > 0:
+                ratios.append(s.wall_s / cp)
+    med_rounds = median(rounds) if rounds else 0
+    return {
+        "step_s": round(median(walls), 4) if walls else None,
+        "critical_path_s": round(med_rounds * cpr * latency, 4) if rounds else None,
+        "ratio": round(median(ratios), 3) if ratios else None,
+        "rounds_seen": sorted(set(rounds)),
+        "steps_measured": len(walls),
+        "degraded_steps": degraded,
+        "step_ms": summary(walls, scale=1000.0, digits=2),
+    }
+
+
+async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
+                   episodes: int = 1, seq_steps: int = 3, critic: str = "rule",
+                   method: str = "samalm", preset: str = "default", inprocess: bool = True,
+                   extra: list[str] | None = None) -> dict[str, Any]:
+    if latency < 0:
+        raise ConfigError(f"--latency: must be >= 0, got {latency}")
+    if episodes < 1:
+        raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
+    cfg = bench_config(robots=robots, rounds=rounds, steps=steps, method=method, critic=critic,
+                       preset=preset, extra=extra)
+    cpr = calls_per_round(cfg)
+    runs, fake = await run_runtime(cfg, list(range(episodes)), latency=latency)
+    out: dict[str, Any] = {"bench": "step", "robots": robots, "latency_s": latency,
+                           "rounds": rounds, "calls_per_round": cpr, **describe(cfg)}
+    out.update(aggregate(runs, latency, cpr))
+    out["fake_max_in_flight"] = fake.get("max_in_flight")
+    out["fake_requests"] = fake.get("chat_requests")
+    out["episodes"] = [{"seed": r.seed, "status": r.status, "steps": len(r.steps),
+                        "wall_s": round(r.wall_s, 2), **({"error": r.error} if r.error else {})}
+                       for r in runs]
+    if seq_steps > 0 and out["step_s"]:
+        seq, conc = await _inprocess(cfg, latency, seq_steps + 1, inprocess)
+        out["sequential_step_s"] = seq
+        out["speedup"] = round(seq / out["step_s"], 2) if seq else None
+        out["inprocess_concurrent_step_s"] = conc
+    else:
+        out["sequential_step_s"] = None
+        out["speedup"] = None
+    out["machine"] = machine()
+    return out
+
+
+async def _inprocess(cfg: Config, latency: float, steps: int, concurrent_too: bool
+                     ) -> tuple[float | None, float | None]:
+    """Median step wall time of the sequential (and concurrent) in-process loops."""
+    import asyncio
+
+    from samalm.benchmarks.sequential import run_inprocess
+    from samalm.llm.fake import FakeLLMServer
+
+    server = FakeLLMServer(latency=latency)
+    await server.start()
+    try:
+        url = f"http://127.0.0.1:{server.port}"
+        seq = await run_inprocess(cfg, 0, url, steps=steps)
+        conc = await run_inprocess(cfg, 0, url, steps=steps, concurrent=True) \
+            if concurrent_too else []
+    finally:
+        await server.close()
+        await asyncio.sleep(0)
+
+    def med(rows: list[tuple[float, int]]) -> float | None:
+        xs = [w for w, _ in rows[1:]]
+        return round(median(xs), 4) if xs else None
+
+    return med(seq), med(conc)
