@@ -67,3 +67,24 @@ def depth(order: list[int], robot: int) -> int:
 def below(order: list[int], robot: int) -> list[int]:
     """The robots whose bundles reach the leader through ``robot`` (itself included)."""
     return order[order.index(robot):] if robot in order else []
+
+
+def margins(step_deadline_s: float, n: int) -> tuple[float, float]:
+    """``(hop, commit)`` time margins of a chain of ``n`` robots, in seconds.
+
+    Each hop up the chain stops waiting for its child ``hop`` seconds before its parent does,
+    so a dead or slow robot costs the round one deadline, not one per hop. The leader commits
+    ``commit`` seconds before the step deadline, leaving the decision time to travel down.
+    Both shrink for long chains or short deadlines, so that together they never take more
+    than a quarter of the step.
+
+    >>> margins(60.0, 3)
+    (0.02, 0.11)
+    >>> hop, commit = margins(0.8, 50); round(hop, 4), round(commit, 3)
+    (0.002, 0.15)
+    """
+    n = max(1, n)
+    budget = 0.25 * step_deadline_s
+    hop = min(0.02, budget / (2 * n))
+    commit = min(0.05 + hop * n, budget)
+    return hop, commit

@@ -17,6 +17,7 @@ import msgspec
 
 from samalm.deadline import Deadline
 from samalm.runtime.agent import entry_to_critic
+from samalm.runtime.chain import margins
 from samalm.runtime.messages import Entry, FeedbackWire, Hop, RequeryMsg
 from samalm.state import Observation, Velocity
 
@@ -67,8 +68,8 @@ async def lead_step(node: RobotNode, st: StepState) -> tuple[dict[int, Velocity]
     cfg = node.cfg
     t0 = time.monotonic()
     # Commit early enough for the decision to travel down the chain before the step ends.
-    margin = 0.05 + 0.02 * len(st.chain)
-    commit_by = Deadline(st.deadline.at - margin)
+    _, commit = margins(st.budget_s, len(st.chain))
+    commit_by = Deadline(st.deadline.at - commit)
     rs0 = st.rounds[0]
     rs0.requested_ids = None
     trace: dict[str, Any] = {"step": st.step, "leader": node.id, "chain": list(st.chain),

@@ -69,8 +69,6 @@ __all__ = ["RobotNode", "configure_parser", "run"]
 
 log = get_logger("samalm.robot")
 
-HOP_MARGIN_S = 0.02  # each hop up the chain waits this much longer than the one below it
-DOWN_MARGIN_S = 0.05  # the leader commits this long before the step deadline (plus per hop)
 
 
 class RoundState:
@@ -106,6 +104,7 @@ class StepState:
         self.prev = prev
         self.team = {m.id: (m.px, m.py) for m in msg.team}
         self.deadline = Deadline.after(msg.step_deadline_s)
+        self.budget_s = msg.step_deadline_s
         self.chain: list[int] = []
         self.rounds: dict[int, RoundState] = {}
         self.decided = False
@@ -244,8 +243,8 @@ class RobotNode:
 
     def _set_hop_deadline(self, st: StepState, rs: RoundState) -> None:
         d = chainlib.depth(st.chain, self.id)
-        down = DOWN_MARGIN_S + HOP_MARGIN_S * len(st.chain)
-        rs.hop_deadline = Deadline(min(rs.deadline.at, st.deadline.at - down) - HOP_MARGIN_S * d)
+        hop, commit = chainlib.margins(st.budget_s, len(st.chain))
+        rs.hop_deadline = Deadline(min(rs.deadline.at, st.deadline.at - commit) - hop * d)
         st.timers.append(asyncio.get_running_loop().call_at(
             _loop_time(rs.hop_deadline), self._pump, st, rs))
 

@@ -7,9 +7,10 @@ Lock-step mode (evaluation; ``runtime.mode = "lockstep"``), per step:
 2. wait until every navigating robot whose liveliness token is alive has sent its command
    for this step, or ``runtime.step_deadline_s`` (+ a small grace) passed;
 3. a late robot gets ``runtime.fallback`` (recorded as ``sim_fallback`` in the step's trace);
-   a robot whose token vanished is marked failed (``env.mark_failed``); a command that never
-   came from a robot that is not alive is left out, which the env records as
-   ``missing_command``;
+   a robot whose token vanished is marked failed (``env.mark_failed``) unless the token is
+   back within ``--failed-after-s`` (1 s: a router restart drops every token for about
+   0.5 s); until then it is still waited for, and a command it never sent is left out, which
+   the env records as ``missing_command``;
 4. step the env, publish ``sim/state``.
 
 Real-time mode: the sim steps at a fixed wall-clock rate (``sim.dt * runtime.realtime_rate``
@@ -21,10 +22,10 @@ the chain), and publishes ``episode/<seed>/result``; robots exit when they see i
 
 Flags (and environment): ``--seed`` (0), ``--record PATH`` (default
 ``./episode_<seed>.msgpack``), ``--wait-robots-s`` (60: how long to wait for every robot's
-liveliness token before step 0), ``--run`` (``SAMALM_RUN``), ``--connect``
-(``SAMALM_CONNECT``), ``--listen`` (``SAMALM_LISTEN``), ``--mode`` (``SAMALM_ZENOH_MODE``),
-``--preset/--config/--set`` and ``--config-json PATH``. Exit status 0 when the episode
-completed, 1 when it crashed or was aborted (the record then says so).
+liveliness token before step 0), ``--failed-after-s`` (1.0), ``--run`` (``SAMALM_RUN``),
+``--connect`` (``SAMALM_CONNECT``), ``--listen`` (``SAMALM_LISTEN``), ``--mode``
+(``SAMALM_ZENOH_MODE``), ``--preset/--config/--set`` and ``--config-json PATH``. Exit status
+0 when the episode completed, 1 when it crashed or was aborted (the record then says so).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from typing import Any
 import msgspec
 
 from samalm.config import Config
+from samalm.errors import ConfigError
 from samalm.logs import get_logger
 from samalm.runtime.keys import Keys
 from samalm.runtime.messages import (
@@ -63,13 +65,16 @@ TRACE_WAIT_S = 0.5  # at the end, how long to wait for the last decision trace
 class SimNode:
     """The simulator of one episode on an open :class:`Transport`."""
 
-    def __init__(self, cfg: Config, run: str, transport: Transport, seed: int) -> None:
+    def __init__(self, cfg: Config, run: str, transport: Transport, seed: int, *,
+                 failed_after_s: float = 1.0) -> None:
         from samalm.sim.env import CrowdEnv
 
         self.cfg = cfg
         self.keys = Keys(run)
         self.t = transport
         self.seed = seed
+        self.failed_after_s = failed_after_s
+        self.link_down_at: float | None = None  # when this session last had no router
         self.codec = Codec()
         self.env = CrowdEnv(cfg.sim)
         self.obs: dict[int, Observation] = {}
@@ -104,9 +109,23 @@ class SimNode:
             self.alive.add(rid)
         else:
             self.alive.discard(rid)
-            if self.env.mark_failed(rid, "robot process vanished (liveliness token lost)"):
-                self.failed.add(rid)
-                log.warning("robot_failed", robot=rid, step=self.env.step_index)
+            # Not waited for from now on; failed unless the token is back within the grace
+            # (a router restart drops every token for ~0.5 s, a SIGKILL for good).
+            asyncio.get_running_loop().call_later(self.failed_after_s, self._confirm_lost, rid)
+        self.changed.set()
+
+    def _confirm_lost(self, rid: int) -> None:
+        if rid in self.alive or self.env.done:
+            return
+        now = time.monotonic()
+        if not self.t.connected():
+            self.link_down_at = now  # our own link is down: nobody's death is known
+        if self.link_down_at is not None and now - self.link_down_at < self.failed_after_s:
+            asyncio.get_running_loop().call_later(0.25, self._confirm_lost, rid)
+            return
+        if self.env.mark_failed(rid, "robot process vanished (liveliness token lost)"):
+            self.failed.add(rid)
+            log.warning("robot_failed", robot=rid, step=self.env.step_index)
         self.changed.set()
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
@@ -182,7 +201,9 @@ class SimNode:
 
     async def _wait_commands(self, deadline_at: float) -> None:
         while not self.stop.is_set():
-            waiting = [r for r in self.env.agents if r in self.alive and r not in self.cmds]
+            # Every navigating robot is waited for, also one whose token is gone but not yet
+            # for --failed-after-s: else a router outage would race the episode to its end.
+            waiting = [r for r in self.env.agents if r not in self.cmds]
             remaining = deadline_at - time.monotonic()
             if not waiting or remaining <= 0:
                 return
@@ -277,7 +298,7 @@ class SimNode:
 
 
 async def run_episode_process(cfg: Config, run_ns: str, seed: int, record_path: Path,
-                              wait_robots_s: float) -> int:
+                              wait_robots_s: float, failed_after_s: float = 1.0) -> int:
     from samalm.runtime.procs import install_stop_signals
     from samalm.sim.records import write_record
 
@@ -285,7 +306,7 @@ async def run_episode_process(cfg: Config, run_ns: str, seed: int, record_path: 
     node: SimNode | None = None
     status, error = "completed", ""
     try:
-        node = SimNode(cfg, run_ns, transport, seed)
+        node = SimNode(cfg, run_ns, transport, seed, failed_after_s=failed_after_s)
         node.obs = node.env.reset(seed)
         install_stop_signals(asyncio.get_running_loop(), node.stop)
         node.start()
@@ -333,6 +354,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         "./episode_<seed>.msgpack)")
     parser.add_argument("--wait-robots-s", type=float, default=60.0,
                         help="bounded wait for every robot before step 0 (default 60)")
+    parser.add_argument("--failed-after-s", type=float, default=1.0,
+                        help="a robot whose liveliness token is gone this long is failed")
     parser.add_argument("--config-json", default=None, help="full configuration as JSON")
 
 
@@ -342,5 +365,7 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = apply_zenoh_args(load_role_config(args), args)
     path = Path(args.record or f"episode_{args.seed}.msgpack")
+    if args.failed_after_s < 0 or args.wait_robots_s < 0:
+        raise ConfigError("--failed-after-s and --wait-robots-s must be >= 0")
     return asyncio.run(run_episode_process(cfg, run_namespace(args), args.seed, path,
-                                           args.wait_robots_s))
+                                           args.wait_robots_s, args.failed_after_s))

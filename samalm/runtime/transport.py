@@ -117,8 +117,10 @@ class Transport:
     Open it on the loop thread (``await Transport.open(...)``); use it from the loop only.
     """
 
-    def __init__(self, session: zenoh.Session, loop: asyncio.AbstractEventLoop) -> None:
+    def __init__(self, session: zenoh.Session, loop: asyncio.AbstractEventLoop,
+                 mode: str = "client") -> None:
         self._session = session
+        self._mode = mode
         self._loop = loop
         self._pending: deque[tuple[Callable[..., None], tuple[Any, ...]]] = deque()
         self._lock = threading.Lock()
@@ -139,7 +141,7 @@ class Transport:
         except zenoh.ZError as exc:
             raise TransportError(f"cannot open zenoh session ({zcfg.mode} -> "
                                  f"{','.join(zcfg.connect) or '-'}): {exc}") from None
-        return cls(session, asyncio.get_running_loop())
+        return cls(session, asyncio.get_running_loop(), zcfg.mode)
 
     @staticmethod
     def open_blocking(zcfg: ZenohConfig) -> zenoh.Session:
@@ -205,6 +207,16 @@ class Transport:
         except zenoh.ZError as exc:
             self.errors["publish"] += 1
             log.warning("publish_failed", key=key, error=str(exc))
+
+    def connected(self) -> bool:
+        """Whether this session reaches a router now (always True for a router or a peer)."""
+        if self._closed:
+            return False
+        try:
+            info = self._session.info
+            return bool(info.routers_zid()) or bool(info.peers_zid()) or self._mode != "client"
+        except Exception:
+            return False
 
     # --- liveliness ---------------------------------------------------------------------------
 

@@ -246,3 +246,46 @@ async def test_garbage_on_every_key_changes_nothing(router, tmp_path):
     assert dropped["malformed"] > 0 and dropped["sender"] > 0 and dropped["version"] > 0
     robot_log = (tmp_path / "logs" / f"{run}-robot0.log").read_text().splitlines()[-1]
     assert json.loads(robot_log)["dropped"]["malformed"] > 0
+
+
+async def test_router_restart_mid_episode_fails_nobody(tmp_path):
+    from samalm.runtime.procs import free_port, wait_port
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+
+    def router():
+        c = start_child("router", samalm_argv("router", "--listen", ep),
+                        log_path=tmp_path / "router.log")
+        assert wait_port("127.0.0.1", port, 20.0)
+        return c
+
+    r1 = router()
+    cfg = load_config("fov360_h5_r3", overrides=["method=goal", "sim.time_limit=6.0",
+                                                 "runtime.step_deadline_s=1.0"])
+    cfg = msgspec.structs.replace(cfg, zenoh=msgspec.structs.replace(cfg.zenoh, connect=[ep]))
+    conf = write_config_json(cfg, tmp_path / "cfg.json")
+    common = ["--config-json", str(conf), "--run", "it-restart"]
+    path = tmp_path / "ep.msgpack"
+    sim = start_child("sim", samalm_argv("sim", *common, "--seed", "4", "--record", str(path)),
+                      log_path=tmp_path / "sim.log")
+    robots = [start_child(f"r{i}", samalm_argv("robot", *common, "--id", str(i)),
+                          log_path=tmp_path / f"r{i}.log") for i in range(3)]
+    r2 = None
+    try:
+        await _wait_state_step([ep], "it-restart", 2)
+        r1.signal(signal.SIGKILL)
+        await r1.wait(5.0)
+        r2 = router()
+        assert await sim.wait(90.0) == 0, sim.log_tail()
+    finally:
+        await stop_children([sim, *robots, r1, *([r2] if r2 else [])])
+    rec = read_record(path)
+    assert rec.status == "completed"
+    assert [e for e in rec.events if e.kind == "robot_failed"] == []
+    # The outage cost a few steps of missing commands (each bounded by the step deadline),
+    # then every robot was back.
+    gaps = [d["step"] for d in rec.decisions if len(d["commands"]) < 3]
+    assert 1 <= len(gaps) <= 4, gaps
+    assert all(len(d["commands"]) == 3 for d in rec.decisions if d["step"] > max(gaps))
+    assert rec.metrics.steps > max(gaps) + 3
