@@ -212,13 +212,14 @@ def _pictures(args: argparse.Namespace, cfg: Config, folder: EvalFolder, cases: 
 
 
 def _report(args: argparse.Namespace, folder: EvalFolder, cases: list[int], result) -> int:
+    from samalm.eval.cli_table import emit
     from samalm.eval.table import aggregate, json_payload, markdown
 
     summaries = [result.summaries[k] for k in cases if k in result.summaries]
     man = folder.read_manifest()
     row = aggregate(folder.preset, folder.label, summaries, method=man.method,
                     profile=man.profile, model=man.model)
-    print(markdown([row]))
+    emit(markdown([row]))
     for k in result.crashed:
         s = result.summaries[k]
         print(f"samalm eval: case {k} {s.status}: {s.error}", file=sys.stderr)
@@ -230,5 +231,5 @@ def _report(args: argparse.Namespace, folder: EvalFolder, cases: list[int], resu
         payload.update(out=str(folder.path), preset=folder.preset, label=folder.label,
                        crashed=row.crashed, sr_ci=[row.sr_ci_low, row.sr_ci_high],
                        ran=result.ran, skipped=result.skipped, wall_s=round(result.wall_s, 3))
-        print(json.dumps(payload, separators=(",", ":")))
+        emit(json.dumps(payload, separators=(",", ":")))
     return 0

@@ -28,6 +28,7 @@ from samalm.eval.table import Row, aggregate, csv_text, json_payload, markdown
 __all__ = [
     "collect_rows",
     "configure_parser",
+    "emit",
     "episodes_text",
     "folder_summaries",
     "run",
@@ -48,6 +49,19 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="also list every episode (outcome, steps, SS, LLM figures, error)")
     parser.add_argument("--cases", metavar="SPEC",
                         help="only these cases, e.g. 0:5 (a paired comparison on a prefix)")
+
+
+def emit(text: str = "", *, file=None) -> None:
+    """print(), but a closed pipe (``samalm table DIR | head``) ends quietly, no traceback."""
+    import os
+
+    try:
+        print(text, file=file or sys.stdout, flush=True)
+    except BrokenPipeError:
+        # Point stdout at /dev/null so the interpreter's final flush does not fail again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        raise SystemExit(0) from None
 
 
 def folder_summaries(folder: EvalFolder, cases: Sequence[int] | None = None
@@ -81,7 +95,8 @@ def collect_rows(paths: Sequence[str | Path], cases: Sequence[int] | None = None
         rows.append(aggregate(
             man.preset if man else folder.preset, man.label if man else folder.label,
             summaries, method=man.method if man else "", profile=man.profile if man else "",
-            model=man.model if man and man.method not in ("orca", "goal") else ""))
+            model=man.model if man and man.method not in ("orca", "goal") else "",
+            source=str(folder.root)))
     return rows
 
 
@@ -130,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
         md = markdown(rows)
         if args.episodes:
             md += "\n" + episodes_text(args.dirs, cases)
-        print(md)
+        emit(md)
         if args.markdown:
             atomic_write_bytes(args.markdown, md.encode())
         if args.csv:
@@ -143,5 +158,5 @@ def run(args: argparse.Namespace) -> int:
     if args.steps_plot:
         print(f"steps plot: {write_steps_plot(args.steps_plot)}", file=sys.stderr)
     if args.json:
-        print(json.dumps(json_payload(rows), separators=(",", ":")))
+        emit(json.dumps(json_payload(rows), separators=(",", ":")))
     return 0

@@ -55,6 +55,8 @@ class EpisodeSummary(msgspec.Struct, kw_only=True):
     missing_commands: int = 0
     shield_interventions: int = 0
     stop_reasons: dict[str, int] = {}  # why each step's rounds ended (threshold, round_limit..)
+    llm_latency_s: float = 0.0  # summed latency of the LLM calls
+    step_wall_s: float = 0.0  # summed wall time the simulator waited for commands
 
     @property
     def tokens(self) -> int:
@@ -128,7 +130,8 @@ def decision_figures(decisions: Iterable[Any]) -> dict[str, Any]:
     """
     out: dict[str, Any] = dict(decision_steps=0, llm_calls=0, prompt_tokens=0,
                                completion_tokens=0, rounds=0, requery_rounds=0, fallbacks=0,
-                               deadline_misses=0, shield_interventions=0)
+                               deadline_misses=0, shield_interventions=0, llm_latency_s=0.0,
+                               step_wall_s=0.0)
     stops: dict[str, int] = {}
     for d in decisions:
         if not isinstance(d, Mapping):
@@ -137,7 +140,9 @@ def decision_figures(decisions: Iterable[Any]) -> dict[str, Any]:
         rounds = _rounds_of(d)
         out["rounds"] += rounds
         out["requery_rounds"] += _int(d.get("requery_rounds"), max(rounds - 1, 0))
-        calls, p_tok, c_tok, fb, missed = _trace_calls(d)
+        calls, p_tok, c_tok, fb, missed, latency = _trace_calls(d)
+        out["llm_latency_s"] += latency
+        out["step_wall_s"] += _num(_mapping(d.get("sim")).get("wait_s")) or 0.0
         for key, walked in (("llm_calls", calls), ("prompt_tokens", p_tok),
                             ("completion_tokens", c_tok), ("fallbacks", fb)):
             explicit = _first_int(d, (key,))
@@ -248,9 +253,10 @@ def _tokens(call: Mapping) -> tuple[int, int]:
     return (_int(call.get("prompt_tokens"), 0), _int(call.get("completion_tokens"), 0))
 
 
-def _trace_calls(d: Mapping) -> tuple[int, int, int, int, int]:
-    """(LLM calls, prompt tokens, completion tokens, fallbacks, deadline misses) of a step."""
+def _trace_calls(d: Mapping) -> tuple[int, int, int, int, int, float]:
+    """(LLM calls, prompt and completion tokens, fallbacks, deadline misses, latency) of a step."""
     calls = p_tok = c_tok = fallbacks = missed = 0
+    latency = 0.0
     for rd in d.get("rounds") if isinstance(d.get("rounds"), list) else []:
         rd = _mapping(rd)
         missed += len(rd.get("missed") or [])
@@ -259,6 +265,7 @@ def _trace_calls(d: Mapping) -> tuple[int, int, int, int, int]:
             actor = _mapping(e.get("actor"))
             if actor:  # one actor call (a failed call is a call too)
                 calls += 1
+                latency += _num(actor.get("latency_s")) or 0.0
                 p, c = _tokens(actor)
                 p_tok, c_tok = p_tok + p, c_tok + c
                 fallbacks += 1 if actor.get("fallback_used") else 0
@@ -272,6 +279,7 @@ def _trace_calls(d: Mapping) -> tuple[int, int, int, int, int]:
         actor = _mapping(central.get("actor"))
         if actor:
             calls += 1
+            latency += _num(actor.get("latency_s")) or 0.0
             n = max(1, len(_mapping(central.get("actions"))))
             if "prompt_tokens" in central:  # the call's totals, when the runtime gives them
                 p, c = _tokens(central)
@@ -281,4 +289,4 @@ def _trace_calls(d: Mapping) -> tuple[int, int, int, int, int]:
             p_tok, c_tok = p_tok + p, c_tok + c
         fallbacks += len(_mapping(central.get("fallbacks")))
     missed += len(d.get("sim_fallback") or []) if isinstance(d.get("sim_fallback"), list) else 0
-    return calls, p_tok, c_tok, fallbacks, missed
+    return calls, p_tok, c_tok, fallbacks, missed, latency

@@ -61,8 +61,11 @@ class Row(msgspec.Struct, kw_only=True):
     tokens_per_step: float
     requery_rounds_per_step: float
     fallbacks_per_step: float
+    llm_latency_s: float | None  # mean seconds per LLM call
+    wall_s_per_step: float | None  # mean wall seconds the simulator waited per step
     steps: int
     cases: list[int]
+    source: str = ""  # the eval root the records came from
 
 
 def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -85,11 +88,12 @@ def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
 
 
 def aggregate(preset: str, label: str, summaries: Sequence[EpisodeSummary], *,
-              method: str = "", profile: str = "", model: str = "") -> Row:
+              method: str = "", profile: str = "", model: str = "", source: str = "") -> Row:
     n = len(summaries)
     k = sum(1 for s in summaries if s.success)
     lo, hi = wilson(k, n)
     steps = sum(s.steps for s in summaries)
+    calls = sum(s.llm_calls for s in summaries)
     nav = [s.nav_time for s in summaries if s.success and s.nav_time is not None]
     disc = [s.discomfort_frequency for s in summaries if s.discomfort_frequency is not None]
 
@@ -113,7 +117,9 @@ def aggregate(preset: str, label: str, summaries: Sequence[EpisodeSummary], *,
         tokens_per_step=per_step(sum(s.tokens for s in summaries)),
         requery_rounds_per_step=per_step(sum(s.requery_rounds for s in summaries)),
         fallbacks_per_step=per_step(sum(s.fallbacks for s in summaries)),
-        steps=steps, cases=sorted(s.case for s in summaries),
+        llm_latency_s=(sum(s.llm_latency_s for s in summaries) / calls) if calls else None,
+        wall_s_per_step=(sum(s.step_wall_s for s in summaries) / steps) if steps else None,
+        steps=steps, cases=sorted(s.case for s in summaries), source=source,
     )
 
 
@@ -127,7 +133,8 @@ def _label_key(label: str) -> tuple[int, str]:
 
 
 def sort_rows(rows: Sequence[Row]) -> list[Row]:
-    return sorted(rows, key=lambda r: (_label_key(r.label), r.model, _preset_key(r.preset)))
+    return sorted(rows, key=lambda r: (_label_key(r.label), r.model, r.source,
+                                       _preset_key(r.preset)))
 
 
 def preset_title(preset: str) -> str:
@@ -141,8 +148,9 @@ def preset_title(preset: str) -> str:
     return preset
 
 
-def _row_name(row: Row, multi_model: bool) -> str:
-    return f"{row.label} ({row.model})" if multi_model and row.model else row.label
+def _row_name(row: Row, multi_model: bool, multi_source: bool) -> str:
+    name = f"{row.label} ({row.model})" if multi_model and row.model else row.label
+    return f"{name} [{row.source}]" if multi_source and row.source else name
 
 
 def row_grid(rows: Sequence[Row]) -> tuple[list[str], list[tuple[str, dict[str, Row]]]]:
@@ -150,9 +158,14 @@ def row_grid(rows: Sequence[Row]) -> tuple[list[str], list[tuple[str, dict[str, 
     presets = sorted({r.preset for r in rows}, key=_preset_key)
     models = {r.model for r in rows if r.method not in ("orca", "goal")}
     multi = len(models) > 1
+    # The same variant from several eval roots (two runs, two machines): keep them apart.
+    sources: dict[tuple[str, str, str], set[str]] = {}
+    for r in rows:
+        sources.setdefault((r.preset, r.label, r.model), set()).add(r.source)
+    multi_source = any(len(v) > 1 for v in sources.values())
     grid: dict[str, dict[str, Row]] = {}
     for r in rows:
-        grid.setdefault(_row_name(r, multi), {})[r.preset] = r
+        grid.setdefault(_row_name(r, multi, multi_source), {})[r.preset] = r
     return presets, list(grid.items())
 
 
@@ -195,8 +208,8 @@ def markdown(rows: Sequence[Row]) -> str:
         "",
         "| Method | Config | N | SR | SR 95% CI (Wilson) | SS | Collision | Timeout | Crashed "
         "| Nav time (s) | Discomfort | LLM calls/step | Tokens/step | Re-query rounds/step "
-        "| Fallbacks/step |",
-        "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| Fallbacks/step | s/LLM call | Wall s/step |",
+        "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name, cells in grid:
         for p in presets:
@@ -209,7 +222,8 @@ def markdown(rows: Sequence[Row]) -> str:
                 f"| {_f(r.collision_rate)} | {_f(r.timeout_rate)} | {r.crashed} "
                 f"| {_f(r.nav_time, 2)} | {_f(r.discomfort_frequency, 3)} "
                 f"| {_f(r.llm_calls_per_step, 2)} | {_f(r.tokens_per_step, 0)} "
-                f"| {_f(r.requery_rounds_per_step, 2)} | {_f(r.fallbacks_per_step, 3)} |"
+                f"| {_f(r.requery_rounds_per_step, 2)} | {_f(r.fallbacks_per_step, 3)} "
+                f"| {_f(r.llm_latency_s, 2)} | {_f(r.wall_s_per_step, 2)} |"
             )
     return "\n".join(out) + "\n"
 

@@ -194,3 +194,18 @@ def test_episode_listing_names_each_outcome() -> None:
     text = episodes_markdown("p/samalm", cases)
     assert "| 0 | success | 38 | 9.50 | 71.0 |" in text
     assert "simulator exited with status -9" in text
+
+
+def test_same_variant_from_two_roots_gets_two_rows() -> None:
+    from samalm.eval.table import row_grid
+
+    a = aggregate("fov90_h5_r3", "samalm", _four(), method="samalm", profile="enhanced",
+                  model="m", source="/runs/a")
+    b = aggregate("fov90_h5_r3", "samalm", _four()[:2], method="samalm", profile="enhanced",
+                  model="m", source="/runs/b")
+    c = aggregate("fov90_h5_r3", "samalm", _four(), method="samalm", profile="enhanced",
+                  model="other", source="/runs/c")
+    _, grid = row_grid([a, b])
+    assert [name for name, _ in grid] == ["samalm [/runs/a]", "samalm [/runs/b]"]
+    _, grid = row_grid([a, c])
+    assert [name for name, _ in grid] == ["samalm (m)", "samalm (other)"]
