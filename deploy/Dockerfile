@@ -9,6 +9,9 @@
 ARG BASE=python:3.11-slim-bookworm
 
 FROM ${BASE} AS install
+# deploy/build-image.sh tags this stage (samalm-install:cache) so its layers stay a build
+# cache, and removes untagged images of earlier builds by this label.
+LABEL samalm.stage=install
 # llama.cpp needs libgomp1 (OpenMP) and roles want an init (tini) as PID 1: the local base has
 # both; the official slim image gets them from the Debian mirror (a normal package install).
 RUN if ! ldconfig -p | grep -q 'libgomp.so.1' || ! command -v tini >/dev/null; then \
@@ -19,9 +22,13 @@ RUN if ! ldconfig -p | grep -q 'libgomp.so.1' || ! command -v tini >/dev/null; t
 COPY .build/wheels /wheels
 # --no-deps with an exact pin list: the image holds the host venv's tested set and nothing
 # else (pyrvo's declared ir-sim/scipy chain is not needed at run time, see deploy/venv_lock.py).
+# Dependencies first, in their own layer: rebuilding after a code change reuses it.
 RUN python3 -m venv /opt/samalm && \
     /opt/samalm/bin/pip install --disable-pip-version-check --no-cache-dir -q \
-      --no-index --find-links /wheels --no-deps -r /wheels/requirements.txt && \
+      --no-index --find-links /wheels --no-deps -r /wheels/requirements.txt
+COPY .build/project /project
+RUN /opt/samalm/bin/pip install --disable-pip-version-check --no-cache-dir -q \
+      --no-index --no-deps /project/samalm-*.whl && \
     /opt/samalm/bin/pip uninstall -y -q pip setuptools 2>/dev/null || true
 # Fail the build, not the first run, if something is missing.
 RUN /opt/samalm/bin/python -c "import samalm, zenoh, msgspec, httpx, numpy, pyrvo, llama_cpp; \
@@ -29,6 +36,7 @@ import samalm.cli; print('samalm', samalm.__version__ if hasattr(samalm, '__vers
     /opt/samalm/bin/samalm --help >/dev/null
 
 FROM ${BASE}
+LABEL samalm.stage=app
 RUN if ! ldconfig -p | grep -q 'libgomp.so.1' || ! command -v tini >/dev/null; then \
       apt-get update -q && \
       DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends libgomp1 tini && \
@@ -40,6 +48,14 @@ RUN if ! ldconfig -p | grep -q 'libgomp.so.1' || ! command -v tini >/dev/null; t
     mkdir -p /runs /etc/samalm && chown samalm:samalm /runs
 COPY --from=install /opt/samalm /opt/samalm
 COPY zenoh /etc/samalm/zenoh
+# Service helpers for compose and per-robot containers (see deploy/docker/*): the episode
+# loop, the runner, the LLM service switch and the health probes.
+COPY docker /opt/samalm/share/deploy
+RUN ln -s ../share/deploy/episodes.py /opt/samalm/bin/samalm-episodes && \
+    ln -s ../share/deploy/runner.py /opt/samalm/bin/samalm-runner && \
+    ln -s ../share/deploy/healthcheck.py /opt/samalm/bin/samalm-healthcheck && \
+    ln -s ../share/deploy/llm-service.sh /opt/samalm/bin/samalm-llm-service && \
+    ln -s ../../etc/samalm/zenoh/run_router.py /opt/samalm/bin/samalm-zenoh-router
 ENV PATH=/opt/samalm/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \

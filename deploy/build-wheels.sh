@@ -15,20 +15,22 @@ set -euo pipefail
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 VENV=${VENV:-$ROOT/.venv}
 CACHE=${SAMALM_WHEEL_CACHE:-$HOME/.cache/samalm/wheels}
-OUT=$ROOT/deploy/.build/wheels
+OUT=$ROOT/deploy/.build/wheels      # dependencies: change rarely (a cached image layer)
+PROJ=$ROOT/deploy/.build/project    # the samalm wheel alone: rebuilt every time
 PIP=("$VENV/bin/pip" --disable-pip-version-check -q)
 
 [[ -x $VENV/bin/python ]] || { echo "error: no venv at $VENV (run make setup)" >&2; exit 2; }
 start=$(date +%s)
-mkdir -p "$OUT"
+mkdir -p "$OUT" "$PROJ"
 LOCK=$(mktemp)
 trap 'rm -f "$LOCK"' EXIT
 "$VENV/bin/python" "$ROOT/deploy/venv_lock.py" --exclude samalm >"$LOCK"
 
-# The project itself: always rebuilt (it is what changes); old samalm wheels are removed first.
-rm -f "$OUT"/samalm-*.whl
-"${PIP[@]}" wheel --no-deps -w "$OUT" "$ROOT"
-ls "$OUT"/samalm-*.whl >/dev/null
+# The project itself: always rebuilt (it is what changes), in its own folder so that the
+# image's dependency layer stays cached.
+rm -f "$PROJ"/samalm-*.whl "$OUT"/samalm-*.whl
+"${PIP[@]}" wheel --no-deps -w "$PROJ" "$ROOT"
+ls "$PROJ"/samalm-*.whl >/dev/null
 
 # llama-cpp-python: the cached wheel only (a source build here would take minutes and might
 # use CPU flags that crash, see DESIGN.md).
@@ -53,7 +55,13 @@ if ((${#missing[@]})); then
   "${PIP[@]}" wheel --no-deps --only-binary=:all: -w "$OUT" "${missing[@]}"
 fi
 
-# The install list for the image: the lock plus the project itself.
-{ cat "$LOCK"; "$VENV/bin/python" "$ROOT/deploy/venv_lock.py" | grep '^samalm=='; } | sort >"$OUT/requirements.txt.tmp"
+# The dependency pins for the image (the project is installed from $PROJ on its own). Stale
+# wheels of other versions are removed, so the folder holds exactly the pinned set.
+sort "$LOCK" >"$OUT/requirements.txt.tmp"
 mv "$OUT/requirements.txt.tmp" "$OUT/requirements.txt"
-echo "wheels in $OUT: $(ls "$OUT"/*.whl | wc -l) files, $(du -sh "$OUT" | cut -f1), $(( $(date +%s) - start ))s"
+for whl in "$OUT"/*.whl; do
+  base=$(basename "$whl"); name=${base%%-*}; rest=${base#*-}; version=${rest%%-*}
+  norm=$(echo "$name" | tr '_' '-' | tr '[:upper:]' '[:lower:]')
+  grep -qix "$norm==$version" "$OUT/requirements.txt" || rm -f "$whl"
+done
+echo "wheels in $OUT: $(ls "$OUT"/*.whl | wc -l) files, $(du -sh "$OUT" | cut -f1); project: $(basename "$PROJ"/samalm-*.whl); $(( $(date +%s) - start ))s"

@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Run a Zenoh router from a JSON5 configuration file (TLS, authentication, access control).
 
 ``samalm router`` builds its configuration from flags; a router with access control needs the

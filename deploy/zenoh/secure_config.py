@@ -1,3 +1,4 @@
+#!/usr/bin/env python3
 """Write a Zenoh router configuration with TLS, user/password authentication and access control.
 
 The access-control model (Zenoh 1.x ``access_control``), default deny:
