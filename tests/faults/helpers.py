@@ -28,15 +28,16 @@ class Episode:
     """The sim and robot processes of one episode in namespace ``run`` (not yet awaited)."""
 
     def __init__(self, cfg: Config, run: str, connect: list[str], tmp: Path, *, seed: int = 0,
-                 env: dict[str, str] | None = None, robot_prefix: list[str] | None = None
-                 ) -> None:
+                 env: dict[str, str] | None = None,
+                 robot_wrap: dict[int, tuple[list[str], list[str]]] | None = None) -> None:
         self.cfg = msgspec.structs.replace(
             cfg, zenoh=msgspec.structs.replace(cfg.zenoh, mode="client", connect=list(connect)))
         self.run = run
         self.tmp = tmp
         self.seed = seed
         self.env = env
-        self.robot_prefix = robot_prefix or []
+        # robot id -> (argv prefix, extra flags): (["ip", "netns", "exec", NS], ["--connect", EP])
+        self.robot_wrap = robot_wrap or {}
         self.record_path = tmp / f"{run}.msgpack"
         self.sim: Child | None = None
         self.robots: list[Child] = []
@@ -48,8 +49,8 @@ class Episode:
                                                   "--record", str(self.record_path)),
                                log_path=self.tmp / f"{self.run}-sim.log", env=self.env)
         self.robots = [
-            start_child(f"robot{i}", [*self.robot_prefix, *samalm_argv(
-                "robot", *common, "--id", str(i))],
+            start_child(f"robot{i}", [*self.robot_wrap.get(i, ([], []))[0], *samalm_argv(
+                "robot", *common, "--id", str(i), *self.robot_wrap.get(i, ([], []))[1])],
                 log_path=self.tmp / f"{self.run}-robot{i}.log", env=self.env)
             for i in range(self.cfg.sim.robots)
         ]
