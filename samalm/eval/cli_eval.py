@@ -29,6 +29,7 @@ from samalm.errors import ConfigError
 from samalm.eval.store import (
     EvalFolder,
     Manifest,
+    RunEntry,
     comparable_config,
     config_diff,
     method_label,
@@ -125,12 +126,16 @@ def prepare_folder(root: str | Path, preset: str, label: str, cfg: Config, cases
             folder.path.rename(aside)
             print(f"samalm eval: moved the old {folder.path} to {aside}", file=sys.stderr)
             old = None
+    now, command = utc_now(), ["samalm", *sys.argv[1:]]
     manifest = Manifest(
         preset=preset, label=label, method=cfg.method, profile=cfg.profile,
         critic=cfg.critic.mode, shield=cfg.shield, model=_model(cfg),
         llm_url=redact_url(llm_url), config=_manifest_config(cfg),
         cases=sorted(set(cases) | set(old.cases if old else [])),
-        started=utc_now(), versions=versions(), command=["samalm", *sys.argv[1:]],
+        started=old.started if old and old.started else now, versions=versions(),
+        command=command,
+        history=[*(old.history if old else []),
+                 RunEntry(started=now, llm_url=redact_url(llm_url), command=command)],
     )
     folder.path.mkdir(parents=True, exist_ok=True)
     folder.write_manifest(manifest)
@@ -172,6 +177,9 @@ def run(args: argparse.Namespace) -> int:
                 progress=not args.no_progress))
         manifest.finished = utc_now()
         manifest.wall_s = round(time.monotonic() - t0, 3)
+        entry = manifest.history[-1]
+        entry.finished, entry.wall_s = manifest.finished, manifest.wall_s
+        entry.ran, entry.crashed, entry.llm_url = result.ran, result.crashed, manifest.llm_url
         folder.write_manifest(manifest)
     _pictures(args, cfg, folder, cases, result.ran)
     return _report(args, folder, cases, result)

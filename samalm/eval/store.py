@@ -39,6 +39,7 @@ __all__ = [
     "MANIFEST_VERSION",
     "EvalFolder",
     "Manifest",
+    "RunEntry",
     "atomic_write_bytes",
     "comparable_config",
     "config_diff",
@@ -60,6 +61,18 @@ def _log():  # looked up per use: logging may be reconfigured after import (test
     return get_logger("samalm.eval.store")
 
 
+class RunEntry(msgspec.Struct, kw_only=True):
+    """One invocation of ``samalm eval`` on a folder (an eval may be resumed many times)."""
+
+    started: str
+    finished: str = ""  # empty: interrupted (or still running)
+    ran: list[int] = []
+    crashed: list[int] = []
+    wall_s: float = 0.0
+    llm_url: str = ""
+    command: list[str] = []
+
+
 class Manifest(msgspec.Struct, kw_only=True):
     """What produced the records of one eval folder (never holds an API key)."""
 
@@ -78,7 +91,8 @@ class Manifest(msgspec.Struct, kw_only=True):
     finished: str = ""  # empty while running or when interrupted
     versions: dict[str, str] = {}
     command: list[str] = []
-    wall_s: float = 0.0  # wall time of the episodes run by the latest invocation
+    wall_s: float = 0.0  # wall time of the latest invocation
+    history: list[RunEntry] = []  # every invocation, oldest first (sum wall_s for the cost)
 
 
 _manifest_decoder = msgspec.json.Decoder(Manifest)

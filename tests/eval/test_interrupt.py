@@ -66,4 +66,8 @@ def test_sigint_keeps_finished_cases_and_resume_runs_the_rest(tmp_path: Path) ->
     last = json.loads(res.stdout.decode().strip().splitlines()[-1])
     assert last["skipped"] == done and last["ran"] == [k for k in range(6) if k not in done]
     assert last["episodes"] == 6
-    assert json.loads((folder / "manifest.json").read_text())["finished"] != ""
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["finished"] != ""
+    first, second = manifest["history"]
+    assert first["finished"] == "" and second["finished"] != ""  # the interrupted one shows
+    assert second["ran"] == last["ran"] and second["wall_s"] > 0

@@ -76,6 +76,7 @@ def test_manifest_written_and_mismatch_refused_then_forced(tmp_path: Path) -> No
                        ["method=\"goal\"", "llm.base_url=\"http://127.0.0.1:9/v1\""])
     folder, man = prepare_folder(tmp_path, "fov90_h5_r3", "goal", same, [5], "", force=False)
     assert man.cases == [0, 1, 5]
+    assert len(man.history) == 2 and man.started == man.history[0].started
     other = load_config("fov90_h5_r3", None, ["method=\"goal\"", "sim.humans=7"])
     with pytest.raises(ConfigError) as err:
         prepare_folder(tmp_path, "fov90_h5_r3", "goal", other, [0], "", force=False)
