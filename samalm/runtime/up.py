@@ -24,9 +24,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import datetime as dt
+import math
 import os
 import signal
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -137,14 +139,52 @@ async def _episodes(cfg: Config, llm: str | None, args: argparse.Namespace, out:
             print(f"samalm up: episode {seed + 1}/{args.episodes} (seed {seed}, "
                   f"{cfg.sim.robots} robots, {cfg.sim.humans} humans, method {cfg.method})",
                   file=sys.stderr)
-            rec = await run_episode(cfg, seed, run=f"up-{os.getpid()}-{seed}",
-                                    llm_url=stack.llm_url, connect=stack.connect, out_dir=out)
+            run_ns = f"up-{os.getpid()}-{seed}"
+            progress = await _Progress.open(stack.connect, run_ns, cfg)
+            try:
+                rec = await run_episode(cfg, seed, run=run_ns, llm_url=stack.llm_url,
+                                        connect=stack.connect, out_dir=out)
+            finally:
+                await progress.close()
             records.append(rec)
             if not args.no_gif:
                 await asyncio.to_thread(_gif, rec, out / f"episode_{seed}.gif")
     finally:
         await asyncio.shield(asyncio.to_thread(stack.stop))
     return records
+
+
+class _Progress:
+    """Prints ``step k/N`` lines to stderr from the simulator's state messages."""
+
+    def __init__(self, transport: Any, total: int) -> None:
+        self.t = transport
+        self.total = total
+        self.every = 10 if sys.stderr.isatty() else 40
+        self.started = time.monotonic()
+
+    @classmethod
+    async def open(cls, connect: list[str], run_ns: str, cfg: Config) -> _Progress:
+        from samalm.config import ZenohConfig
+        from samalm.runtime.keys import Keys
+        from samalm.runtime.messages import Codec, StateMsg
+        from samalm.runtime.transport import Transport
+
+        t = await Transport.open(ZenohConfig(connect=list(connect)))
+        self = cls(t, math.ceil(cfg.sim.time_limit / cfg.sim.dt))
+        codec = Codec()
+
+        def on_state(key: str, payload: bytes) -> None:
+            m = codec.decode(payload, (StateMsg,))
+            if m is not None and m.step % self.every == 0 and not m.done:
+                print(f"  step {m.step}/{self.total}  sim {m.time:.1f} s  wall "
+                      f"{time.monotonic() - self.started:.0f} s", file=sys.stderr, flush=True)
+
+        t.subscribe(Keys(run_ns).state, on_state)
+        return self
+
+    async def close(self) -> None:
+        await self.t.close()
 
 
 def _gif(record: Any, path: Path) -> None:
