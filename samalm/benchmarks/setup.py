@@ -79,7 +79,7 @@ def bench_config(*, robots: int, rounds: int = 1, steps: int = 20, method: str =
         f"method={method}", f"critic.mode={critic}", f"sim.robots={robots}", f"sim.humans={h}",
         f"sim.circle_radius={max(base.sim.circle_radius, arena_radius(robots, h))}",
         # The episode ends by timeout after `steps` steps unless every robot arrives first.
-        f"sim.time_limit={steps * base.sim.dt + base.sim.dt / 2}",
+        f"sim.time_limit={steps * base.sim.dt - base.sim.dt / 2}",
         "name=bench",
     ]
     if method == "samalm":

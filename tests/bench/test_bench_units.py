@@ -1,0 +1,154 @@
+"""Pure pieces of the benchmarks: statistics, configurations, record parsing, aggregation."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from types import SimpleNamespace
+
+import pytest
+
+from samalm.benchmarks.counter import classify
+from samalm.benchmarks.episodes import EpisodeRun, StepTiming, step_timings
+from samalm.benchmarks.llm import reduce
+from samalm.benchmarks.overhead import merge_messages
+from samalm.benchmarks.setup import (
+    arena_radius,
+    bench_config,
+    calls_per_round,
+    forced_rounds_overrides,
+)
+from samalm.benchmarks.stats import percentile, summary
+from samalm.benchmarks.step import aggregate
+from samalm.benchmarks.sweep import extrapolate
+from samalm.errors import ConfigError
+
+
+def test_percentile_interpolates_like_numpy():
+    xs = [4.0, 1.0, 3.0, 2.0]
+    assert percentile(xs, 0) == 1.0
+    assert percentile(xs, 100) == 4.0
+    assert percentile(xs, 50) == 2.5
+    assert percentile(xs, 90) == pytest.approx(3.7)  # pos 2.7 between 3 and 4
+    assert math.isnan(percentile([], 50))
+
+
+def test_summary_scales_to_ms():
+    s = summary([0.001, 0.003, 0.002], scale=1000.0)
+    assert s["p50"] == 2.0 and s["min"] == 1.0 and s["max"] == 3.0 and s["n"] == 3
+    assert summary([]) == {"n": 0}
+
+
+def test_forced_rounds_config():
+    assert forced_rounds_overrides(1) == ["critic.round_limit=0"]
+    cfg = bench_config(robots=4, rounds=3, steps=10)
+    assert cfg.sim.robots == 4 and cfg.critic.round_limit == 2
+    assert cfg.critic.z_th == 100.0 and cfg.critic.time_penalty_after == -1.0
+    assert cfg.critic.t_m == {"mobile": 0.0, "dog": 0.0, "drone": 0.0}
+    # 10 steps of 0.25 s (0..9): the timeout holds at t = 2.5 >= 2.375.
+    assert cfg.sim.time_limit == pytest.approx(2.375)
+    with pytest.raises(ConfigError):
+        forced_rounds_overrides(0)
+    with pytest.raises(ConfigError):
+        bench_config(robots=0)
+
+
+def test_arena_grows_with_the_team():
+    assert arena_radius(3, 5) == 4.0
+    assert arena_radius(50, 5) == 6.88  # 55 agents * 0.125 m
+    assert bench_config(robots=50, steps=4).sim.circle_radius == 6.88
+
+
+def test_calls_per_round():
+    assert calls_per_round(bench_config(robots=2, critic="rule")) == 1
+    assert calls_per_round(bench_config(robots=2, critic="llm")) == 2
+    assert calls_per_round(bench_config(robots=2, critic="hybrid")) == 2
+    assert calls_per_round(bench_config(robots=2, method="centralized")) == 1
+    assert calls_per_round(bench_config(robots=2, method="goal")) == 0
+
+
+def test_classify_keys():
+    p = "samalm/r/"
+    assert classify(p + "sim/obs/0", p) == "obs"
+    assert classify(p + "robot/12/cmd", p) == "cmd"
+    assert classify(p + "chain/3", p) == "chain"
+    assert classify(p + "sim/state", p) == "state"
+    assert classify(p + "sim/trace", p) == "trace"
+    assert classify(p + "episode/0/result", p) == "result"
+    assert classify(p + "alive/robot/0", p) == "other"
+
+
+def _record(decisions):
+    return SimpleNamespace(decisions=decisions)
+
+
+def test_step_timings_reads_the_simulator_trace():
+    ok = {"source": "decision"}
+    rec = _record([
+        {"step": 0, "sim": {"wait_s": 0.5, "env_step_s": 0.01}, "rounds": [{}],
+         "commands": {"0": ok}},
+        {"step": 1, "sim": {"wait_s": 0.2, "env_step_s": 0.001}, "rounds": [{}, {}],
+         "commands": {"0": ok, "1": {"source": "decision+shield"}}},
+        {"step": 2, "sim": {"wait_s": 0.3, "env_step_s": 0.0}, "rounds": [{}],
+         "commands": {"0": {"source": "no_decision:own_proposal"}}},
+        {"step": 3, "sim": {"wait_s": 0.3}, "sim_fallback": [1], "commands": {}},
+        {"step": 4},  # a trace without the simulator's timing is left out
+    ])
+    rows = step_timings(rec)
+    assert [r.step for r in rows] == [0, 1, 2, 3]
+    assert rows[1].wall_s == pytest.approx(0.201) and rows[1].rounds == 2
+    assert [r.degraded for r in rows] == [False, False, True, True]
+    assert rows[3].rounds == 0
+
+
+def test_aggregate_ratio_against_the_critical_path():
+    steps = [StepTiming(0, 9.0, 9.0, 1, False),  # step 0 is left out
+             StepTiming(1, 0.22, 0.22, 2, False), StepTiming(2, 0.33, 0.33, 3, False),
+             StepTiming(3, 0.24, 0.24, 2, True)]
+    out = aggregate([EpisodeRun(seed=0, status="completed", steps=steps, wall_s=1.0)],
+                    latency=0.1, cpr=1)
+    # ratios 1.1, 1.1, 1.2 -> median 1.1; walls .22 .33 .24 -> median .24; rounds median 2.
+    assert out["ratio"] == 1.1 and out["step_s"] == 0.24 and out["critical_path_s"] == 0.2
+    assert out["rounds_seen"] == [2, 3] and out["steps_measured"] == 3
+    assert out["degraded_steps"] == 1
+
+
+def test_merge_messages_weights_by_steps():
+    a = {"messages": 10.0, "by_kind": {"obs": 4.0, "chain": 6.0}, "kbytes": 1.0}
+    b = {"messages": 20.0, "by_kind": {"obs": 8.0, "chain": 12.0}, "kbytes": 4.0}
+    m = merge_messages([a, b], [1, 3])
+    assert m == {"messages": 17.5, "by_kind": {"obs": 7.0, "chain": 10.5}, "kbytes": 3.25}
+
+
+def test_extrapolate_is_linear_per_cell():
+    assert extrapolate([{"wall_s": 10.0}, {"wall_s": 20.0}], 5) == 300.0
+
+
+def test_reduce_llm_figures():
+    r = reduce({"decision_s": {"p50": 1.5}, "prompt_tokens": 310.0, "completion_tokens": 40.0,
+                "prefix_cache": {"decision_s_no_reuse": {"p50": 3.0}, "decision_speedup": 2.0}})
+    assert r["decision_s"] == 1.5 and r["decision_s_no_cache"] == 3.0
+    assert r["tokens_per_decision"] == 350.0 and r["cache_speedup"] == 2.0
+
+
+@pytest.mark.parametrize("rounds", [1, 2, 3])
+def test_forced_rounds_really_run_in_the_decision_loop(rounds):
+    """The rule critics and core.rounds run exactly r rounds per step once t > 0."""
+    from samalm.benchmarks.sequential import run_inprocess
+    from samalm.llm.fake import FakeLLMServer
+
+    async def go():
+        server = FakeLLMServer(latency=0.0)
+        await server.start()
+        try:
+            cfg = bench_config(robots=3, rounds=rounds, steps=5)
+            rows = await run_inprocess(cfg, 0, f"http://127.0.0.1:{server.port}", steps=4)
+            # 3 robots ask once per round: the server saw every call.
+            return rows, server.stats.chat_requests
+        finally:
+            await server.close()
+
+    rows, calls = asyncio.run(go())
+    assert len(rows) == 4
+    assert [r for _, r in rows[1:]] == [rounds] * 3
+    assert calls == 3 * sum(r for _, r in rows)
