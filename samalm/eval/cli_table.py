@@ -23,7 +23,7 @@ from samalm.eval.store import (
     load_record,
 )
 from samalm.eval.summary import EpisodeSummary, summarize
-from samalm.eval.table import Row, aggregate, csv_text, json_payload, markdown
+from samalm.eval.table import Row, aggregate, csv_text, json_payload, markdown, paired_markdown
 
 __all__ = [
     "collect_rows",
@@ -143,6 +143,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"no eval records under {', '.join(args.dirs)}")
     if rows:
         md = markdown(rows)
+        pairs = paired_markdown(rows)
+        if pairs:
+            md += "\n" + pairs
         if args.episodes:
             md += "\n" + episodes_text(args.dirs, cases)
         emit(md)

@@ -21,13 +21,17 @@ from samalm.eval.summary import EpisodeSummary
 
 __all__ = [
     "METHOD_ORDER",
+    "Paired",
     "Row",
     "aggregate",
     "csv_text",
     "episodes_markdown",
     "json_payload",
     "markdown",
+    "mcnemar_exact",
     "outcome",
+    "paired",
+    "paired_markdown",
     "preset_title",
     "profiles_text",
     "row_grid",
@@ -66,6 +70,7 @@ class Row(msgspec.Struct, kw_only=True):
     steps: int
     cases: list[int]
     source: str = ""  # the eval root the records came from
+    success_cases: list[int] = []  # for paired comparisons on the same seeds
 
 
 def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -120,6 +125,7 @@ def aggregate(preset: str, label: str, summaries: Sequence[EpisodeSummary], *,
         llm_latency_s=(sum(s.llm_latency_s for s in summaries) / calls) if calls else None,
         wall_s_per_step=(sum(s.step_wall_s for s in summaries) / steps) if steps else None,
         steps=steps, cases=sorted(s.case for s in summaries), source=source,
+        success_cases=sorted(s.case for s in summaries if s.success),
     )
 
 
@@ -256,7 +262,77 @@ def episodes_markdown(title: str, summaries: Sequence[EpisodeSummary]) -> str:
     return "\n".join(out) + "\n"
 
 
-CSV_FIELDS = [f for f in Row.__struct_fields__ if f != "cases"]
+def mcnemar_exact(b: int, c: int) -> float:
+    """Two-sided exact McNemar p-value from the discordant pairs ``b`` (only A succeeded) and
+    ``c`` (only B succeeded): a binomial test of ``min(b, c)`` against Bin(b + c, 1/2).
+
+    >>> mcnemar_exact(5, 0)
+    0.0625
+    """
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)
+
+
+class Paired(msgspec.Struct, kw_only=True):
+    preset: str
+    a: str
+    b: str
+    cases: int  # cases both rows ran
+    both: int
+    only_a: int
+    only_b: int
+    neither: int
+    p_value: float  # exact McNemar, two-sided
+
+
+# Which differences the paper argues about: critics (samalm vs ablation), decentralisation
+# (ablation vs centralized), and the LLM methods against the non-LLM references.
+_PAIRS = (("samalm", "ablation"), ("samalm", "centralized"), ("ablation", "centralized"),
+          ("samalm", "orca"), ("samalm", "goal"))
+
+
+def paired(rows: Sequence[Row]) -> list[Paired]:
+    """Success on the same seeds, per configuration, for the method pairs that exist."""
+    presets, grid = row_grid(rows)
+    out = []
+    for p in presets:
+        cells = [(name, cells[p]) for name, cells in grid if p in cells]
+        for ma, mb in _PAIRS:
+            for name_a, ra in cells:
+                if ra.method != ma:
+                    continue
+                for name_b, rb in cells:
+                    if rb.method != mb:
+                        continue
+                    common = set(ra.cases) & set(rb.cases)
+                    if not common:
+                        continue
+                    sa, sb = set(ra.success_cases) & common, set(rb.success_cases) & common
+                    out.append(Paired(
+                        preset=p, a=name_a, b=name_b, cases=len(common), both=len(sa & sb),
+                        only_a=len(sa - sb), only_b=len(sb - sa),
+                        neither=len(common - sa - sb),
+                        p_value=mcnemar_exact(len(sa - sb), len(sb - sa))))
+    return out
+
+
+def paired_markdown(rows: Sequence[Row]) -> str:
+    pairs = paired(rows)
+    if not pairs:
+        return ""
+    out = ["Paired comparisons on the same test cases (exact McNemar test on success)", "",
+           "| Config | A | B | Cases | Both succeed | Only A | Only B | Neither | p |",
+           "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    for q in pairs:
+        out.append(f"| {preset_title(q.preset)} | {q.a} | {q.b} | {q.cases} | {q.both} "
+                   f"| {q.only_a} | {q.only_b} | {q.neither} | {q.p_value:.3g} |")
+    return "\n".join(out) + "\n"
+
+
+CSV_FIELDS = [f for f in Row.__struct_fields__ if f not in ("cases", "success_cases")]
 
 
 def csv_text(rows: Sequence[Row]) -> str:
@@ -273,6 +349,9 @@ def json_payload(rows: Sequence[Row]) -> dict[str, Any]:
     """``{"rows": [...]}`` plus the top-level figures when there is exactly one row."""
     rows = sort_rows(rows)
     out: dict[str, Any] = {"rows": msgspec.to_builtins(rows)}
+    pairs = paired(rows)
+    if pairs:
+        out["paired"] = msgspec.to_builtins(pairs)
     if len(rows) == 1:
         r = rows[0]
         out.update(episodes=r.episodes, success_rate=r.success_rate,

@@ -209,3 +209,28 @@ def test_same_variant_from_two_roots_gets_two_rows() -> None:
     assert [name for name, _ in grid] == ["samalm [/runs/a]", "samalm [/runs/b]"]
     _, grid = row_grid([a, c])
     assert [name for name, _ in grid] == ["samalm (m)", "samalm (other)"]
+
+
+def test_mcnemar_exact_hand_computed() -> None:
+    from samalm.eval.table import mcnemar_exact
+
+    assert mcnemar_exact(5, 0) == 0.0625  # 2 * (1/2)^5
+    assert mcnemar_exact(3, 1) == 0.625  # 2 * (C(4,0) + C(4,1)) / 16
+    assert mcnemar_exact(2, 2) == 1.0
+    assert mcnemar_exact(0, 0) == 1.0
+
+
+def test_paired_comparison_on_common_cases() -> None:
+    from samalm.eval.table import paired
+
+    def rows_for(method: str, wins: set[int], cases: range) -> object:
+        return aggregate("fov90_h5_r3", method,
+                         [_s(k, success=k in wins) for k in cases], method=method,
+                         profile="enhanced", model="m")
+
+    sam = rows_for("samalm", {0, 1, 2, 5}, range(8))
+    abl = rows_for("ablation", {2, 3}, range(6))  # only cases 0..5 in common
+    [q] = paired([sam, abl])
+    assert (q.a, q.b, q.cases) == ("samalm", "ablation", 6)
+    assert (q.both, q.only_a, q.only_b, q.neither) == (1, 3, 1, 1)
+    assert q.p_value == 0.625
