@@ -119,6 +119,7 @@ async def lead_step(node: RobotNode, st: StepState) -> tuple[dict[int, Velocity]
     trace["actions"] = {str(r): [a.vx, a.vy] for r, a in sorted(actions.items())}
     trace["no_action"] = [r for r in st.chain if r not in actions]
     trace["fallbacks"] = _fallbacks(rounds_out)
+    trace["chain_final"] = list(st.chain)  # differs from "chain" when a robot died meanwhile
     trace["leaders"] = list(st.leaders)
     trace["lead_s"] = round(time.monotonic() - t0, 4)
     return actions, trace

@@ -118,11 +118,13 @@ async def _wait_state_step(connect, run, step, timeout_s=60.0):
         await t.close()
 
 
-async def test_killing_the_leader_hands_the_chain_to_the_next_id(router, tmp_path):
+@pytest.mark.parametrize("victim", [0, 1])
+async def test_a_killed_robot_leaves_the_chain_and_a_dead_leader_is_replaced(router, tmp_path,
+                                                                            victim):
     cfg = load_config("fov360_h5_r3", overrides=[
         "method=samalm", "sim.time_limit=3.0", "runtime.step_deadline_s=3.0",
         "runtime.round_deadline_s=1.5"])
-    run = "it-leader"
+    run = f"it-kill{victim}"
     with fake_llm_server(latency=0.15) as url:
         cfg = msgspec.structs.replace(cfg, llm=msgspec.structs.replace(cfg.llm, base_url=url),
                                       zenoh=msgspec.structs.replace(cfg.zenoh, connect=router))
@@ -135,21 +137,23 @@ async def test_killing_the_leader_hands_the_chain_to_the_next_id(router, tmp_pat
                               log_path=tmp_path / f"r{i}.log") for i in range(3)]
         try:
             await _wait_state_step(router, run, 3)
-            robots[0].signal(signal.SIGKILL)
+            robots[victim].signal(signal.SIGKILL)
             assert await sim.wait(60.0) == 0, sim.log_tail()
-            for r in robots[1:]:  # the others leave on the episode result
+            for r in robots[:victim] + robots[victim + 1:]:  # they leave on the result
                 assert await r.wait(10.0) == 0, r.log_tail()
         finally:
             await stop_children([sim, *robots])
         assert fake_stats(url)["requests"] > 0
     rec = read_record(path)
     failed = [e for e in rec.events if e.kind == "robot_failed"]
-    assert [e.robot for e in failed] == [0]
+    assert [e.robot for e in failed] == [victim]
     after = [d for d in rec.decisions if d["step"] > failed[0].step]
-    assert after, "the episode went on after the leader died"
-    assert all(d.get("leader") == 1 and 0 not in d["chain"] for d in after
-               if "leader" in d)
-    assert all(sorted(d["commands"]) == ["1", "2"] for d in after)
+    assert after, "the episode went on after the robot died"
+    leader = 1 if victim == 0 else 0
+    survivors = sorted(str(r) for r in range(3) if r != victim)
+    assert all(d["leader"] == leader and victim not in d["chain"] for d in after)
+    assert all(sorted(d["commands"]) == survivors for d in after)
+    assert all(c["source"] == "decision" for d in after for c in d["commands"].values())
     assert rec.decisions[0]["leader"] == 0
 
 
