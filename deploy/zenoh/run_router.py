@@ -28,6 +28,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import zenoh
 
+    # Zenoh's own log (errors by default, RUST_LOG=info|debug for more) goes to stderr.
+    zenoh.init_log_from_env_or("error")
     try:
         conf = zenoh.Config.from_file(args.config)
         if args.listen:

@@ -13,9 +13,11 @@ The access-control model (Zenoh 1.x ``access_control``), default deny:
 * the runner (operator/launcher identity) and other routers (identity ``router``, for
   router-to-router links between hosts) may do everything.
 
-Each subject matches the username AND the TLS client certificate's common name
+Each identity's subject matches the username AND the TLS client certificate's common name
 (``cert_common_names``), so a stolen password without its certificate does not join, and a
-certificate without its password does not either. Certificates and passwords come from
+certificate without its password does not either. Routers are matched by their certificate
+(CN ``router``) alone, because the router that opens a link to another host's router sees no
+username from the listening side. Certificates and passwords come from
 ``deploy/make-certs.sh``.
 
 Usage::
@@ -88,7 +90,11 @@ def build(
         for i in range(robots)
     ]
     subjects = [{"id": name, "usernames": [name], "cert_common_names": [name]}
-                for name in [*ids, "router"]]
+                for name in ids]
+    # A router is known by its certificate alone: on the side that opened a router-to-router
+    # link the other router sent no username (only listeners check passwords), but both
+    # sides see each other's certificate (mTLS).
+    subjects.append({"id": "router", "cert_common_names": ["router"]})
     policies = [
         {"id": "all-read", "rules": ["receive", "read"], "subjects": [*ids, "router"]},
         {"id": "sim", "rules": ["sim-publish"], "subjects": ["sim"]},

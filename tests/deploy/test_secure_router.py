@@ -9,6 +9,7 @@ robot 1 cannot publish robot 2's command, a simulator observation, or robot 2's 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import socket
@@ -46,19 +47,20 @@ def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return d
 
 
-@pytest.fixture(scope="module")
-def router(certs: Path) -> Iterator[int]:
-    port = _free_port()
-    cfg_file = certs / "router.json5"
+@contextlib.contextmanager
+def _secure_router(certs: Path, name: str, *, listen: str, connect: list[str]) -> Iterator[None]:
+    """A secure router process from the generator's config; stopped by PID, exit 0 checked."""
+    cfg_file = certs / f"{name}.json5"
+    password = (certs / "router.password").read_text().strip() if connect else None
     cfg_file.write_text(secure_config.render(secure_config.build(
-        certs=str(certs), robots=ROBOTS, listen=[f"tls/127.0.0.1:{port}"], connect=[],
-        router_password=None)))
+        certs=str(certs), robots=ROBOTS, listen=[listen], connect=connect,
+        router_password=password)))
     proc = subprocess.Popen([sys.executable, str(ROOT / "deploy/zenoh/run_router.py"),
                              str(cfg_file)], stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stderr.readline()  # one line once listening, or an error
         assert "listening on" in line, line
-        yield port
+        yield
     finally:
         proc.terminate()
         try:
@@ -67,6 +69,13 @@ def router(certs: Path) -> Iterator[int]:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
+
+
+@pytest.fixture(scope="module")
+def router(certs: Path) -> Iterator[int]:
+    port = _free_port()
+    with _secure_router(certs, "router", listen=f"tls/127.0.0.1:{port}", connect=[]):
+        yield port
 
 
 def _client_config(port: int, certs: Path, *, user: str | None, cert: str | None,
@@ -105,9 +114,10 @@ class _Inbox:
 def open_client(router: int, certs: Path) -> Iterator:
     sessions: list[zenoh.Session] = []
 
-    def _open(user: str | None, cert: str | None = None, password: str | None = None):
+    def _open(user: str | None, cert: str | None = None, password: str | None = None,
+              port: int = router):
         cert = None if cert == NO_CERT else (cert or user)
-        s = zenoh.open(_client_config(router, certs, user=user, cert=cert, password=password))
+        s = zenoh.open(_client_config(port, certs, user=user, cert=cert, password=password))
         sessions.append(s)
         return s
 
@@ -181,3 +191,26 @@ def test_password_with_someone_elses_certificate_publishes_nothing(open_client) 
     mixed.put("samalm/t3/robot/2/cmd", b"x")
     time.sleep(0.5)
     assert inbox.keys == []
+
+
+def test_two_secure_routers_link_and_both_enforce(certs: Path, open_client) -> None:
+    # Host A's router (the module's) and host B's, which connects to A over TLS as "router".
+    port_a = _free_port()
+    port_b = _free_port()
+    with _secure_router(certs, "router-a", listen=f"tls/127.0.0.1:{port_a}", connect=[]), \
+            _secure_router(certs, "router-b", listen=f"tls/127.0.0.1:{port_b}",
+                           connect=[f"tls/localhost:{port_a}"]):
+        sim = open_client("sim", port=port_a)
+        r1 = open_client("robot1", port=port_b)  # a robot on host B, on its local router
+        inbox = _Inbox()
+        sim.declare_subscriber("samalm/t4/robot/*/cmd", inbox)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:  # until the routers have linked
+            r1.put("samalm/t4/robot/1/cmd", b"own")
+            if inbox.wait_for("samalm/t4/robot/1/cmd", timeout=0.3):
+                break
+        assert "samalm/t4/robot/1/cmd" in inbox.keys, "routers did not link over TLS"
+        r1.put("samalm/t4/robot/2/cmd", b"spoof")
+        r1.put("samalm/t4/robot/1/cmd", b"own-again")
+        time.sleep(0.5)
+        assert set(inbox.keys) == {"samalm/t4/robot/1/cmd"}
