@@ -73,6 +73,10 @@ class RobotAgent:
         if self.method == "samalm":
             self.critic = _local_critic(cfg, client)
 
+    def fresh(self) -> RobotAgent:
+        """The same robot with no memory of an earlier episode (same LLM client)."""
+        return RobotAgent(self.cfg, self.id, self.client)
+
     def world_text(self, obs: Observation, prev: Observation | None) -> str:
         if self._text_cache is not None and self._text_cache[0] == obs.step:
             return self._text_cache[1]

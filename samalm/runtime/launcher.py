@@ -10,7 +10,8 @@ server, and stops them by PID::
 :func:`run_episode` starts one simulator and ``sim.robots`` robot processes in namespace
 ``run`` against an already running router (and LLM), waits for the episode to finish, stops
 every child it started (SIGTERM, then SIGKILL) and returns the record the simulator wrote.
-Episodes in distinct namespaces may run concurrently on one router.
+:func:`run_episodes` does the same for a batch of seeds with one set of processes. Episodes
+in distinct namespaces may run concurrently on one router.
 
 ``out_dir`` receives ``episode_<seed>.msgpack``, the exact configuration given to the
 children (``<run>.config.json``) and their logs (``logs/<run>-<role>.log``).
@@ -41,7 +42,7 @@ from samalm.runtime.procs import (
     wait_port,
 )
 
-__all__ = ["LocalStack", "episode_timeout_s", "run_episode", "write_config_json"]
+__all__ = ["LocalStack", "episode_timeout_s", "run_episode", "run_episodes", "write_config_json"]
 
 log = get_logger("samalm.launcher")
 
@@ -178,9 +179,26 @@ async def run_episode(cfg: Config, seed: int, *, run: str, llm_url: str | None,
     started), a record with status "crashed" and the reason is returned, so an episode is
     never silently missing.
     """
+    records = await run_episodes(cfg, [seed], run=run, llm_url=llm_url, connect=connect,
+                                 out_dir=out_dir, timeout_s=timeout_s,
+                                 record_paths=None if record_path is None else [record_path])
+    return records[0]
+
+
+async def run_episodes(cfg: Config, seeds: list[int], *, run: str, llm_url: str | None,
+                       connect: list[str], out_dir: Path, timeout_s: float | None = None,
+                       record_paths: list[Path] | None = None) -> list[Any]:
+    """Episodes ``seeds`` one after another with one simulator and one set of robot processes.
+
+    Saves the start-up of ``1 + sim.robots`` processes per episode (seconds on a busy
+    machine). A robot that dies stays dead for the rest of the batch (the later episodes count
+    it failed), so fault experiments should run one episode per batch.
+    """
     from samalm.sim.records import RecordError, read_record
 
     validate_run(run)
+    if not seeds:
+        return []
     out_dir = Path(out_dir)
     logs = out_dir / "logs"
     logs.mkdir(parents=True, exist_ok=True)
@@ -192,41 +210,58 @@ async def run_episode(cfg: Config, seed: int, *, run: str, llm_url: str | None,
     cfg = msgspec.structs.replace(
         cfg, zenoh=msgspec.structs.replace(cfg.zenoh, mode="client", connect=list(connect)))
     conf = write_config_json(cfg, out_dir / f"{run}.config.json")
-    record_path = Path(record_path or out_dir / f"episode_{seed}.msgpack")
-    with contextlib.suppress(FileNotFoundError):
-        record_path.unlink()  # never return a stale record of an earlier attempt
+    paths = [Path(p) for p in record_paths] if record_paths else [
+        out_dir / f"episode_{s}.msgpack" for s in seeds]
+    if len(paths) != len(seeds):
+        raise ConfigError("run_episodes: one record path per seed")
+    for p in paths:
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()  # never return a stale record of an earlier attempt
     common = ["--config-json", str(conf), "--run", run]
+    if len(seeds) == 1:
+        sim_args = ["--seed", str(seeds[0]), "--record", str(paths[0])]
+    else:
+        batch_dir = out_dir / f".{run}-records"
+        sim_args = ["--seeds", ",".join(map(str, seeds)), "--record-dir", str(batch_dir)]
     children: list[Child] = []
     t0 = time.monotonic()
     error = ""
     try:
-        sim = start_child("sim", samalm_argv("sim", *common, "--seed", str(seed),
-                                             "--record", str(record_path)),
+        sim = start_child("sim", samalm_argv("sim", *common, *sim_args),
                           log_path=logs / f"{run}-sim.log")
         children.append(sim)
         for rid in range(cfg.sim.robots):
             children.append(start_child(f"robot{rid}", samalm_argv(
                 "robot", *common, "--id", str(rid)), log_path=logs / f"{run}-robot{rid}.log"))
-        budget = timeout_s if timeout_s is not None else episode_timeout_s(cfg)
+        budget = timeout_s if timeout_s is not None else (
+            episode_timeout_s(cfg) + (len(seeds) - 1) * episode_timeout_s(cfg, startup_s=5.0))
         rc = await sim.wait(budget)
         if rc is None:
-            error = f"episode exceeded {budget:.0f} s; simulator stopped"
+            error = f"episodes exceeded {budget:.0f} s; simulator stopped"
             await stop_children([sim], grace_s=5.0)
         elif rc not in (0, 1):
             error = f"simulator exited with status {rc}: {sim.log_tail(3)}"
-        # Robots leave on the result message; give them a moment before signalling.
+        # Robots leave on the last result message; give them a moment before signalling.
         end = time.monotonic() + 3.0
         for c in children[1:]:
             await c.wait(max(0.0, end - time.monotonic()))
     finally:
         await stop_children(children)
-    try:
-        record = read_record(record_path)
-    except RecordError as exc:
-        return _crashed(cfg, seed, error or str(exc))
-    log.info("episode", run=run, seed=seed, status=record.status,
-             wall_s=round(time.monotonic() - t0, 2))
-    return record
+    if len(seeds) > 1:
+        for s, p in zip(seeds, paths, strict=True):
+            src = batch_dir / f"episode_{s}.msgpack"
+            if src.exists() and src != p:
+                p.parent.mkdir(parents=True, exist_ok=True)
+                src.replace(p)  # atomic on one file system
+    records = []
+    for s, p in zip(seeds, paths, strict=True):
+        try:
+            records.append(read_record(p))
+        except RecordError as exc:
+            records.append(_crashed(cfg, s, error or str(exc)))
+    log.info("episodes", run=run, seeds=len(seeds), wall_s=round(time.monotonic() - t0, 2),
+             statuses=[r.status for r in records])
+    return records
 
 
 def _crashed(cfg: Config, seed: int, error: str) -> Any:

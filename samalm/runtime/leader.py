@@ -169,7 +169,8 @@ def _start_requery(node: RobotNode, st: StepState, index: int, requests: dict[in
     if nxt is not None:
         hop = Hop("requery", index, node.id, nxt, time.time())
         rs.add_hops([hop])
-        node._send(nxt, RequeryMsg(step=st.step, round=index, sender=node.id,
+        node._send(nxt, RequeryMsg(episode=node._ep(), step=st.step, round=index,
+                                   sender=node.id,
                                    chain=tuple(st.chain), requested=tuple(sorted(requests)),
                                    feedback=feedback, hops=(hop,)))
     if node.id in requests:

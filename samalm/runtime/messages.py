@@ -11,7 +11,8 @@ counts, by reason) whatever does not fit, so a bad message never raises out of a
 * ``sender``     the key and the payload disagree about who sent it (see the roles)
 
 >>> c = Codec()
->>> m = c.decode(c.encode(CmdMsg(step=3, robot=1, action=Velocity(0.5, 0.0))), (CmdMsg,))
+>>> m = c.decode(c.encode(CmdMsg(episode=0, step=3, robot=1, action=Velocity(0.5, 0.0))),
+...              (CmdMsg,))
 >>> m.robot, m.action
 (1, Velocity(vx=0.5, vy=0.0))
 >>> c.decode(b"\\x00garbage", (CmdMsg,)) is None, c.dropped["malformed"]
@@ -85,6 +86,7 @@ class Hop(msgspec.Struct, frozen=True, forbid_unknown_fields=True, array_like=Tr
 class CmdMsg(_Base, tag="cmd"):
     """robot -> sim: the velocity robot ``robot`` executes at ``step``."""
 
+    episode: int  # the sim's episode (its seed): late messages of an earlier one are dropped
     step: int
     robot: int
     action: Velocity
@@ -111,6 +113,7 @@ class Entry(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=Tru
 class BundleMsg(_Base, tag="bundle"):
     """robot -> its parent: the entries of this robot and everyone below it in the chain."""
 
+    episode: int  # the sim's episode (its seed): late messages of an earlier one are dropped
     step: int
     round: int
     sender: int
@@ -129,6 +132,7 @@ class RequeryMsg(_Base, tag="requery"):
     """leader -> down the chain: round ``round``; the ``requested`` robots propose again
     (with their D_i from ``feedback``, or none if they had not answered yet)."""
 
+    episode: int  # the sim's episode (its seed): late messages of an earlier one are dropped
     step: int
     round: int
     sender: int
@@ -141,6 +145,7 @@ class RequeryMsg(_Base, tag="requery"):
 class DecisionMsg(_Base, tag="decision"):
     """leader -> down the chain: the committed joint action of this step."""
 
+    episode: int  # the sim's episode (its seed): late messages of an earlier one are dropped
     step: int
     sender: int
     leader: int
@@ -152,6 +157,7 @@ class DecisionMsg(_Base, tag="decision"):
 class TraceMsg(_Base, tag="trace"):
     """leader -> sim: the DecisionTrace of one step (stored in the episode record)."""
 
+    episode: int  # the sim's episode (its seed): late messages of an earlier one are dropped
     step: int
     sender: int
     trace: dict[str, Any]
@@ -177,6 +183,7 @@ class ResultMsg(_Base, tag="result"):
     metrics: dict[str, Any]
     record: str  # path of the record file written by the sim ("" if none)
     error: str = ""
+    last: bool = True  # robots exit after the last episode of a batch, else await the next
 
 
 Message = (

@@ -69,6 +69,7 @@ __all__ = ["RobotNode", "configure_parser", "run"]
 
 log = get_logger("samalm.robot")
 
+PENDING_MAX = 256  # chain messages held per future step until its observation arrives
 
 
 class RoundState:
@@ -140,6 +141,7 @@ class RobotNode:
         self.current: StepState | None = None
         self.stop = asyncio.Event()
         self.result: ResultMsg | None = None
+        self.episode: int | None = None  # from our first observation
         self.stats: dict[str, int] = defaultdict(int)
 
     # --- wiring -------------------------------------------------------------------------------
@@ -176,9 +178,33 @@ class RobotNode:
 
     def _on_result(self, key: str, payload: bytes) -> None:
         msg = self.codec.decode(payload, (ResultMsg,))
-        if msg is not None:
-            self.result = msg
+        if msg is None:
+            return
+        # Only the result of our own episode ends this robot (known from our observations;
+        # before the first one no result is ours, and the sim-gone wait bounds the robot).
+        if key != self.keys.result(msg.episode) or msg.episode != self.episode:
+            self.codec.drop("episode")
+            return
+        self.result = msg
+        if msg.last:
             self.stop.set()
+        else:
+            self._new_episode()  # a batch: the sim's next episode follows
+
+    def _ep(self) -> int:
+        return -1 if self.episode is None else self.episode
+
+    def _new_episode(self) -> None:
+        """Forget everything of the episode that ended (a batch runs many in one process)."""
+        for st in list(self.steps.values()):
+            self._end_step(st)
+        self.steps.clear()
+        self.pending.clear()
+        self.current = None
+        self.prev_obs = None
+        self.committed = None
+        self.episode = None  # the next observation names the next episode
+        self.agent = self.agent.fresh()
 
     # --- observations -------------------------------------------------------------------------
 
@@ -189,9 +215,18 @@ class RobotNode:
         if msg.obs.me.id != self.id:
             self.codec.drop("sender")
             return
+        if self.episode is not None and msg.episode != self.episode:
+            if msg.step != 0 or (self.current is not None and not self.current.decided):
+                self.codec.drop("episode")
+                return
+            self._new_episode()  # the next episode began while its result never reached us
         if msg.step in self.steps:
             self.codec.drop("duplicate")
             return
+        if self.current is not None and msg.step < self.current.step:
+            self.codec.drop("stale")  # an old observation must not end the step in flight
+            return
+        self.episode = msg.episode
         cur = self.current
         if cur is not None and not cur.decided and self.cfg.runtime.mode == "realtime":
             # Real time: keep working on the step in flight; the sim uses our latest command.
@@ -286,7 +321,8 @@ class RobotNode:
             return
         hop = Hop("bundle", rs.index, self.id, par, time.time())
         rs.add_hops([hop])
-        self._send(par, BundleMsg(step=st.step, round=rs.index, sender=self.id,
+        self._send(par, BundleMsg(episode=self._ep(), step=st.step, round=rs.index,
+                                  sender=self.id,
                                   entries=tuple(new), hops=tuple(rs.hops)))
         rs.forwarded_to = par
         rs.sent.update(e.robot for e in new)
@@ -297,12 +333,18 @@ class RobotNode:
         msg = self.codec.decode(payload, (BundleMsg, RequeryMsg, DecisionMsg))
         if msg is None:
             return
+        if self.episode is not None and msg.episode != self.episode:
+            self.codec.drop("episode")
+            return
         if msg.sender == self.id or msg.sender < 0:
             self.codec.drop("sender")
             return
         st = self.steps.get(msg.step)
         if st is None:
-            if self.current is None or msg.step > self.current.step:
+            base = -1 if self.current is None else self.current.step
+            if msg.step > base + 2 or len(self.pending[msg.step]) >= PENDING_MAX:
+                self.codec.drop("future")  # bounded: no step runs that far ahead of ours
+            elif msg.step > base:
                 self.pending[msg.step].append(msg)  # our observation is still on its way
             else:
                 self.codec.drop("stale")
@@ -427,12 +469,13 @@ class RobotNode:
         hops: tuple[Hop, ...] = ()
         if nxt is not None:
             hops = (Hop("decision", 0, self.id, nxt, time.time()),)
-            self._send(nxt, DecisionMsg(step=st.step, sender=self.id, leader=self.id,
+            self._send(nxt, DecisionMsg(episode=self._ep(), step=st.step, sender=self.id,
+                                        leader=self.id,
                                         chain=tuple(st.chain), actions=actions, hops=hops))
         self._execute(st, actions.get(self.id), "decision", leader=self.id, hops=())
         trace = {**trace, "decision_hop0": msgspec.to_builtins(hops)}
         self.t.publish(self.keys.trace, self.codec.encode(
-            TraceMsg(step=st.step, sender=self.id, trace=trace)))
+            TraceMsg(episode=self._ep(), step=st.step, sender=self.id, trace=trace)))
 
     # --- commands -----------------------------------------------------------------------------
 
@@ -460,7 +503,8 @@ class RobotNode:
             self.committed = action
         self.agent.last_command = action
         self.t.publish(self.keys.cmd(self.id), self.codec.encode(
-            CmdMsg(step=st.step, robot=self.id, action=action, source=source, leader=leader,
+            CmdMsg(episode=self._ep(), step=st.step, robot=self.id, action=action,
+                   source=source, leader=leader,
                    hops=hops)))
         self._end_step(st, keep_tasks=True)
 

@@ -63,7 +63,7 @@ TRACE_WAIT_S = 0.5  # at the end, how long to wait for the last decision trace
 
 
 class SimNode:
-    """The simulator of one episode on an open :class:`Transport`."""
+    """The simulator on an open :class:`Transport`: one episode at a time (:meth:`begin`)."""
 
     def __init__(self, cfg: Config, run: str, transport: Transport, seed: int, *,
                  failed_after_s: float = 1.0) -> None:
@@ -88,6 +88,18 @@ class SimNode:
         self.changed = asyncio.Event()
         self.stop = asyncio.Event()
         self.step_times: list[float] = []
+
+    def begin(self, seed: int) -> None:
+        """Start episode ``seed`` (a batch runs several in one process, robots stay)."""
+        from samalm.sim.env import CrowdEnv
+
+        self.seed = seed
+        self.env = CrowdEnv(self.cfg.sim)
+        self.obs = self.env.reset(seed)
+        self.failed = set()
+        self.cmds, self.latest, self.last_action = {}, {}, {}
+        self.traces, self.step_info = {}, {}
+        self.step_times = []
 
     def start(self) -> None:
         k = self.keys
@@ -138,6 +150,9 @@ class SimNode:
         if msg.robot not in self.env.robot_types:
             self.codec.drop("sender")
             return
+        if msg.episode != self.seed:
+            self.codec.drop("episode")  # a late command of an earlier episode of the batch
+            return
         if self.cfg.runtime.mode == "realtime":
             old = self.latest.get(msg.robot)
             if old is None or msg.step >= old.step:
@@ -155,6 +170,13 @@ class SimNode:
             return
         if msg.sender not in self.env.robot_types:
             self.codec.drop("sender")
+            return
+        if msg.episode != self.seed:
+            self.codec.drop("episode")
+            return
+        oldest = self.env.step_index - 1 - 2 * self.cfg.runtime.decision_period
+        if not oldest <= msg.step <= self.env.step_index:
+            self.codec.drop("stale")  # a trace of a step not run, or long finished
             return
         # A leader that took over mid-step may send a second trace: keep both leaders' views.
         if msg.step in self.traces:
@@ -299,44 +321,69 @@ class SimNode:
 
 async def run_episode_process(cfg: Config, run_ns: str, seed: int, record_path: Path,
                               wait_robots_s: float, failed_after_s: float = 1.0) -> int:
+    """One episode; 0 if it completed."""
+    return await run_batch_process(cfg, run_ns, [seed], [record_path], wait_robots_s,
+                                   failed_after_s)
+
+
+async def run_batch_process(cfg: Config, run_ns: str, seeds: list[int], paths: list[Path],
+                            wait_robots_s: float, failed_after_s: float = 1.0) -> int:
+    """Episodes ``seeds`` one after another with the same robot processes; 0 if all completed.
+
+    Each episode's record is written before its result is published (``last`` on the final
+    one, so that robots exit then). A signal aborts the episode in flight and skips the rest.
+    """
     from samalm.runtime.procs import install_stop_signals
     from samalm.sim.records import write_record
 
     transport = await Transport.open(cfg.zenoh)
-    node: SimNode | None = None
-    status, error = "completed", ""
+    all_ok = True
     try:
-        node = SimNode(cfg, run_ns, transport, seed, failed_after_s=failed_after_s)
-        node.obs = node.env.reset(seed)
+        node = SimNode(cfg, run_ns, transport, seeds[0], failed_after_s=failed_after_s)
         install_stop_signals(asyncio.get_running_loop(), node.stop)
+        node.begin(seeds[0])
         node.start()
-        try:
-            await node.wait_for_robots(wait_robots_s)
-            if cfg.runtime.mode == "realtime":
-                await node.run_realtime()
-            else:
-                await node.run_lockstep()
-            if node.stop.is_set() and not node.env.done:
-                status, error = "aborted", "simulator stopped by signal"
-            await node.finish_traces()
-        except Exception as exc:  # the record must say what happened
-            status, error = "crashed", f"{type(exc).__name__}: {' '.join(str(exc).split())}"
-            log.error("sim_crashed", error=error)
-        record = node.env.record(node.decisions(), status=status, name=cfg.name,
-                                 config=msgspec.to_builtins(cfg), error=error)
-        write_record(record_path, record)
-        metrics = msgspec.to_builtins(record.metrics)
-        node.t.publish(node.keys.result(seed), node.codec.encode(ResultMsg(
-            episode=seed, status=status, metrics=metrics, record=str(record_path),
-            error=error)))
-        # Dropped messages are worth a warning: someone sends what nobody asked for.
-        emit = log.warning if node.codec.dropped else log.info
-        emit("episode_done", seed=seed, status=status, steps=node.env.step_index,
-             dropped=dict(node.codec.dropped))
-        await asyncio.sleep(0.1)  # let the result leave before the session closes
-        return 0 if status == "completed" else 1
+        for i, (seed, path) in enumerate(zip(seeds, paths, strict=True)):
+            if node.stop.is_set():
+                all_ok = False
+                break
+            if i:
+                node.begin(seed)
+            # Later episodes wait only briefly: a robot missing by then has died meanwhile.
+            status, error = await _one_episode(node, wait_robots_s if i == 0 else failed_after_s)
+            record = node.env.record(node.decisions(), status=status, name=cfg.name,
+                                     config=msgspec.to_builtins(cfg), error=error)
+            write_record(path, record)
+            last = i == len(seeds) - 1 or node.stop.is_set()
+            node.t.publish(node.keys.result(seed), node.codec.encode(ResultMsg(
+                episode=seed, status=status, metrics=msgspec.to_builtins(record.metrics),
+                record=str(path), error=error, last=last)))
+            # Dropped messages are worth a warning: someone sends what nobody asked for.
+            emit = log.warning if node.codec.dropped else log.info
+            emit("episode_done", seed=seed, status=status, steps=node.env.step_index,
+                 dropped=dict(node.codec.dropped))
+            all_ok = all_ok and status == "completed"
+        await asyncio.sleep(0.1)  # let the last result leave before the session closes
+        return 0 if all_ok else 1
     finally:
         await transport.close()
+
+
+async def _one_episode(node: SimNode, wait_robots_s: float) -> tuple[str, str]:
+    try:
+        await node.wait_for_robots(wait_robots_s)
+        if node.cfg.runtime.mode == "realtime":
+            await node.run_realtime()
+        else:
+            await node.run_lockstep()
+        await node.finish_traces()
+        if node.stop.is_set() and not node.env.done:
+            return "aborted", "simulator stopped by signal"
+        return "completed", ""
+    except Exception as exc:  # the record must say what happened
+        error = f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+        log.error("sim_crashed", error=error)
+        return "crashed", error
 
 
 # ---------------------------------------------------------------------------------------------
@@ -352,6 +399,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="test case (default 0)")
     parser.add_argument("--record", default=None, help="record path (default "
                         "./episode_<seed>.msgpack)")
+    parser.add_argument("--seeds", default=None, help="a batch, e.g. 0-49 or 0,3,7: one "
+                        "episode after another with the same robot processes")
+    parser.add_argument("--record-dir", default=".", help="where a batch writes "
+                        "episode_<seed>.msgpack (default .)")
     parser.add_argument("--wait-robots-s", type=float, default=60.0,
                         help="bounded wait for every robot before step 0 (default 60)")
     parser.add_argument("--failed-after-s", type=float, default=1.0,
@@ -364,8 +415,29 @@ def run(args: argparse.Namespace) -> int:
     from samalm.runtime.robot_role import load_role_config
 
     cfg = apply_zenoh_args(load_role_config(args), args)
-    path = Path(args.record or f"episode_{args.seed}.msgpack")
     if args.failed_after_s < 0 or args.wait_robots_s < 0:
         raise ConfigError("--failed-after-s and --wait-robots-s must be >= 0")
-    return asyncio.run(run_episode_process(cfg, run_namespace(args), args.seed, path,
-                                           args.wait_robots_s, args.failed_after_s))
+    if args.seeds is not None:
+        seeds = parse_seeds(args.seeds)
+        paths = [Path(args.record_dir) / f"episode_{s}.msgpack" for s in seeds]
+    else:
+        seeds, paths = [args.seed], [Path(args.record or f"episode_{args.seed}.msgpack")]
+    return asyncio.run(run_batch_process(cfg, run_namespace(args), seeds, paths,
+                                         args.wait_robots_s, args.failed_after_s))
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-3,7"`` -> ``[0, 1, 2, 3, 7]``; duplicates and bad items are a ConfigError.
+
+    >>> parse_seeds("0-3,7")
+    [0, 1, 2, 3, 7]
+    """
+    out: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        lo, sep, hi = part.partition("-")
+        if not lo.isdigit() or (sep and not hi.isdigit()):
+            raise ConfigError(f"--seeds: {part!r} is not N or N-M")
+        out.extend(range(int(lo), int(hi) + 1) if sep else [int(lo)])
+    if not out or len(set(out)) != len(out):
+        raise ConfigError(f"--seeds: {text!r} is empty or names a seed twice")
+    return out

@@ -127,28 +127,28 @@ async def _main(cfg: Config, llm: str | None, args: argparse.Namespace, out: Pat
 
 async def _episodes(cfg: Config, llm: str | None, args: argparse.Namespace, out: Path
                     ) -> list[Any]:
-    from samalm.runtime.launcher import LocalStack, run_episode
+    from samalm.runtime.launcher import LocalStack, run_episodes
 
-    records = []
     stack = LocalStack(cfg, llm, log_dir=out / "logs", fake_latency=args.fake_latency)
     if llm == "embedded":
         print("samalm up: starting the embedded model (SmolLM2-135M) ...", file=sys.stderr)
     await asyncio.to_thread(stack.start)
     try:
-        for seed in range(args.episodes):
-            print(f"samalm up: episode {seed + 1}/{args.episodes} (seed {seed}, "
-                  f"{cfg.sim.robots} robots, {cfg.sim.humans} humans, method {cfg.method})",
-                  file=sys.stderr)
-            run_ns = f"up-{os.getpid()}-{seed}"
-            progress = await _Progress.open(stack.connect, run_ns, cfg)
-            try:
-                rec = await run_episode(cfg, seed, run=run_ns, llm_url=stack.llm_url,
-                                        connect=stack.connect, out_dir=out)
-            finally:
-                await progress.close()
-            records.append(rec)
-            if not args.no_gif:
-                await asyncio.to_thread(_gif, rec, out / f"episode_{seed}.gif")
+        print(f"samalm up: {args.episodes} episode(s), seeds 0..{args.episodes - 1}: "
+              f"{cfg.sim.robots} robots, {cfg.sim.humans} humans, method {cfg.method}",
+              file=sys.stderr)
+        run_ns = f"up-{os.getpid()}"
+        progress = await _Progress.open(stack.connect, run_ns, cfg)
+        try:
+            # One simulator and one process per robot serve every episode of the run.
+            records = await run_episodes(cfg, list(range(args.episodes)), run=run_ns,
+                                         llm_url=stack.llm_url, connect=stack.connect,
+                                         out_dir=out)
+        finally:
+            await progress.close()
+        if not args.no_gif:
+            for rec in records:
+                await asyncio.to_thread(_gif, rec, out / f"episode_{rec.seed}.gif")
     finally:
         await asyncio.shield(asyncio.to_thread(stack.stop))
     return records
@@ -177,7 +177,7 @@ class _Progress:
         def on_state(key: str, payload: bytes) -> None:
             m = codec.decode(payload, (StateMsg,))
             if m is not None and m.step % self.every == 0 and not m.done:
-                print(f"  step {m.step}/{self.total}  sim {m.time:.1f} s  wall "
+                print(f"  seed {m.episode}: step {m.step}/{self.total}  sim {m.time:.1f} s  wall "
                       f"{time.monotonic() - self.started:.0f} s", file=sys.stderr, flush=True)
 
         t.subscribe(Keys(run_ns).state, on_state)

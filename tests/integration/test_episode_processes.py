@@ -220,8 +220,9 @@ async def test_garbage_on_every_key_changes_nothing(router, tmp_path):
     keys = [k.obs(0), k.obs(1), k.cmd(0), k.cmd(2), k.chain(0), k.chain(1), k.chain(2), k.trace,
             k.state, k.result(3)]
     codec = Codec()
-    spoof = codec.encode(CmdMsg(step=0, robot=1, action=Velocity(1.0, 0.0)))  # on robot 2's key
-    newer = codec.encode(CmdMsg(step=0, robot=0, action=Velocity(1.0, 0.0))).replace(
+    # robot 1's command on robot 2's key, and a newer protocol version:
+    spoof = codec.encode(CmdMsg(episode=3, step=0, robot=1, action=Velocity(1.0, 0.0)))
+    newer = codec.encode(CmdMsg(episode=3, step=0, robot=0, action=Velocity(1.0, 0.0))).replace(
         b"\xa1v\x01", b"\xa1v\x07")
     rng = random.Random(7)
     t = await Transport.open(ZenohConfig(connect=router))

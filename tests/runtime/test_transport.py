@@ -118,17 +118,17 @@ def test_codec_drops_by_reason():
     import msgspec
 
     c = Codec(max_bytes=200)
-    ok = c.encode(CmdMsg(step=1, robot=2, action=Velocity(1.0, 0.0)))
+    ok = c.encode(CmdMsg(episode=0, step=1, robot=2, action=Velocity(1.0, 0.0)))
     assert c.decode(ok, (CmdMsg,)).robot == 2
     assert c.decode(b"\xc1", (CmdMsg,)) is None
     assert c.decode(b"x" * 201, (CmdMsg,)) is None
-    newer = msgspec.msgpack.encode({"t": "cmd", "v": 2, "step": 1, "robot": 2, "action": [0, 0],
-                                    "extra": 1})
+    newer = msgspec.msgpack.encode({"t": "cmd", "v": 2, "episode": 0, "step": 1, "robot": 2,
+                                    "action": [0, 0], "extra": 1})
     assert c.decode(newer, (CmdMsg,)) is None
-    same_v_extra = msgspec.msgpack.encode({"t": "cmd", "v": 1, "step": 1, "robot": 2,
-                                           "action": [0, 0], "extra": 1})
+    same_v_extra = msgspec.msgpack.encode({"t": "cmd", "v": 1, "episode": 0, "step": 1,
+                                           "robot": 2, "action": [0, 0], "extra": 1})
     assert c.decode(same_v_extra, (CmdMsg,)) is None
     from samalm.runtime.messages import TraceMsg
 
-    assert c.decode(c.encode(TraceMsg(step=0, sender=0, trace={})), (CmdMsg,)) is None
+    assert c.decode(c.encode(TraceMsg(episode=0, step=0, sender=0, trace={})), (CmdMsg,)) is None
     assert dict(c.dropped) == {"malformed": 2, "oversized": 1, "version": 1, "kind": 1}
