@@ -294,3 +294,20 @@ async def test_router_restart_mid_episode_fails_nobody(tmp_path):
     assert 1 <= len(gaps) <= 4, gaps
     assert all(len(d["commands"]) == 3 for d in rec.decisions if d["step"] > max(gaps))
     assert rec.metrics.steps > max(gaps) + 3
+
+
+async def test_a_batch_of_episodes_with_one_set_of_processes(router, tmp_path):
+    from samalm.runtime.launcher import run_episodes
+
+    cfg = load_config("fov360_h5_r3", overrides=["method=goal", *SHORT])
+    recs = await run_episodes(cfg, [5, 2, 9], run="it-batch", llm_url=None, connect=router,
+                              out_dir=tmp_path)
+    assert [r.seed for r in recs] == [5, 2, 9]
+    for r in recs:
+        ref = _in_process(cfg, r.seed)
+        assert r.status == "completed", r.error
+        assert r.steps == ref.steps and r.events == ref.events
+        assert (tmp_path / f"episode_{r.seed}.msgpack").exists()
+    # One simulator and one process per robot served all three episodes.
+    assert sorted(p.name for p in (tmp_path / "logs").iterdir()) == [
+        "it-batch-robot0.log", "it-batch-robot1.log", "it-batch-robot2.log", "it-batch-sim.log"]
