@@ -19,7 +19,9 @@ import argparse
 import asyncio
 import json
 import math
+import signal
 import sys
+from collections.abc import Coroutine
 from typing import Any
 
 from samalm.errors import ConfigError
@@ -108,12 +110,37 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true")
 
 
+def _run_async(coro: Coroutine[Any, Any, dict[str, Any]]) -> dict[str, Any]:
+    """Run a benchmark; SIGTERM/SIGINT cancel it, so every child it started is stopped."""
+
+    async def main() -> dict[str, Any]:
+        task = asyncio.current_task()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, task.cancel)  # type: ignore[union-attr]
+        return await coro
+
+    try:
+        return asyncio.run(main())
+    except asyncio.CancelledError:
+        raise KeyboardInterrupt from None
+
+
+def _exit_on_sigterm() -> None:
+    """Synchronous benchmarks: SIGTERM unwinds like Ctrl-C (``finally`` blocks stop children)."""
+
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def run(args: argparse.Namespace) -> int:
     kind = args.kind
     if kind == "step":
         from samalm.benchmarks.step import run_step
 
-        out = asyncio.run(run_step(
+        out = _run_async(run_step(
             robots=args.robots, latency=args.latency, rounds=args.rounds, steps=args.steps,
             episodes=args.episodes, seq_steps=args.seq_steps, critic=args.critic,
             method=args.method, preset=args.preset, extra=args.set))
@@ -121,26 +148,28 @@ def run(args: argparse.Namespace) -> int:
     elif kind == "overhead":
         from samalm.benchmarks.overhead import run_overhead
 
-        out = asyncio.run(run_overhead(robots=args.robots, rounds=args.rounds, steps=args.steps,
+        out = _run_async(run_overhead(robots=args.robots, rounds=args.rounds, steps=args.steps,
                                        episodes=args.episodes, method=args.method,
                                        preset=args.preset, extra=args.set))
         _lines_overhead(out)
     elif kind == "latency":
         from samalm.benchmarks.latency import run_latency
 
-        out = asyncio.run(run_latency(robots=args.robots, steps=args.steps,
+        out = _run_async(run_latency(robots=args.robots, steps=args.steps,
                                       episodes=args.episodes, method=args.method,
                                       preset=args.preset, extra=args.set))
         _lines_latency(out)
     elif kind == "sweep":
         from samalm.benchmarks.sweep import run_sweep
 
+        _exit_on_sigterm()
         out = run_sweep(cases=args.cases, presets=_csv(args.presets), methods=_csv(args.methods),
                         parallel=args.parallel, out=args.out)
         _lines_sweep(out)
     elif kind == "llm":
         from samalm.benchmarks.llm import run_llm
 
+        _exit_on_sigterm()
         out = run_llm(url=args.url, calls=args.calls)
         _lines_llm(out)
     else:  # argparse guarantees a kind
