@@ -42,9 +42,10 @@ def bar_chart(rows: Sequence[Row], path: str | Path) -> Path:
     cmap = plt.get_cmap("tab10")
     for i, (name, cells) in enumerate(grid):
         offs = [x - 0.4 + width * (i + 0.5) for x in xs]
-        sr = [cells[p].success_rate if p in cells else 0.0 for p in presets]
-        lo = [cells[p].success_rate - cells[p].sr_ci_low if p in cells else 0.0 for p in presets]
-        hi = [cells[p].sr_ci_high - cells[p].success_rate if p in cells else 0.0 for p in presets]
+        pc = {p: cells[p] for p in presets if p in cells}
+        sr = [100 * pc[p].success_rate if p in pc else 0.0 for p in presets]
+        lo = [100 * (pc[p].success_rate - pc[p].sr_ci_low) if p in pc else 0.0 for p in presets]
+        hi = [100 * (pc[p].sr_ci_high - pc[p].success_rate) if p in pc else 0.0 for p in presets]
         ss = [cells[p].social_score if p in cells else 0.0 for p in presets]
         colour = cmap(i % 10)
         bars = ax_sr.bar(offs, sr, width, yerr=[lo, hi], capsize=3, label=name, color=colour)

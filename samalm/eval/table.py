@@ -1,9 +1,13 @@
 """Aggregate episode summaries into the rows of Table I and render them.
 
-One :class:`Row` per (configuration, method label). SR is the share of successful episodes in
-percent with a 95% Wilson score interval; SS is the mean Social Score over all episodes (0 for
+One :class:`Row` per (configuration, method label). SR is the share of successful episodes
+with a 95% Wilson score interval; SS is the mean Social Score over all episodes (0 for
 failed and crashed ones, as the paper counts them); per-step LLM figures are pooled ratios
 (sum over episodes / sum of simulator steps), so long episodes weigh as much as they cost.
+
+Units: in Row, CSV and JSON the rates (SR, its interval, collision and timeout rates) are
+fractions in [0, 1], as in ``samalm up --json``; the Social Score is 0–100. Markdown and plots
+print rates in percent, as the paper's Table I does.
 """
 
 from __future__ import annotations
@@ -52,12 +56,12 @@ class Row(msgspec.Struct, kw_only=True):
     model: str
     episodes: int
     successes: int
-    success_rate: float  # percent
-    sr_ci_low: float  # percent, Wilson 95%
+    success_rate: float  # fraction in [0, 1] (Markdown and plots show percent)
+    sr_ci_low: float  # fraction, Wilson 95%
     sr_ci_high: float
     social_score: float
-    collision_rate: float  # percent
-    timeout_rate: float  # percent
+    collision_rate: float  # fraction
+    timeout_rate: float  # fraction
     crashed: int
     nav_time: float | None  # mean over successful episodes, seconds
     discomfort_frequency: float | None  # mean over episodes that report it
@@ -102,19 +106,19 @@ def aggregate(preset: str, label: str, summaries: Sequence[EpisodeSummary], *,
     nav = [s.nav_time for s in summaries if s.success and s.nav_time is not None]
     disc = [s.discomfort_frequency for s in summaries if s.discomfort_frequency is not None]
 
-    def pct(count: int) -> float:
-        return 100.0 * count / n if n else 0.0
+    def rate(count: int) -> float:
+        return count / n if n else 0.0
 
     def per_step(total: int) -> float:
         return total / steps if steps else 0.0
 
     return Row(
         preset=preset, label=label, method=method or label.split("-")[0], profile=profile,
-        model=model, episodes=n, successes=k, success_rate=pct(k),
-        sr_ci_low=100.0 * lo, sr_ci_high=100.0 * hi,
+        model=model, episodes=n, successes=k, success_rate=rate(k),
+        sr_ci_low=lo, sr_ci_high=hi,
         social_score=sum(s.social_score for s in summaries) / n if n else 0.0,
-        collision_rate=pct(sum(1 for s in summaries if s.collision)),
-        timeout_rate=pct(sum(1 for s in summaries if s.timeout)),
+        collision_rate=rate(sum(1 for s in summaries if s.collision)),
+        timeout_rate=rate(sum(1 for s in summaries if s.timeout)),
         crashed=sum(1 for s in summaries if s.crashed),
         nav_time=sum(nav) / len(nav) if nav else None,
         discomfort_frequency=sum(disc) / len(disc) if disc else None,
@@ -204,7 +208,7 @@ def markdown(rows: Sequence[Row]) -> str:
         "|---|" + "---:|" * (2 * len(presets)),
     ]
     for name, cells in grid:
-        sr = [_f(cells[p].success_rate, 0) if p in cells else "" for p in presets]
+        sr = [_f(100 * cells[p].success_rate, 0) if p in cells else "" for p in presets]
         ss = [_f(cells[p].social_score, 0) if p in cells else "" for p in presets]
         out.append(f"| {name} | " + " | ".join(sr) + " | " + " | ".join(ss) + " |")
     out += [
@@ -223,9 +227,9 @@ def markdown(rows: Sequence[Row]) -> str:
                 continue
             r = cells[p]
             out.append(
-                f"| {name} | {preset_title(p)} | {r.episodes} | {_f(r.success_rate)} "
-                f"| [{_f(r.sr_ci_low)}, {_f(r.sr_ci_high)}] | {_f(r.social_score)} "
-                f"| {_f(r.collision_rate)} | {_f(r.timeout_rate)} | {r.crashed} "
+                f"| {name} | {preset_title(p)} | {r.episodes} | {_f(100 * r.success_rate)} "
+                f"| [{_f(100 * r.sr_ci_low)}, {_f(100 * r.sr_ci_high)}] | {_f(r.social_score)} "
+                f"| {_f(100 * r.collision_rate)} | {_f(100 * r.timeout_rate)} | {r.crashed} "
                 f"| {_f(r.nav_time, 2)} | {_f(r.discomfort_frequency, 3)} "
                 f"| {_f(r.llm_calls_per_step, 2)} | {_f(r.tokens_per_step, 0)} "
                 f"| {_f(r.requery_rounds_per_step, 2)} | {_f(r.fallbacks_per_step, 3)} "

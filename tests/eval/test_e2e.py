@@ -81,15 +81,14 @@ def test_two_case_eval_every_method_table_equals_records(
         row = rows[method]
         wins = sum(r.metrics.success for r in recs)
         assert row["episodes"] == 2 and row["successes"] == wins
-        assert row["success_rate"] == pytest.approx(50.0 * wins)
+        assert row["success_rate"] == pytest.approx(wins / 2)  # fractions in JSON
         lo, hi = wilson(wins, 2)
-        assert row["sr_ci_low"] == pytest.approx(100 * lo)
-        assert row["sr_ci_high"] == pytest.approx(100 * hi)
+        assert row["sr_ci_low"] == pytest.approx(lo)
+        assert row["sr_ci_high"] == pytest.approx(hi)
         assert row["social_score"] == pytest.approx(
             sum(r.metrics.social_score for r in recs if r.metrics.success) / 2)
-        assert row["collision_rate"] == pytest.approx(
-            50.0 * sum(r.metrics.collision for r in recs))
-        assert row["timeout_rate"] == pytest.approx(50.0 * sum(r.metrics.timeout for r in recs))
+        assert row["collision_rate"] == pytest.approx(sum(r.metrics.collision for r in recs) / 2)
+        assert row["timeout_rate"] == pytest.approx(sum(r.metrics.timeout for r in recs) / 2)
         steps = sum(r.metrics.steps for r in recs)
         assert row["steps"] == steps > 0
         calls, tokens = _calls_in(recs)

@@ -50,14 +50,17 @@ def test_sigint_keeps_finished_cases_and_resume_runs_the_rest(tmp_path: Path) ->
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode != 0  # interrupted, not finished
+    err = proc.stderr.read().decode()[-3000:]
+    assert proc.returncode == 130, err  # interrupted, not finished
     done = sorted(int(p.stem.split("-")[1]) for p in folder.glob("case-*.msgpack"))
-    assert 0 in done and len(done) < 6
+    assert 0 in done and len(done) < 6, err
     for k in done:
         assert read_record(folder / f"case-{k}.msgpack").seed == k
     assert not list(folder.glob(".*.tmp"))  # no partial file
-    time.sleep(1.0)
-    assert _procs_mentioning(str(out)) == []  # sim and robots were stopped
+    end = time.monotonic() + 15.0  # a loaded machine may take a moment to reap them
+    while _procs_mentioning(str(out)) and time.monotonic() < end:
+        time.sleep(0.2)
+    assert _procs_mentioning(str(out)) == [], err  # sim and robots were stopped
     manifest = json.loads((folder / "manifest.json").read_text())
     assert manifest["finished"] == ""
 

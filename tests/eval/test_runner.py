@@ -109,25 +109,25 @@ def test_table_equals_figures_recomputed_from_records(tmp_path: Path) -> None:
         n = len(recs)
         wins = [r.metrics.success for r in recs]
         assert row.episodes == n and row.successes == sum(wins)
-        assert row.success_rate == pytest.approx(100 * sum(wins) / n)
+        assert row.success_rate == pytest.approx(sum(wins) / n)
         lo, hi = wilson(sum(wins), n)
-        assert row.sr_ci_low == pytest.approx(100 * lo)
-        assert row.sr_ci_high == pytest.approx(100 * hi)
+        assert row.sr_ci_low == pytest.approx(lo)
+        assert row.sr_ci_high == pytest.approx(hi)
         assert row.social_score == pytest.approx(
             sum(r.metrics.social_score for r in recs if r.metrics.success) / n)
-        assert row.collision_rate == pytest.approx(100 * sum(r.metrics.collision for r in recs) / n)
-        assert row.timeout_rate == pytest.approx(100 * sum(r.metrics.timeout for r in recs) / n)
+        assert row.collision_rate == pytest.approx(sum(r.metrics.collision for r in recs) / n)
+        assert row.timeout_rate == pytest.approx(sum(r.metrics.timeout for r in recs) / n)
         nav = [r.metrics.nav_time for r in recs if r.metrics.success]
         assert row.nav_time == (pytest.approx(sum(nav) / len(nav)) if nav else None)
         steps = sum(r.metrics.steps for r in recs)
         calls = sum(d["llm_calls"] for r in recs for d in r.decisions)
         assert row.llm_calls_per_step == pytest.approx(calls / steps)
     # the known outcomes: robots that never move all time out, straight-to-goal collides here
-    assert rows["samalm"].timeout_rate == 100.0 and rows["samalm"].success_rate == 0.0
+    assert rows["samalm"].timeout_rate == 1.0 and rows["samalm"].success_rate == 0.0
     assert rows["samalm"].llm_calls_per_step == pytest.approx(3.0)
     assert rows["samalm"].tokens_per_step == pytest.approx(120.0)
     assert rows["samalm"].requery_rounds_per_step == pytest.approx(1.0)
-    assert rows["goal"].collision_rate == 100.0
+    assert rows["goal"].collision_rate == 1.0
 
 
 def test_table_cli_outputs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -150,8 +150,7 @@ def test_table_cli_outputs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     payload = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     orca = [read_record(p) for p in sorted((tmp_path / PRESET / "orca").glob("case-*.msgpack"))]
     assert payload["episodes"] == 6
-    assert payload["success_rate"] == pytest.approx(
-        100 * sum(r.metrics.success for r in orca) / 6)
+    assert payload["success_rate"] == pytest.approx(sum(r.metrics.success for r in orca) / 6)
     assert set(payload) >= {"rows", "episodes", "success_rate", "social_score", "collision_rate",
                             "timeout_rate"}
     # a prefix of cases (paired comparison on the first k)

@@ -48,11 +48,11 @@ def test_aggregate_known_outcomes() -> None:
     row = aggregate("fov90_h5_r3", "samalm", _four(), method="samalm", profile="enhanced",
                     model="m")
     assert row.episodes == 4 and row.successes == 2
-    assert row.success_rate == 50.0
+    assert row.success_rate == 0.5
     lo, hi = wilson(2, 4)
-    assert (row.sr_ci_low, row.sr_ci_high) == (pytest.approx(100 * lo), pytest.approx(100 * hi))
+    assert (row.sr_ci_low, row.sr_ci_high) == (pytest.approx(lo), pytest.approx(hi))
     assert row.social_score == pytest.approx((80 + 60 + 0 + 0) / 4)
-    assert row.collision_rate == 25.0 and row.timeout_rate == 0.0 and row.crashed == 1
+    assert row.collision_rate == 0.25 and row.timeout_rate == 0.0 and row.crashed == 1
     assert row.nav_time == pytest.approx(12.0)  # successful episodes only
     assert row.discomfort_frequency == pytest.approx(0.3)  # the crashed one reports none
     steps = 40 + 56 + 20
@@ -94,10 +94,10 @@ def test_csv_and_json_line() -> None:
     text = csv_text([row]).splitlines()
     header = text[0].split(",")
     values = dict(zip(header, text[1].split(","), strict=True))
-    assert values["success_rate"] == "50.0" and values["episodes"] == "4"
+    assert values["success_rate"] == "0.5" and values["episodes"] == "4"
     payload = json.loads(json.dumps(json_payload([row])))
-    assert payload["episodes"] == 4 and payload["success_rate"] == 50.0
-    assert payload["social_score"] == 35.0 and payload["collision_rate"] == 25.0
+    assert payload["episodes"] == 4 and payload["success_rate"] == 0.5
+    assert payload["social_score"] == 35.0 and payload["collision_rate"] == 0.25
     assert payload["timeout_rate"] == 0.0 and payload["rows"][0]["label"] == "samalm"
     two = json_payload([row, row])
     assert "episodes" not in two and len(two["rows"]) == 2
