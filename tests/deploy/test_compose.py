@@ -3,7 +3,8 @@
 Builds the images the way a user does (deploy/build-image.sh: the registry-free base image
 when no registry answers, cached; the host's wheels; the app image), starts the generated
 3-robot docker-compose.yml under a unique project name with the fake LLM service and a
-3-second episode, waits for the runner container, checks the results in the mounted folder,
+3-second episode (deploy/compose-run.sh: up -d, wait for the runner), checks the containers
+and the results in the mounted folder,
 and tears everything down (``down -v --remove-orphans``), verifying that no container or
 network of the project remains.
 """
@@ -74,19 +75,17 @@ def test_compose_runs_one_episode_and_cleans_up(image: str, tmp_path: Path) -> N
         os.chown(runs, 10001, 10001)  # the image's non-root user writes the results
     else:
         env.update(SAMALM_UID=str(os.getuid()), SAMALM_GID=str(os.getgid()))
-    base = [*compose, "-p", project, "-f", str(ROOT / "docker-compose.yml")]
+    base = [*compose, "-p", project, "-f", str(ROOT / "docker-compose.yml"),
+            "--project-directory", str(ROOT)]
     try:
-        up = subprocess.run([*base, "up", "-d", "--no-build"], env=env, capture_output=True,
-                            text=True, timeout=600, cwd=ROOT)
-        assert up.returncode == 0, up.stdout[-3000:] + up.stderr[-3000:]
-        runner = subprocess.run([*base, "ps", "-q", "runner"], env=env, capture_output=True,
-                                text=True, timeout=60, cwd=ROOT).stdout.strip()
-        assert runner, "no runner container"
-        code = subprocess.run(["docker", "wait", runner], capture_output=True, text=True,
-                              timeout=600).stdout.strip()
+        # The README's command: up -d, wait for the runner, print its lines (kept for checks).
+        run = subprocess.run([str(ROOT / "deploy/compose-run.sh"), "--no-build", "--keep",
+                              "-p", project], env=env, capture_output=True, text=True,
+                             timeout=900, cwd=ROOT)
         logs = subprocess.run([*base, "logs", "--no-color"], env=env, capture_output=True,
                               text=True, timeout=60, cwd=ROOT).stdout
-        assert code == "0", logs[-4000:]
+        assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:] + logs[-3000:]
+        assert "case 0:" in run.stdout and "runner exit 0" in run.stdout
 
         # One container, one process loop per robot; each served the episode and exited 0.
         for svc in ("sim", "robot0", "robot1", "robot2"):
