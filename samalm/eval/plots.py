@@ -14,6 +14,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.ticker import MaxNLocator
 
 from samalm.eval.store import atomic_write_bytes
 from samalm.eval.summary import StepPoint
@@ -86,6 +87,8 @@ def steps_plot(points: Sequence[StepPoint], path: str | Path, *, title: str = ""
     ax_w.set_ylabel("ω")
     ax_r.bar(steps, [p.requery_rounds for p in points], width=0.9, color="tab:red")
     ax_r.set_ylabel("re-query rounds")
+    ax_r.set_ylim(0, max([1, *(p.requery_rounds for p in points)]) + 0.5)
+    ax_r.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax_r.set_xlabel("decision step")
     for ax in (ax_z, ax_w, ax_r):
         ax.grid(alpha=0.3)
