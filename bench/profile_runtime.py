@@ -6,7 +6,8 @@
 Starts a router and the fake LLM server (TEST DOUBLE) with ``LocalStack``, then the simulator
 and one process per robot exactly as ``samalm.runtime.launcher.run_episode`` does, except that
 the processes named in ``--profile`` (``sim`` and/or robot ids) run under
-``python -m pyinstrument``; their call trees land in ``OUT/<role>.txt``. Each process exits on
+``python -m pyinstrument`` (call trees in ``OUT/<role>.txt``) or, with ``--tool cprofile``,
+under cProfile with a CPU clock (``OUT/<role>.prof``). Each process exits on
 the episode's result message, which is when pyinstrument writes its report.
 """
 
@@ -17,10 +18,15 @@ import asyncio
 import sys
 from pathlib import Path
 
+TOOL = "pyinstrument"
+
 
 def _argv(profile: bool, out: Path, name: str, *args: str) -> list[str]:
     if not profile:
         return [sys.executable, "-m", "samalm.cli", *args]
+    if TOOL == "cprofile":
+        return [sys.executable, str(Path(__file__).with_name("cprofile_role.py")),
+                str(out / f"{name}.prof"), *args]
     return [sys.executable, "-m", "pyinstrument", "--interval", "0.0005", "-r", "text",
             "-o", str(out / f"{name}.txt"), "-m", "samalm.cli", *args]
 
@@ -81,7 +87,12 @@ def main() -> int:
     ap.add_argument("--critic", default="rule")
     ap.add_argument("--profile", default="sim,0")
     ap.add_argument("--out", default="/tmp/samalm-prof")
-    asyncio.run(_main(ap.parse_args()))
+    ap.add_argument("--tool", default="pyinstrument", choices=["pyinstrument", "cprofile"],
+                    help="cprofile: CPU-time clock, OUT/<role>.prof (default pyinstrument)")
+    args = ap.parse_args()
+    global TOOL
+    TOOL = args.tool
+    asyncio.run(_main(args))
     return 0
 
 

@@ -202,6 +202,13 @@ def _lines_step(o: dict[str, Any]) -> None:
     _p(f"  sequential design   {_ms(o['sequential_step_s'])}   speed-up {o['speedup']}")
     _p(f"  in-process, concurrent (no Zenoh) {_ms(o.get('inprocess_concurrent_step_s'))}")
     _p(f"  fake server: {o['fake_requests']} requests, up to {o['fake_max_in_flight']} at once")
+    _cpu_lines(o.get("cpu") or {})
+
+
+def _cpu_lines(c: dict[str, Any]) -> None:
+    if c.get("cpu_ms_per_step"):
+        _p(f"  CPU ms per step by role      {c['cpu_ms_per_step']}")
+        _p(f"  run-queue wait ms per step   {c['runqueue_wait_ms_per_step']}")
 
 
 def _lines_overhead(o: dict[str, Any]) -> None:
@@ -210,6 +217,8 @@ def _lines_overhead(o: dict[str, Any]) -> None:
        f"({o['steps_measured']} steps)")
     _p(f"  framework time per step  p50 {o['ms_per_step']} ms  p90 {o['step_ms'].get('p90')} ms")
     _p(f"  Zenoh messages per step  {m['messages']}  {m['by_kind']}  ({m['kbytes']} KiB)")
+    _cpu_lines({"cpu_ms_per_step": o.get("cpu_ms_per_step"),
+                "runqueue_wait_ms_per_step": o.get("runqueue_wait_ms_per_step")})
 
 
 def _lines_latency(o: dict[str, Any]) -> None:

@@ -12,6 +12,7 @@ publishing the observations to holding every command, ``env_step_s`` the physics
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import tempfile
 import time
@@ -39,6 +40,7 @@ class EpisodeRun(msgspec.Struct):
     steps: list[StepTiming]
     wall_s: float  # whole episode incl. process start-up and shutdown
     messages: dict[str, Any] | None = None
+    cpu: dict[str, Any] | None = None  # CPU / run-queue ms per step by role (benchmarks.cpu)
     error: str = ""
 
 
@@ -71,7 +73,8 @@ def fake_server_stats(url: str) -> dict[str, Any]:
 
 async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
                       count_messages: bool = False, out_dir: Path | None = None,
-                      llm: str = "fake") -> tuple[list[EpisodeRun], dict[str, Any]]:
+                      llm: str = "fake", cpu: bool = True
+                      ) -> tuple[list[EpisodeRun], dict[str, Any]]:
     """Run ``seeds`` one after another through the runtime; returns the runs and fake stats.
 
     ``llm``: "fake" (the TEST DOUBLE with ``latency`` seconds per answer) or "none" (for the
@@ -91,7 +94,7 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
         await asyncio.to_thread(stack.start)
         try:
             for seed in seeds:
-                runs.append(await _one(cfg, seed, stack, out_dir, count_messages))
+                runs.append(await _one(cfg, seed, stack, out_dir, count_messages, cpu))
             if stack.llm_url:
                 stats = await asyncio.to_thread(fake_server_stats, stack.llm_url)
         finally:
@@ -102,23 +105,32 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
     return runs, stats
 
 
-async def _one(cfg: Config, seed: int, stack: Any, out_dir: Path, count: bool) -> EpisodeRun:
+async def _one(cfg: Config, seed: int, stack: Any, out_dir: Path, count: bool,
+               cpu: bool) -> EpisodeRun:
     from samalm.benchmarks.counter import MessageCounter
+    from samalm.benchmarks.cpu import CpuSampler, decision_walls
     from samalm.runtime.launcher import run_episode
 
     run = f"bench-{os.getpid()}-{seed}-{time.monotonic_ns() % 100000}"
     t0 = time.monotonic()
-    if count:
-        async with MessageCounter(stack.connect, run) as counter:
-            rec = await run_episode(cfg, seed, run=run, llm_url=stack.llm_url,
-                                    connect=stack.connect, out_dir=out_dir)
-            await asyncio.sleep(0.2)  # the last state/trace messages may still be on their way
-        steps = step_timings(rec)
-        messages: dict[str, Any] | None = counter.per_step(len(steps))
-    else:
+    # Sampling /proc costs CPU too: fewer samples for big teams.
+    sampler = CpuSampler(period_s=max(0.05, 0.003 * cfg.sim.robots)) if cpu else None
+    async with contextlib.AsyncExitStack() as stack_ctx:
+        counter = await stack_ctx.enter_async_context(
+            MessageCounter(stack.connect, run)) if count else None
+        if sampler is not None:
+            stack_ctx.enter_context(sampler)
         rec = await run_episode(cfg, seed, run=run, llm_url=stack.llm_url,
                                 connect=stack.connect, out_dir=out_dir)
-        steps = step_timings(rec)
-        messages = None
-    return EpisodeRun(seed=seed, status=rec.status, steps=steps,
-                      wall_s=time.monotonic() - t0, messages=messages, error=rec.error)
+        if counter is not None:
+            await asyncio.sleep(0.2)  # the last state/trace messages may still be on their way
+    steps = step_timings(rec)
+    cost = None
+    if sampler is not None:
+        walls = decision_walls(rec)
+        marks = sorted(s for s in walls if s >= 1)
+        if len(marks) >= 2:
+            cost = sampler.cost(walls[marks[0]], walls[marks[-1]], marks[-1] - marks[0])
+    return EpisodeRun(seed=seed, status=rec.status, steps=steps, wall_s=time.monotonic() - t0,
+                      messages=counter.per_step(len(steps)) if counter is not None else None,
+                      cpu=cost, error=rec.error)

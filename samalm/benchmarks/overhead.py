@@ -49,6 +49,9 @@ async def run_overhead(*, robots: int, rounds: int = 1, steps: int = 12, episode
                                    llm="fake" if method in LLM_METHODS else "none")
     walls = [s.wall_s for r in runs for s in r.steps if s.step != 0]
     rounds_seen = sorted({s.rounds for r in runs for s in r.steps if s.step != 0})
+    from samalm.benchmarks.cpu import merge_costs
+
+    cpu = merge_costs([r.cpu for r in runs])
     msgs = merge_messages([r.messages for r in runs if r.messages],
                           [len(r.steps) for r in runs if r.messages])
     return {
@@ -59,11 +62,14 @@ async def run_overhead(*, robots: int, rounds: int = 1, steps: int = 12, episode
                                   if walls else None),
         "messages_per_step": msgs["messages"],
         "messages": msgs,
+        "cpu_ms_per_step": (cpu or {}).get("cpu_ms_per_step"),
+        "runqueue_wait_ms_per_step": (cpu or {}).get("runqueue_wait_ms_per_step"),
         "rounds_seen": rounds_seen,
         "steps_measured": len(walls),
         "degraded_steps": sum(s.degraded for r in runs for s in r.steps if s.step != 0),
         "fake_requests": fake.get("chat_requests"),
-        "note": "the message counter is one more subscriber on the router",
+        "note": ("the message counter is one more subscriber on the router; cpu: "
+                 "/proc schedstat of every process, on a CPU and waiting for one"),
         "episodes": [{"seed": r.seed, "status": r.status, "steps": len(r.steps),
                       "wall_s": round(r.wall_s, 2)} for r in runs],
         "machine": machine(),

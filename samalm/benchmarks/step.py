@@ -70,6 +70,9 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
     out: dict[str, Any] = {"bench": "step", "robots": robots, "latency_s": latency,
                            "rounds": rounds, "calls_per_round": cpr, **describe(cfg)}
     out.update(aggregate(runs, latency, cpr))
+    from samalm.benchmarks.cpu import merge_costs
+
+    out["cpu"] = merge_costs([r.cpu for r in runs])
     out["fake_max_in_flight"] = fake.get("max_in_flight")
     out["fake_requests"] = fake.get("chat_requests")
     out["episodes"] = [{"seed": r.seed, "status": r.status, "steps": len(r.steps),

@@ -152,3 +152,36 @@ def test_forced_rounds_really_run_in_the_decision_loop(rounds):
     assert len(rows) == 4
     assert [r for _, r in rows[1:]] == [rounds] * 3
     assert calls == 3 * sum(r for _, r in rows)
+
+
+def test_cpu_window_cost_per_role():
+    from samalm.benchmarks.cpu import merge_costs, role_of, window_cost
+
+    assert role_of(["python", "-m", "samalm.cli", "sim", "--seed", "0"]) == "sim"
+    assert role_of(["python", "-m", "samalm.cli", "bench", "step"]) == "other"
+    samples = [
+        (10.0, {1: (1_000_000, 0), 2: (0, 0)}),
+        (11.0, {1: (5_000_000, 2_000_000), 2: (1_000_000, 0), 3: (9_000_000, 0)}),
+        (12.0, {1: (9_000_000, 4_000_000), 2: (3_000_000, 1_000_000)}),
+    ]
+    roles = {1: "robot", 2: "sim", 3: "robot"}
+    # 10.5 -> the sample at 10.0; 12.0 -> the last one; pid 3 has no baseline and is skipped.
+    c = window_cost(samples, roles, 10.5, 12.0, 4)
+    assert c["cpu_ms_per_step"] == {"robot": 2.0, "sim": 0.75, "total": 2.75}
+    assert c["runqueue_wait_ms_per_step"] == {"robot": 1.0, "sim": 0.25, "total": 1.25}
+    assert window_cost(samples, roles, 10.1, 10.2, 1) is None  # one sample: no window
+    assert merge_costs([None]) is None
+    assert merge_costs([c, c])["cpu_ms_per_step"]["total"] == 2.75
+
+
+def test_decision_walls_from_command_hops():
+    from samalm.benchmarks.cpu import decision_walls
+
+    rec = _record([
+        {"step": 1, "commands": {"0": {"hops": []},
+                                 "1": {"hops": [["decision", 0, 0, 1, 100.5]]},
+                                 "2": {"hops": [["decision", 0, 0, 1, 100.5],
+                                                ["decision", 0, 1, 2, 100.7]]}}},
+        {"step": 2, "commands": {"0": {"hops": []}}},
+    ])
+    assert decision_walls(rec) == {1: 100.5}

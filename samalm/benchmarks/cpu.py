@@ -1,0 +1,194 @@
+"""CPU time and run-queue wait of the runtime's processes per step (Linux ``/proc``).
+
+On a shared 2-core VM a step's wall time is mostly *waiting for a core*: every chain hop wakes
+another process, which then waits in the run queue behind everybody else's work. Wall time
+alone cannot tell that from slow code, so the benchmarks also sample, for every descendant
+process of the benchmark, ``/proc/<pid>/schedstat``: nanoseconds on a CPU and nanoseconds
+runnable but waiting for one. Summed per role (router, llm, sim, robot) over the steps of a
+window and divided by the steps, that is the framework's CPU cost per step (load-independent)
+and the scheduling delay it suffered (load-dependent).
+
+The window is placed on the record's absolute wall stamps: the leader's first decision hop of
+each step (``decisions[i]["commands"][r]["hops"]``), available with 2 robots or more.
+
+:func:`role_of` and :func:`window_cost` are pure:
+
+>>> role_of(["python", "-m", "samalm.cli", "robot", "--id", "3"])
+'robot'
+>>> role_of(["python", "-m", "samalm.cli", "llm", "fake", "--port", "1"])
+'llm'
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from typing import Any
+
+__all__ = ["CpuSampler", "decision_walls", "merge_costs", "role_of", "window_cost"]
+
+ROLES = ("router", "sim", "robot", "llm")
+
+
+def role_of(argv: list[str]) -> str:
+    for word in argv:
+        if word in ROLES:
+            return word
+    return "other"
+
+
+def _children(pid: int) -> list[int]:
+    out: list[int] = []
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                out += [int(x) for x in f.read().split()]
+    except OSError:
+        pass
+    return out
+
+
+def _schedstat(pid: int) -> tuple[int, int] | None:
+    """Summed over the process's threads (zenoh's work runs on its own threads)."""
+    on_cpu = waiting = 0
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return None
+    for tid in tids:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                c, w, _ = f.read().split()
+            on_cpu += int(c)
+            waiting += int(w)
+        except (OSError, ValueError):
+            continue  # a thread that just ended
+    return on_cpu, waiting
+
+
+def _argv(pid: int) -> list[str]:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return [p.decode(errors="replace") for p in f.read().split(b"\0") if p]
+    except OSError:
+        return []
+
+
+class CpuSampler:
+    """Samples every descendant's schedstat every ``period_s`` on a daemon thread."""
+
+    def __init__(self, period_s: float = 0.02) -> None:
+        self.period_s = period_s
+        self.roles: dict[int, str] = {}
+        # (wall time, {pid: (cpu_ns, wait_ns)}); a pid missing from a sample has exited.
+        self.samples: list[tuple[float, dict[int, tuple[int, int]]]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="cpu-sampler", daemon=True)
+        self.available = os.path.exists("/proc/self/schedstat")
+
+    def __enter__(self) -> CpuSampler:
+        if self.available:
+            self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+    def _loop(self) -> None:
+        me = os.getpid()
+        while not self._stop.is_set():
+            snap: dict[int, tuple[int, int]] = {}
+            todo = _children(me)
+            while todo:
+                pid = todo.pop()
+                st = _schedstat(pid)
+                if st is None:
+                    continue
+                snap[pid] = st
+                if self.roles.get(pid, "other") == "other":
+                    # Seen between fork and exec, a child still shows the parent's argv.
+                    self.roles[pid] = role_of(_argv(pid))
+                todo += _children(pid)
+            self.samples.append((time.time(), snap))
+            self._stop.wait(self.period_s)
+
+    def cost(self, t_from: float, t_to: float, steps: int) -> dict[str, Any] | None:
+        return window_cost(self.samples, self.roles, t_from, t_to, steps)
+
+
+def _nearest(samples: list[tuple[float, dict[int, tuple[int, int]]]], t: float
+             ) -> dict[int, tuple[int, int]] | None:
+    best = None
+    for ts, snap in samples:
+        if ts <= t:
+            best = snap
+        else:
+            break
+    return best
+
+
+def window_cost(samples: list[tuple[float, dict[int, tuple[int, int]]]], roles: dict[int, str],
+                t_from: float, t_to: float, steps: int) -> dict[str, Any] | None:
+    """CPU ms and run-queue wait ms per step, per role, between two wall times (pure).
+
+    >>> s = [(0.0, {1: (0, 0), 2: (0, 0)}), (1.0, {1: (4_000_000, 1_000_000),
+    ...                                           2: (2_000_000, 6_000_000)})]
+    >>> window_cost(s, {1: "robot", 2: "sim"}, 0.0, 1.0, 2)["cpu_ms_per_step"]
+    {'robot': 2.0, 'sim': 1.0, 'total': 3.0}
+    """
+    a, b = _nearest(samples, t_from), _nearest(samples, t_to)
+    if a is None or b is None or steps <= 0 or a is b:
+        return None
+    cpu: dict[str, float] = {}
+    wait: dict[str, float] = {}
+    for pid, (c1, w1) in b.items():
+        if pid not in a:
+            continue  # started inside the window: no baseline
+        c0, w0 = a[pid]
+        role = roles.get(pid, "other")
+        cpu[role] = cpu.get(role, 0.0) + (c1 - c0) / 1e6
+        wait[role] = wait.get(role, 0.0) + (w1 - w0) / 1e6
+
+    def per(d: dict[str, float]) -> dict[str, float]:
+        out = {k: round(v / steps, 2) for k, v in sorted(d.items())}
+        out["total"] = round(sum(d.values()) / steps, 2)
+        return out
+
+    return {"cpu_ms_per_step": per(cpu), "runqueue_wait_ms_per_step": per(wait),
+            "window_steps": steps}
+
+
+def decision_walls(record: Any) -> dict[int, float]:
+    """Step -> wall time (time.time()) of the leader's first decision hop of that step."""
+    out: dict[int, float] = {}
+    for d in record.decisions:
+        walls = [h[4] for c in (d.get("commands") or {}).values() for h in (c.get("hops") or [])
+                 if isinstance(h, list | tuple) and len(h) >= 5 and h[0] == "decision"]
+        if walls:
+            out[int(d.get("step", -1))] = min(walls)
+    return out
+
+
+def merge_costs(costs: list[dict[str, Any] | None]) -> dict[str, Any] | None:
+    """Step-weighted mean of several :func:`window_cost` results (pure).
+
+    >>> a = {"cpu_ms_per_step": {"sim": 1.0, "total": 1.0},
+    ...      "runqueue_wait_ms_per_step": {"sim": 2.0, "total": 2.0}, "window_steps": 1}
+    >>> b = {"cpu_ms_per_step": {"sim": 4.0, "total": 4.0},
+    ...      "runqueue_wait_ms_per_step": {"sim": 0.0, "total": 0.0}, "window_steps": 3}
+    >>> merge_costs([a, None, b])["cpu_ms_per_step"]
+    {'sim': 3.25, 'total': 3.25}
+    """
+    ok = [c for c in costs if c]
+    n = sum(c["window_steps"] for c in ok)
+    if not ok or n == 0:
+        return None
+    out: dict[str, Any] = {"window_steps": n}
+    for key in ("cpu_ms_per_step", "runqueue_wait_ms_per_step"):
+        roles = sorted({r for c in ok for r in c[key]})
+        out[key] = {r: round(sum(c[key].get(r, 0.0) * c["window_steps"] for c in ok) / n, 2)
+                    for r in roles}
+    return out
