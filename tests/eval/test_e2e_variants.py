@@ -1,0 +1,59 @@
+"""Variants through the real runtime with the fake LLM: the LLM critic's calls are counted
+(server requests = actor + critic calls in the records), labels name the variant."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from samalm.cli import main
+from samalm.eval.cli_table import collect_rows
+from samalm.sim.records import read_record
+from tests.helpers.llm_servers import fake_llm_server, fake_stats
+
+pytestmark = pytest.mark.slow
+
+PRESET = "fov360_h5_r3"
+SHORT = ["--set", "sim.time_limit=4", "--set", "runtime.step_deadline_s=10",
+         "--set", "runtime.round_deadline_s=5", "--render", "none", "--no-progress"]
+VARIANTS = (
+    (["--method", "samalm", "--critic", "hybrid"], "samalm-hybridcritic"),
+    (["--method", "samalm", "--profile", "faithful"], "samalm-faithful"),
+    (["--method", "ablation", "--shield", "orca"], "ablation-shield"),
+)
+
+
+def _trace_calls(rec) -> int:
+    n = 0
+    for d in rec.decisions:
+        for rd in d.get("rounds", []):
+            for e in rd.get("entries", []):
+                n += bool(e.get("actor")) + bool((e.get("critic") or {}).get("messages"))
+    return n
+
+
+def test_variants_labels_and_critic_calls(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "runs"
+    with fake_llm_server(latency=0.0) as url:
+        for flags, label in VARIANTS:
+            before = fake_stats(url)["chat_requests"]
+            rc = main(["eval", "--preset", PRESET, "--cases", "0:1", "--llm", url,
+                       "--out", str(out), "--json", *flags, *SHORT])
+            figures = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+            assert rc == 0 and figures["label"] == label and figures["crashed"] == 0
+            requests = fake_stats(url)["chat_requests"] - before
+            rec = read_record(out / PRESET / label / "case-0.msgpack")
+            assert rec.config["profile"] == ("faithful" if "faithful" in label else "enhanced")
+            calls = _trace_calls(rec)
+            assert calls == requests > 0, label
+            [row] = collect_rows([out / PRESET / label])
+            assert row.llm_calls_per_step == pytest.approx(calls / rec.metrics.steps)
+            if label == "samalm-hybridcritic":
+                # one critic call per actor call: the hybrid critic writes every reason
+                assert calls == 2 * sum(1 for d in rec.decisions for rd in d["rounds"]
+                                        for e in rd["entries"] if e.get("actor"))
+    manifest = json.loads((out / PRESET / "samalm-hybridcritic" / "manifest.json").read_text())
+    assert manifest["critic"] == "hybrid" and manifest["llm_url"].startswith("http://127.0.0.1")
