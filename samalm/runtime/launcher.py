@@ -215,6 +215,7 @@ async def run_episodes(cfg: Config, seeds: list[int], *, run: str, llm_url: str 
     if len(paths) != len(seeds):
         raise ConfigError("run_episodes: one record path per seed")
     for p in paths:
+        p.parent.mkdir(parents=True, exist_ok=True)
         with contextlib.suppress(FileNotFoundError):
             p.unlink()  # never return a stale record of an earlier attempt
     common = ["--config-json", str(conf), "--run", run]
@@ -222,6 +223,7 @@ async def run_episodes(cfg: Config, seeds: list[int], *, run: str, llm_url: str 
         sim_args = ["--seed", str(seeds[0]), "--record", str(paths[0])]
     else:
         batch_dir = out_dir / f".{run}-records"
+        batch_dir.mkdir(parents=True, exist_ok=True)
         sim_args = ["--seeds", ",".join(map(str, seeds)), "--record-dir", str(batch_dir)]
     children: list[Child] = []
     t0 = time.monotonic()

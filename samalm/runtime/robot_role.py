@@ -612,7 +612,11 @@ def run(args: argparse.Namespace) -> int:
     rid = int(rid)
     if not 0 <= rid < cfg.sim.robots:
         raise ConfigError(f"--id: {rid} outside 0..{cfg.sim.robots - 1} (sim.robots)")
+    if args.startup_wait_s < 0:
+        raise ConfigError(f"--startup-wait-s: must be >= 0, got {args.startup_wait_s:g}")
     url = args.llm or os.environ.get("SAMALM_LLM_URL")
+    if url and not url.startswith(("http://", "https://")):
+        raise ConfigError(f"--llm: {url!r} must start with http:// or https://")
     if url:
         cfg = msgspec.structs.replace(cfg, llm=msgspec.structs.replace(cfg.llm, base_url=url))
     if cfg.method in LLM_METHODS and not cfg.llm_for(rid).base_url:

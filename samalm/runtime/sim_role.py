@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -422,6 +423,16 @@ def run(args: argparse.Namespace) -> int:
         paths = [Path(args.record_dir) / f"episode_{s}.msgpack" for s in seeds]
     else:
         seeds, paths = [args.seed], [Path(args.record or f"episode_{args.seed}.msgpack")]
+    for folder in {p.parent for p in paths}:
+        # Fail now, not after a whole episode: the record is what the run is for.
+        flag = "--record-dir" if args.seeds is not None else "--record"
+        if not folder.is_dir():
+            raise ConfigError(f"{flag}: folder {folder} does not exist")
+        if not os.access(folder, os.W_OK):
+            raise ConfigError(f"{flag}: folder {folder} is not writable")
+    for folder in {p.parent for p in paths}:  # fail now, not after the episode
+        if not folder.is_dir():
+            raise ConfigError(f"--record/--record-dir: folder {str(folder)!r} does not exist")
     return asyncio.run(run_batch_process(cfg, run_namespace(args), seeds, paths,
                                          args.wait_robots_s, args.failed_after_s))
 

@@ -87,6 +87,9 @@ def run(args: argparse.Namespace) -> int:
         llm = None
     elif llm is None:
         llm = "embedded"
+    if llm is not None and llm not in ("embedded", "fake") and not llm.startswith(
+            ("http://", "https://")):
+        raise ConfigError(f"--llm: {llm!r} is not an http(s) URL, 'embedded' or 'fake'")
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
     out = Path(args.out or Path("runs") / stamp).resolve()
     out.mkdir(parents=True, exist_ok=True)
