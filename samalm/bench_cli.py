@@ -209,6 +209,8 @@ def _cpu_lines(c: dict[str, Any]) -> None:
     if c.get("cpu_ms_per_step"):
         _p(f"  CPU ms per step by role      {c['cpu_ms_per_step']}")
         _p(f"  run-queue wait ms per step   {c['runqueue_wait_ms_per_step']}")
+    if c.get("rss_mib_max"):
+        _p(f"  resident memory MiB (max)    {c['rss_mib_max']}")
 
 
 def _lines_overhead(o: dict[str, Any]) -> None:
@@ -218,7 +220,9 @@ def _lines_overhead(o: dict[str, Any]) -> None:
     _p(f"  framework time per step  p50 {o['ms_per_step']} ms  p90 {o['step_ms'].get('p90')} ms")
     _p(f"  Zenoh messages per step  {m['messages']}  {m['by_kind']}  ({m['kbytes']} KiB)")
     _cpu_lines({"cpu_ms_per_step": o.get("cpu_ms_per_step"),
-                "runqueue_wait_ms_per_step": o.get("runqueue_wait_ms_per_step")})
+                "runqueue_wait_ms_per_step": o.get("runqueue_wait_ms_per_step"),
+                "rss_mib_max": o.get("rss_mib_max")})
+    _p(f"  per episode, outside its steps (start-up, shutdown): {o['episode_overhead_s']} s")
 
 
 def _lines_latency(o: dict[str, Any]) -> None:

@@ -67,6 +67,14 @@ def _schedstat(pid: int) -> tuple[int, int] | None:
     return on_cpu, waiting
 
 
+def _rss_kib(pid: int) -> int:
+    try:
+        with open(f"/proc/{pid}/statm") as f:
+            return int(f.read().split()[1]) * (os.sysconf("SC_PAGE_SIZE") // 1024)
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
 def _argv(pid: int) -> list[str]:
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
@@ -81,6 +89,7 @@ class CpuSampler:
     def __init__(self, period_s: float = 0.02) -> None:
         self.period_s = period_s
         self.roles: dict[int, str] = {}
+        self.rss_kib: dict[int, int] = {}  # the largest resident set seen, per pid
         # (wall time, {pid: (cpu_ns, wait_ns)}); a pid missing from a sample has exited.
         self.samples: list[tuple[float, dict[int, tuple[int, int]]]] = []
         self._stop = threading.Event()
@@ -108,6 +117,9 @@ class CpuSampler:
                 if st is None:
                     continue
                 snap[pid] = st
+                rss = _rss_kib(pid)
+                if rss > self.rss_kib.get(pid, 0):
+                    self.rss_kib[pid] = rss
                 if self.roles.get(pid, "other") == "other":
                     # Seen between fork and exec, a child still shows the parent's argv.
                     self.roles[pid] = role_of(_argv(pid))
@@ -116,7 +128,18 @@ class CpuSampler:
             self._stop.wait(self.period_s)
 
     def cost(self, t_from: float, t_to: float, steps: int) -> dict[str, Any] | None:
-        return window_cost(self.samples, self.roles, t_from, t_to, steps)
+        out = window_cost(self.samples, self.roles, t_from, t_to, steps)
+        if out is not None:
+            out["rss_mib_max"] = self.rss_by_role()
+        return out
+
+    def rss_by_role(self) -> dict[str, float]:
+        """The largest resident set of one process of each role, in MiB."""
+        out: dict[str, float] = {}
+        for pid, kib in self.rss_kib.items():
+            role = self.roles.get(pid, "other")
+            out[role] = max(out.get(role, 0.0), round(kib / 1024, 1))
+        return dict(sorted(out.items()))
 
 
 def _nearest(samples: list[tuple[float, dict[int, tuple[int, int]]]], t: float
@@ -187,6 +210,10 @@ def merge_costs(costs: list[dict[str, Any] | None]) -> dict[str, Any] | None:
     if not ok or n == 0:
         return None
     out: dict[str, Any] = {"window_steps": n}
+    rss = [c["rss_mib_max"] for c in ok if c.get("rss_mib_max")]
+    if rss:
+        out["rss_mib_max"] = {r: max(x.get(r, 0.0) for x in rss)
+                              for r in sorted({r for x in rss for r in x})}
     for key in ("cpu_ms_per_step", "runqueue_wait_ms_per_step"):
         roles = sorted({r for c in ok for r in c[key]})
         out[key] = {r: round(sum(c[key].get(r, 0.0) * c["window_steps"] for c in ok) / n, 2)

@@ -14,6 +14,7 @@ from typing import Any
 from samalm.benchmarks.episodes import run_runtime
 from samalm.benchmarks.setup import bench_config, describe
 from samalm.benchmarks.stats import machine, median, summary
+from samalm.benchmarks.step import startup_overhead
 from samalm.errors import ConfigError
 
 __all__ = ["merge_messages", "run_overhead"]
@@ -64,6 +65,8 @@ async def run_overhead(*, robots: int, rounds: int = 1, steps: int = 12, episode
         "messages": msgs,
         "cpu_ms_per_step": (cpu or {}).get("cpu_ms_per_step"),
         "runqueue_wait_ms_per_step": (cpu or {}).get("runqueue_wait_ms_per_step"),
+        "rss_mib_max": (cpu or {}).get("rss_mib_max"),
+        "episode_overhead_s": startup_overhead(runs),
         "rounds_seen": rounds_seen,
         "steps_measured": len(walls),
         "degraded_steps": sum(s.degraded for r in runs for s in r.steps if s.step != 0),

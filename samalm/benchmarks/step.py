@@ -27,7 +27,20 @@ from samalm.benchmarks.stats import machine, median, summary
 from samalm.config import Config
 from samalm.errors import ConfigError
 
-__all__ = ["aggregate", "run_step"]
+__all__ = ["aggregate", "run_step", "startup_overhead"]
+
+
+def startup_overhead(runs: list[EpisodeRun]) -> float | None:
+    """Median seconds of an episode that are not its steps: starting 1 + N processes, their
+    Zenoh sessions and liveliness, writing the record, stopping them (pure).
+
+    >>> from samalm.benchmarks.episodes import StepTiming
+    >>> startup_overhead([EpisodeRun(seed=0, status="completed", wall_s=3.0,
+    ...                              steps=[StepTiming(0, 0.5, 0.5, 1, False)])])
+    2.5
+    """
+    xs = [r.wall_s - sum(s.wall_s for s in r.steps) for r in runs if r.steps]
+    return round(median(xs), 2) if xs else None
 
 
 def aggregate(runs: list[EpisodeRun], latency: float, cpr: int) -> dict[str, Any]:
@@ -73,6 +86,7 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
     from samalm.benchmarks.cpu import merge_costs
 
     out["cpu"] = merge_costs([r.cpu for r in runs])
+    out["episode_overhead_s"] = startup_overhead(runs)
     out["fake_max_in_flight"] = fake.get("max_in_flight")
     out["fake_requests"] = fake.get("chat_requests")
     out["episodes"] = [{"seed": r.seed, "status": r.status, "steps": len(r.steps),
