@@ -12,7 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from samalm.benchmarks.episodes import run_runtime
-from samalm.benchmarks.setup import bench_config, describe
+from samalm.benchmarks.setup import bench_config, describe, pick_seeds
 from samalm.benchmarks.stats import machine, median, summary
 from samalm.benchmarks.step import startup_overhead
 from samalm.errors import ConfigError
@@ -45,7 +45,7 @@ async def run_overhead(*, robots: int, rounds: int = 1, steps: int = 12, episode
         raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
     cfg = bench_config(robots=robots, rounds=rounds, steps=steps, method=method,
                        preset=preset, extra=extra)
-    runs, fake = await run_runtime(cfg, list(range(episodes)), latency=0.0,
+    runs, fake = await run_runtime(cfg, pick_seeds(cfg, episodes, steps), latency=0.0,
                                    count_messages=True,
                                    llm="fake" if method in LLM_METHODS else "none")
     walls = [s.wall_s for r in runs for s in r.steps if s.step != 0]

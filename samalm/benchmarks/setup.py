@@ -19,7 +19,7 @@ read the rounds each step really ran from its trace and leave step 0 out anyway 
 >>> len(forced_rounds_overrides(3))
 5
 >>> arena_radius(3, 5), arena_radius(50, 5)
-(4.0, 6.88)
+(4.0, 22.0)
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ from typing import Any
 from samalm.config import ROBOT_TYPES, Config, load_config
 from samalm.errors import ConfigError
 
-__all__ = ["arena_radius", "bench_config", "calls_per_round", "forced_rounds_overrides"]
+__all__ = ["arena_radius", "bench_config", "calls_per_round", "forced_rounds_overrides",
+           "pick_seeds"]
 
 
 def forced_rounds_overrides(rounds: int) -> list[str]:
@@ -45,11 +46,39 @@ def forced_rounds_overrides(rounds: int) -> list[str]:
 
 
 def arena_radius(robots: int, humans: int) -> float:
-    """A circle-crossing radius on which ``robots + humans`` agents can be placed (>= 4 m).
+    """A circle-crossing radius that gives every agent about 2.5 m of the circle (>= 4 m).
 
-    Measured: 55 agents need about 6 m (seeds 0-4 all place at 6 m, two of five at 5 m).
+    Placement alone needs less (55 agents fit on 6 m), but a robot placed 0.8 m from a human
+    collides within a step or two and a collision ends the episode; at 0.4 m per agent most
+    seeds of 10-50 robots run 10+ steps.
     """
-    return round(max(4.0, 0.125 * (robots + humans)), 2)
+    return round(max(4.0, 0.4 * (robots + humans)), 2)
+
+
+def pick_seeds(cfg: Config, count: int, steps: int, *, tries: int = 200) -> list[int]:
+    """The first ``count`` seeds whose episode lasts ``steps`` steps with the goal policy.
+
+    A collision or every robot arriving ends an episode early; the fake LLM's actor mostly
+    copies the world model's goal (or safer) velocity, so the goal policy is a cheap in-process
+    predictor of which seeds give full-length benchmark episodes. Falls back to the seeds that
+    last longest.
+    """
+    from samalm.sim.env import CrowdEnv
+    from samalm.sim.policies import goal_policy
+
+    lasted: list[tuple[int, int]] = []
+    for seed in range(tries):
+        env = CrowdEnv(cfg.sim)
+        obs = env.reset(seed)
+        k = 0
+        while k < steps and not env.done:
+            obs, _, _ = env.step({r: goal_policy(o) for r, o in obs.items()})
+            k += 1
+        lasted.append((seed, k))
+        full = [s for s, n in lasted if n >= steps]
+        if len(full) >= count:
+            return full[:count]
+    return [s for s, _ in sorted(lasted, key=lambda x: (-x[1], x[0]))[:count]]
 
 
 def calls_per_round(cfg: Config) -> int:

@@ -22,7 +22,7 @@ from __future__ import annotations
 from typing import Any
 
 from samalm.benchmarks.episodes import EpisodeRun, run_runtime
-from samalm.benchmarks.setup import bench_config, calls_per_round, describe
+from samalm.benchmarks.setup import bench_config, calls_per_round, describe, pick_seeds
 from samalm.benchmarks.stats import machine, median, summary
 from samalm.config import Config
 from samalm.errors import ConfigError
@@ -79,7 +79,8 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
     cfg = bench_config(robots=robots, rounds=rounds, steps=steps, method=method, critic=critic,
                        preset=preset, extra=extra)
     cpr = calls_per_round(cfg)
-    runs, fake = await run_runtime(cfg, list(range(episodes)), latency=latency)
+    seeds = pick_seeds(cfg, episodes, steps)  # episodes that are not cut short by a collision
+    runs, fake = await run_runtime(cfg, seeds, latency=latency)
     out: dict[str, Any] = {"bench": "step", "robots": robots, "latency_s": latency,
                            "rounds": rounds, "calls_per_round": cpr, **describe(cfg)}
     out.update(aggregate(runs, latency, cpr))
@@ -93,7 +94,7 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
                         "wall_s": round(r.wall_s, 2), **({"error": r.error} if r.error else {})}
                        for r in runs]
     if seq_steps > 0 and out["step_s"]:
-        seq, conc = await _inprocess(cfg, latency, seq_steps + 1, inprocess)
+        seq, conc = await _inprocess(cfg, seeds[0], latency, seq_steps + 1, inprocess)
         out["sequential_step_s"] = seq
         out["speedup"] = round(seq / out["step_s"], 2) if seq else None
         out["inprocess_concurrent_step_s"] = conc
@@ -104,7 +105,7 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
     return out
 
 
-async def _inprocess(cfg: Config, latency: float, steps: int, concurrent_too: bool
+async def _inprocess(cfg: Config, seed: int, latency: float, steps: int, concurrent_too: bool
                      ) -> tuple[float | None, float | None]:
     """Median step wall time of the sequential (and concurrent) in-process loops."""
     import asyncio
@@ -116,8 +117,8 @@ async def _inprocess(cfg: Config, latency: float, steps: int, concurrent_too: bo
     await server.start()
     try:
         url = f"http://127.0.0.1:{server.port}"
-        seq = await run_inprocess(cfg, 0, url, steps=steps)
-        conc = await run_inprocess(cfg, 0, url, steps=steps, concurrent=True) \
+        seq = await run_inprocess(cfg, seed, url, steps=steps)
+        conc = await run_inprocess(cfg, seed, url, steps=steps, concurrent=True) \
             if concurrent_too else []
     finally:
         await server.close()

@@ -55,8 +55,8 @@ def test_forced_rounds_config():
 
 def test_arena_grows_with_the_team():
     assert arena_radius(3, 5) == 4.0
-    assert arena_radius(50, 5) == 6.88  # 55 agents * 0.125 m
-    assert bench_config(robots=50, steps=4).sim.circle_radius == 6.88
+    assert arena_radius(50, 5) == 22.0  # 55 agents * 0.4 m
+    assert bench_config(robots=50, steps=4).sim.circle_radius == 22.0
 
 
 def test_calls_per_round():
@@ -185,3 +185,19 @@ def test_decision_walls_from_command_hops():
         {"step": 2, "commands": {"0": {"hops": []}}},
     ])
     assert decision_walls(rec) == {1: 100.5}
+
+
+def test_pick_seeds_skips_episodes_cut_short():
+    from samalm.benchmarks.setup import pick_seeds
+    from samalm.sim.env import CrowdEnv
+    from samalm.sim.policies import goal_policy
+
+    cfg = bench_config(robots=3, steps=12)
+    seeds = pick_seeds(cfg, 2, 12)
+    assert len(seeds) == 2 and seeds == sorted(seeds)
+    for seed in seeds:  # each really lasts 12 steps with the goal policy
+        env = CrowdEnv(cfg.sim)
+        obs = env.reset(seed)
+        for k in range(12):
+            assert not env.done, (seed, k)
+            obs, _, _ = env.step({r: goal_policy(o) for r, o in obs.items()})
