@@ -18,6 +18,7 @@ from samalm.sim.env import CrowdEnv
 from samalm.sim.policies import goal_policy
 from samalm.sim.records import read_record
 from tests.helpers.llm_servers import fake_llm_server, fake_stats
+from tests.integration.helpers import wait_state_step
 
 SHORT = ["sim.time_limit=2.5", "runtime.step_deadline_s=5.0", "runtime.round_deadline_s=2.0"]
 
@@ -96,28 +97,6 @@ async def test_round_past_its_deadline_still_commands_every_robot(router, tmp_pa
     assert wall < 3 * 1.4 + 15  # three bounded steps plus process start-up
 
 
-async def _wait_state_step(connect, run, step, timeout_s=60.0):
-    from samalm.config import ZenohConfig
-    from samalm.runtime.keys import Keys
-    from samalm.runtime.messages import Codec, StateMsg
-    from samalm.runtime.transport import Transport
-
-    t = await Transport.open(ZenohConfig(connect=connect))
-    codec = Codec()
-    reached = asyncio.Event()
-
-    def on_state(key, payload):
-        m = codec.decode(payload, (StateMsg,))
-        if m is not None and m.step >= step:
-            reached.set()
-
-    try:
-        t.subscribe(Keys(run).state, on_state)
-        await asyncio.wait_for(reached.wait(), timeout_s)
-    finally:
-        await t.close()
-
-
 @pytest.mark.parametrize("victim", [0, 1])
 async def test_a_killed_robot_leaves_the_chain_and_a_dead_leader_is_replaced(router, tmp_path,
                                                                             victim):
@@ -136,7 +115,7 @@ async def test_a_killed_robot_leaves_the_chain_and_a_dead_leader_is_replaced(rou
         robots = [start_child(f"r{i}", samalm_argv("robot", *common, "--id", str(i)),
                               log_path=tmp_path / f"r{i}.log") for i in range(3)]
         try:
-            await _wait_state_step(router, run, 3)
+            await wait_state_step(router, run, 3)
             robots[victim].signal(signal.SIGKILL)
             assert await sim.wait(60.0) == 0, sim.log_tail()
             for r in robots[:victim] + robots[victim + 1:]:  # they leave on the result
@@ -278,7 +257,7 @@ async def test_router_restart_mid_episode_fails_nobody(tmp_path):
                           log_path=tmp_path / f"r{i}.log") for i in range(3)]
     r2 = None
     try:
-        await _wait_state_step([ep], "it-restart", 2)
+        await wait_state_step([ep], "it-restart", 2)
         r1.signal(signal.SIGKILL)
         await r1.wait(5.0)
         r2 = router()

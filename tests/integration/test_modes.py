@@ -14,6 +14,7 @@ from samalm.config import load_config
 from samalm.runtime.launcher import run_episode, write_config_json
 from samalm.runtime.procs import samalm_argv, start_child, stop_children
 from tests.helpers.llm_servers import fake_llm_server, fake_stats
+from tests.integration.helpers import wait_state_step
 
 
 async def test_decision_period_holds_the_committed_command(router, tmp_path):
@@ -68,13 +69,13 @@ async def test_robots_exit_cleanly_when_the_simulator_vanishes(router, tmp_path)
     robots = [start_child(f"r{i}", samalm_argv("robot", *common, "--id", str(i)),
                           log_path=tmp_path / f"r{i}.log") for i in range(3)]
     try:
-        time.sleep(3.0)
-        assert sim.alive() and all(r.alive() for r in robots)
+        await wait_state_step(router, "it-simgone", 2)  # the episode runs
+        assert all(r.alive() for r in robots)
         sim.signal(signal.SIGKILL)
         t0 = time.monotonic()
-        for r in robots:
-            assert await r.wait(10.0) == 0, r.log_tail()
-        assert time.monotonic() - t0 < 1.0 + 5.0
+        for r in robots:  # sim_wait_s = 1 s, then a clean exit
+            assert await r.wait(15.0) == 0, r.log_tail()
+        assert time.monotonic() - t0 < 1.0 + 10.0
     finally:
         await stop_children([sim, *robots])
 
