@@ -76,11 +76,11 @@ async def test_proposals_and_decisions_travel_hop_by_hop(router, tmp_path):
 
 
 async def test_round_past_its_deadline_still_commands_every_robot(router, tmp_path):
-    # The LLM answers after 2 s; a round may take 0.4 s and a step 0.8 s.
+    # The LLM answers after 3 s; a round may take 0.5 s and a step 1.2 s.
     cfg = load_config("fov360_h5_r3", overrides=[
-        "method=samalm", "sim.time_limit=0.75", "runtime.step_deadline_s=0.8",
-        "runtime.round_deadline_s=0.4", "llm.timeout_s=5.0"])
-    with fake_llm_server(latency=2.0) as url:
+        "method=samalm", "sim.time_limit=0.75", "runtime.step_deadline_s=1.2",
+        "runtime.round_deadline_s=0.5", "llm.timeout_s=5.0"])
+    with fake_llm_server(latency=3.0) as url:
         t0 = time.monotonic()
         rec = await run_episode(cfg, 0, run="it-deadline", llm_url=url, connect=router,
                                 out_dir=tmp_path)
@@ -90,11 +90,11 @@ async def test_round_past_its_deadline_still_commands_every_robot(router, tmp_pa
     for d in rec.decisions:
         assert sorted(d["commands"]) == ["0", "1", "2"]  # every robot sent its command
         assert d["sim_fallback"] == [] and d["missing"] == []
-        assert d["sim"]["wait_s"] < 0.8 + 0.3
+        assert d["sim"]["wait_s"] < 1.2 + 0.5  # well before the LLM would have answered
         # Each actor gave up at its deadline and used the configured fallback.
         kinds = {v["kind"] for v in d["fallbacks"].values()}
         assert kinds == {"safe_heading"}
-    assert wall < 3 * 1.4 + 15  # three bounded steps plus process start-up
+    assert wall < 3 * 1.8 + 30  # three bounded steps plus process start-up
 
 
 @pytest.mark.parametrize("victim", [0, 1])

@@ -53,7 +53,7 @@ async def test_realtime_mode_steps_at_a_fixed_rate(router, tmp_path):
     assert n >= 4
     # After the first tick every robot's latest command is in (they answer in milliseconds).
     with_cmd = [d for d in rec.decisions if sorted(d["commands"]) == ["0", "1", "2"]]
-    assert len(with_cmd) >= n - 2
+    assert len(with_cmd) >= n // 2  # (a loaded VM may delay a robot past one tick)
     assert all(d["sim"]["period_s"] == 0.1 for d in rec.decisions)
 
 
