@@ -22,18 +22,19 @@ RUN if ! ldconfig -p | grep -q 'libgomp.so.1' || ! command -v tini >/dev/null; t
 COPY .build/wheels /wheels
 # --no-deps with an exact pin list: the image holds the host venv's tested set and nothing
 # else (pyrvo's declared ir-sim/scipy chain is not needed at run time, see deploy/venv_lock.py).
-# Dependencies first, in their own layer: rebuilding after a code change reuses it.
+# The dependencies (/opt/samalm) and the project (/opt/samalm-app, on sys.path through a .pth
+# file) are separate trees, so that a code change rebuilds and copies only the small one.
 RUN python3 -m venv /opt/samalm && \
     /opt/samalm/bin/pip install --disable-pip-version-check --no-cache-dir -q \
-      --no-index --find-links /wheels --no-deps -r /wheels/requirements.txt
+      --no-index --find-links /wheels --no-deps -r /wheels/requirements.txt && \
+    echo /opt/samalm-app > "$(/opt/samalm/bin/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')/samalm-app.pth"
+ENV PYTHONDONTWRITEBYTECODE=1
 COPY .build/project /project
 RUN /opt/samalm/bin/pip install --disable-pip-version-check --no-cache-dir -q \
-      --no-index --no-deps /project/samalm-*.whl && \
-    /opt/samalm/bin/pip uninstall -y -q pip setuptools 2>/dev/null || true
+      --no-index --no-deps --target /opt/samalm-app /project/samalm-*.whl
 # Fail the build, not the first run, if something is missing.
-RUN /opt/samalm/bin/python -c "import samalm, zenoh, msgspec, httpx, numpy, pyrvo, llama_cpp; \
-import samalm.cli; print('samalm', samalm.__version__ if hasattr(samalm, '__version__') else '')" && \
-    /opt/samalm/bin/samalm --help >/dev/null
+RUN /opt/samalm/bin/python -c "import samalm.cli, zenoh, msgspec, httpx, numpy, pyrvo, llama_cpp" && \
+    PATH=/opt/samalm-app/bin:$PATH samalm --help >/dev/null
 
 FROM ${BASE}
 LABEL samalm.stage=app
@@ -46,6 +47,7 @@ RUN if ! ldconfig -p | grep -q 'libgomp.so.1' || ! command -v tini >/dev/null; t
     (getent passwd samalm >/dev/null || useradd --system --uid 10001 --gid samalm \
        --home-dir /home/samalm --create-home --shell /usr/sbin/nologin samalm) && \
     mkdir -p /runs /etc/samalm && chown samalm:samalm /runs
+# Dependencies first: this layer is reused as long as the wheels are the same.
 COPY --from=install /opt/samalm /opt/samalm
 COPY zenoh /etc/samalm/zenoh
 # Service helpers for compose and per-robot containers (see deploy/docker/*): the episode
@@ -56,7 +58,9 @@ RUN ln -s ../share/deploy/episodes.py /opt/samalm/bin/samalm-episodes && \
     ln -s ../share/deploy/healthcheck.py /opt/samalm/bin/samalm-healthcheck && \
     ln -s ../share/deploy/llm-service.sh /opt/samalm/bin/samalm-llm-service && \
     ln -s ../../etc/samalm/zenoh/run_router.py /opt/samalm/bin/samalm-zenoh-router
-ENV PATH=/opt/samalm/bin:$PATH \
+# The project itself (a few hundred kB): the only layer a code change rebuilds.
+COPY --from=install /opt/samalm-app /opt/samalm-app
+ENV PATH=/opt/samalm-app/bin:/opt/samalm/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
     MPLBACKEND=Agg \
