@@ -1,8 +1,8 @@
 """Two "hosts" (network namespaces) joined only by their Zenoh routers complete an episode.
 
-Host A runs a router (``samalm router --listen tcp/0.0.0.0:7447``, the README command), the
-simulator, robot 0 and a fake LLM; host B runs its own router from
-deploy/zenoh/router-host-b.json5 (linked to A's), robots 1 and 2 and their own fake LLM. Every
+Host A runs a router from deploy/zenoh/router-host-a.json5, the simulator, robot 0 and a fake
+LLM; host B runs its own router linked to A's (``samalm router --listen tcp/127.0.0.1:7447
+--connect tcp/HOST_A:7447``, the README command), robots 1 and 2 and their own fake LLM. Every
 role connects to the router on its own host (127.0.0.1), so the only traffic between the hosts
 is router to router, over a veth pair with private addresses inside the namespaces this test
 creates. The chain (leader robot 0 on A, robots 1 and 2 on B) spans both hosts.
@@ -111,13 +111,12 @@ def test_episode_across_two_hosts_joined_by_routers(tmp_path: Path) -> None:
         host_a = f"{subnet}.1"
 
         samalm = [PY, "-m", "samalm.cli"]
-        # Host A: the hub router (README command), reachable from B over the veth link.
-        a.start("router", [*samalm, "router", "--listen", "tcp/0.0.0.0:7447"])
+        # Host A: the hub router from the deploy config as is (listens on 0.0.0.0:7447).
+        a.start("router", [PY, str(ROOT / "deploy/zenoh/run_router.py"),
+                           str(ROOT / "deploy/zenoh/router-host-a.json5")])
         a.wait_tcp("127.0.0.1", 7447)
-        # Host B: its router from the deploy config, pointed at host A.
-        b.start("router", [PY, str(ROOT / "deploy/zenoh/run_router.py"),
-                           str(ROOT / "deploy/zenoh/router-host-b.json5"),
-                           "--listen", "tcp/127.0.0.1:7447",
+        # Host B: the README command, a local router linked to host A's.
+        b.start("router", [*samalm, "router", "--listen", "tcp/127.0.0.1:7447",
                            "--connect", f"tcp/{host_a}:7447"])
         b.wait_tcp("127.0.0.1", 7447)
         for h in (a, b):  # each host has its own LLM endpoint (HTTP never crosses hosts)
