@@ -48,6 +48,8 @@ def _run_fake(args: argparse.Namespace) -> int:
 
     if args.latency < 0 or args.slow_s < 0:
         raise ConfigError("--latency and --slow-s must be >= 0")
+    if not 0 <= args.port < 65536:
+        raise ConfigError(f"--port: must be in 0..65535 (0: any free port), got {args.port}")
     return asyncio.run(main_async(host=args.host, port=args.port, latency=args.latency,
                                   fault=args.fault, dialect=args.dialect, slow_s=args.slow_s,
                                   api_key_env=args.api_key_env))

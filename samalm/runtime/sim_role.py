@@ -430,9 +430,6 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"{flag}: folder {folder} does not exist")
         if not os.access(folder, os.W_OK):
             raise ConfigError(f"{flag}: folder {folder} is not writable")
-    for folder in {p.parent for p in paths}:  # fail now, not after the episode
-        if not folder.is_dir():
-            raise ConfigError(f"--record/--record-dir: folder {str(folder)!r} does not exist")
     return asyncio.run(run_batch_process(cfg, run_namespace(args), seeds, paths,
                                          args.wait_robots_s, args.failed_after_s))
 
