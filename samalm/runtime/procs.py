@@ -88,22 +88,46 @@ class Child:
         return "\n".join(lines[-n:])
 
 
+# Runs in the child before it becomes ``argv``: ask the kernel for SIGTERM when the parent
+# dies (Linux PR_SET_PDEATHSIG = 1; kept across execve), so that a launcher killed with
+# SIGKILL leaks no router, simulator or robot. The PID stays the child's.
+_ORPHAN_GUARD = (
+    "import ctypes, os, sys\n"
+    "try:\n"
+    "    ctypes.CDLL(None, use_errno=True).prctl(1, 15, 0, 0, 0)\n"
+    "except Exception:\n"
+    "    pass\n"
+    "if os.getppid() != int(sys.argv[1]):\n"
+    "    sys.exit(143)\n"
+    "os.execvp(sys.argv[2], sys.argv[2:])\n"
+)
+
+
 def start_child(
     name: str,
     argv: Sequence[str],
     *,
     log_path: Path | None = None,
     env: dict[str, str] | None = None,
+    orphan_guard: bool = True,
 ) -> Child:
-    """Start ``argv`` in its own process group, stdout+stderr to ``log_path`` (or discarded)."""
+    """Start ``argv`` in its own process group, stdout+stderr to ``log_path`` (or discarded).
+
+    With ``orphan_guard`` (Linux) the child gets SIGTERM when this process dies, even by
+    SIGKILL. (The kernel ties this to the thread that started the child: start children from
+    a thread that lives as long as they should.)
+    """
     full_env = dict(os.environ)
     full_env.setdefault("PYTHONUNBUFFERED", "1")
     if env:
         full_env.update(env)
+    cmd = list(argv)
+    if orphan_guard and sys.platform.startswith("linux"):
+        cmd = [sys.executable, "-S", "-c", _ORPHAN_GUARD, str(os.getpid()), *cmd]
     out = open(log_path, "ab") if log_path else subprocess.DEVNULL  # noqa: SIM115
     try:
         proc = subprocess.Popen(
-            list(argv), stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            cmd, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             env=full_env, start_new_session=True,
         )
     finally:

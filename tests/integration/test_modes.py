@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -122,6 +123,32 @@ def test_samalm_up_ctrl_c_stops_every_child(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_samalm_up_killed_with_sigkill_leaks_no_child(tmp_path):
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "samalm.cli", "up", "--llm", "fake", "--fake-latency", "0.2",
+         "--out", str(out), "--set", "sim.time_limit=60", "--no-gif"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    children: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while not list((out / "logs").glob("*-robot2.log")) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(2.0)
+        children = _children_of(proc.pid)
+        assert len(children) >= 5
+        proc.kill()  # no chance to clean up: the kernel's parent-death signal must do it
+        proc.wait()
+        end = time.monotonic() + 15
+        while [p for p in children if _running(p)] and time.monotonic() < end:
+            time.sleep(0.2)
+        assert [p for p in children if _running(p)] == []
+    finally:
+        for p in children:  # only if the test failed: these are our own children
+            if _running(p):
+                os.kill(p, signal.SIGKILL)
 
 
 def _children_of(pid: int) -> list[int]:
