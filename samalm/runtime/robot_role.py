@@ -23,6 +23,11 @@ one dead or slow robot costs one deadline, not one per hop. A robot that vanishe
 from the chain at once (its child re-sends to the new parent); a dead leader is replaced by the
 next id, who leads the rest of the step with whatever reached it.
 
+Lifetime: a robot serves the episodes of its namespace (one, or a batch of ``samalm sim
+--seeds``), resetting its memory between them, and exits 0 after the result of the last one;
+it exits 0 as well when the simulator's token has been gone ``runtime.sim_wait_s``, and 1 if
+no simulator appeared within ``--startup-wait-s``. SIGTERM/SIGINT: a clean exit.
+
 Flags (and environment): ``--id N`` (``SAMALM_ROBOT_ID``), ``--llm URL`` (``SAMALM_LLM_URL``;
 overrides ``llm.base_url``), ``--run`` (``SAMALM_RUN``), ``--connect`` (``SAMALM_CONNECT``),
 ``--listen`` (``SAMALM_LISTEN``), ``--mode`` (``SAMALM_ZENOH_MODE``), ``--startup-wait-s``,
