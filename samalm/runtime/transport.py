@@ -100,8 +100,9 @@ def build_zenoh_config(zcfg: ZenohConfig) -> zenoh.Config:
         side = "listen" if zcfg.mode == "router" else "connect"
         put(f"transport/link/tls/{side}_certificate", zcfg.cert)
         put(f"transport/link/tls/{side}_private_key", zcfg.key)
-        if zcfg.mode == "router":
-            put("transport/link/tls/enable_mtls", True)
+        # Both sides: a router then demands client certificates, and a client sends its
+        # certificate only with mTLS enabled on its own side too (else an mTLS router refuses).
+        put("transport/link/tls/enable_mtls", True)
     if zcfg.user:
         password = os.environ.get(zcfg.password_env, "")
         if not password:
