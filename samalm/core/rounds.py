@@ -55,6 +55,10 @@ class Feedback(msgspec.Struct, frozen=True):
 
     local_reason: str
     global_reason: str
+    # The critics' nearest passing velocity for this robot (enhanced profile): the global
+    # critic's when it names this robot, else the local one's. A small model acts on a number it
+    # can copy far more reliably than on "robot-2 try [..]" buried in the team's reason.
+    suggestion: Velocity | None = None
 
 
 class ScoredProposal(msgspec.Struct):
@@ -209,7 +213,9 @@ def _requery(ids: list[int], latest: dict[int, tuple[int, ScoredProposal]],
         worst = min(scores.values())
         low = [rid for rid, q in scores.items() if q == worst]
     out: dict[int, Feedback | None] = {
-        rid: Feedback(latest[rid][1].local.reason, g.reason) for rid in sorted(low)}
+        rid: Feedback(latest[rid][1].local.reason, g.reason,
+                      g.suggestions.get(rid) or latest[rid][1].local.suggested)
+        for rid in sorted(low)}
     for rid in ids:
         if rid not in latest:
             out[rid] = None

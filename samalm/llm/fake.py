@@ -69,9 +69,11 @@ _MAX_BODY = 4_000_000
 
 _NUM = r"(-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?)"
 _PAIR = rf"[\(\[]\s*{_NUM}\s*,\s*{_NUM}\s*[\)\]]"
-# Velocity mentions, strongest first: the local critic's "try [vx, vy]" (re-query feedback),
+# Velocity mentions, strongest first: the critics' suggestion for this robot and the local
+# critic's "try [vx, vy]" (re-query feedback),
 # the world model's "safer velocity", then its "goal velocity" (older wordings accepted).
-_HINTS = (r"local critic:[^\n]*?\btry", r"passing velocity", r"safer velocity",
+_HINTS = (r"critics' suggested velocity for you", r"local critic:[^\n]*?\btry",
+          r"passing velocity", r"safer velocity",
           r"suggested velocity", r"goal velocity", r"heading velocity")
 
 
@@ -85,7 +87,7 @@ def actor_velocity(text: str) -> tuple[float, float, str]:
         found = list(re.finditer(hint + r"[^\(\[\n]*" + _PAIR, low))
         if found:  # the last mention wins (feedback comes after the observation)
             m = found[-1]
-            name = "local critic's suggestion" if "try" in hint else hint
+            name = "critic's suggestion" if "try" in hint or "critics'" in hint else hint
             return float(m.group(1)), float(m.group(2)), f"copied the {name}"
     # faithful world-model text: "me robot-0 mobile p(x,y) v(x,y) g(x,y) ..."
     me_line = re.search(r"\bme robot-[^\n]*", low)

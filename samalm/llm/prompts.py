@@ -115,13 +115,20 @@ def personality_text(obs: Observation) -> str:
     )
 
 
-def feedback_text(local_reason: str, global_reason: str) -> str:
-    """D_i = [R_i, R̄]: why the critics rejected the previous proposal."""
+def feedback_text(local_reason: str, global_reason: str, suggestion: Any = None) -> str:
+    """D_i = [R_i, R̄]: why the critics rejected the previous proposal.
+
+    ``suggestion`` (enhanced profile) is the critics' nearest passing velocity for this robot;
+    it goes last, nearest to the answer, where a small model copies it most reliably.
+    """
     parts = ["Your previous proposal was rejected by the critics."]
     if local_reason:
         parts.append(f"Local critic: {local_reason.strip()}")
     if global_reason:
         parts.append(f"Team critic: {global_reason.strip()}")
+    if suggestion is not None:
+        parts.append(
+            f"Critics' suggested velocity for you: [{suggestion.vx:.2f}, {suggestion.vy:.2f}]")
     parts.append("Propose a better velocity.")
     return "\n".join(parts)
 
@@ -149,7 +156,8 @@ def actor_messages(
     if feedback is not None:
         parts.append("")
         parts.append(feedback_text(getattr(feedback, "local_reason", ""),
-                                   getattr(feedback, "global_reason", "")))
+                                   getattr(feedback, "global_reason", ""),
+                                   getattr(feedback, "suggestion", None)))
     parts.append("")
     parts.append(auto_cot(hints))
     msgs.append({"role": "user", "content": "\n".join(parts)})

@@ -163,7 +163,9 @@ def _start_requery(node: RobotNode, st: StepState, index: int, requests: dict[in
     st.rounds.pop(index, None)  # a round an earlier (now dead) leader opened here
     rs = node._round(st, index, requested=node.id in requests)
     rs.leader = node.id
-    feedback = {r: FeedbackWire(fb.local_reason, fb.global_reason)
+    feedback = {r: FeedbackWire(fb.local_reason, fb.global_reason,
+                                None if fb.suggestion is None
+                                else (fb.suggestion.vx, fb.suggestion.vy))
                 for r, fb in requests.items() if fb is not None}
     nxt = node._next_down(st.chain)
     if nxt is not None:
@@ -174,10 +176,7 @@ def _start_requery(node: RobotNode, st: StepState, index: int, requests: dict[in
                                    chain=tuple(st.chain), requested=tuple(sorted(requests)),
                                    feedback=feedback, hops=(hop,)))
     if node.id in requests:
-        from samalm.core.rounds import Feedback
-
-        mine = requests[node.id]
-        fb = None if mine is None else Feedback(mine.local_reason, mine.global_reason)
+        fb = requests[node.id]
         node._spawn(st, node._propose(st, rs, fb))
     return rs
 

@@ -126,6 +126,7 @@ class FeedbackWire(msgspec.Struct, frozen=True, forbid_unknown_fields=True, arra
 
     local_reason: str
     global_reason: str
+    suggestion: tuple[float, float] | None = None
 
 
 class RequeryMsg(_Base, tag="requery"):
@@ -234,3 +235,11 @@ class Codec:
     def drop(self, reason: str) -> None:
         """Count a message a role rejected after decoding (e.g. ``sender``)."""
         self.dropped[reason] += 1
+
+
+def feedback_from_wire(wire: FeedbackWire) -> Any:
+    """The core's :class:`~samalm.core.rounds.Feedback` from its wire form."""
+    from samalm.core.rounds import Feedback
+
+    sug = None if wire.suggestion is None else Velocity(*wire.suggestion)
+    return Feedback(wire.local_reason, wire.global_reason, sug)

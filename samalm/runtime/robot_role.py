@@ -66,6 +66,7 @@ from samalm.runtime.messages import (
     RequeryMsg,
     ResultMsg,
     TraceMsg,
+    feedback_from_wire,
 )
 from samalm.runtime.transport import Transport
 from samalm.state import Observation, Velocity
@@ -400,10 +401,8 @@ class RobotNode:
         rs.leader = leader
         rs.add_hops(hop_in)
         if asked:
-            from samalm.core.rounds import Feedback
-
             mine = msg.feedback.get(self.id)
-            fb = None if mine is None else Feedback(mine.local_reason, mine.global_reason)
+            fb = None if mine is None else feedback_from_wire(mine)
             self._spawn(st, self._propose(st, rs, fb))
         else:
             self._pump(st, rs)
