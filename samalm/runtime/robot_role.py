@@ -143,6 +143,7 @@ class RobotNode:
         self.steps: dict[int, StepState] = {}
         self.pending: dict[int, list[Any]] = defaultdict(list)  # chain msgs before their obs
         self.prev_obs: Observation | None = None
+        self.memory = _human_memory(cfg)
         self.committed: Velocity | None = None
         self.current: StepState | None = None
         self.stop = asyncio.Event()
@@ -208,6 +209,7 @@ class RobotNode:
         self.pending.clear()
         self.current = None
         self.prev_obs = None
+        self.memory = _human_memory(self.cfg)
         self.committed = None
         self.episode = None  # the next observation names the next episode
         self.agent = self.agent.fresh()
@@ -240,6 +242,8 @@ class RobotNode:
             return
         if cur is not None:
             self._end_step(cur)
+        if self.memory is not None:
+            msg = msgspec.structs.replace(msg, obs=self.memory.update(msg.obs))
         prev = self.prev_obs
         self.prev_obs = msg.obs
         st = StepState(msg, prev)
@@ -654,3 +658,19 @@ async def _main(cfg: Config, rid: int, run_ns: str, startup_wait_s: float) -> in
         await transport.close()
         if client is not None:
             await client.aclose()
+
+
+def _human_memory(cfg: Config) -> Any:
+    """Enhanced profile: humans seen in the last ``critic.human_memory_s`` stay in the model.
+
+    With a 90 degree FOV a robot otherwise forgets a human the moment it turns away, and the
+    critics pass actions that walk into that human (core tests: 19 -> 14 of 20 collisions).
+    """
+    horizon = cfg.critic.human_memory_s
+    if cfg.method in ("orca", "goal"):
+        return None  # the references act on the raw observation, as in the in-process sim
+    if not isinstance(horizon, float | int) or horizon <= 0:
+        return None
+    from samalm.core.memory import HumanMemory
+
+    return HumanMemory(float(horizon))

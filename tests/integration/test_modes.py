@@ -136,8 +136,9 @@ def test_samalm_up_killed_with_sigkill_leaks_no_child(tmp_path):
         deadline = time.monotonic() + 60
         while not list((out / "logs").glob("*-robot2.log")) and time.monotonic() < deadline:
             time.sleep(0.2)
-        time.sleep(2.0)
-        children = _children_of(proc.pid)
+        # router, LLM, sim and three robots; on a loaded machine they appear one by one
+        while len(children := _children_of(proc.pid)) < 6 and time.monotonic() < deadline:
+            time.sleep(0.2)
         assert len(children) >= 5
         proc.kill()  # no chance to clean up: the kernel's parent-death signal must do it
         proc.wait()
