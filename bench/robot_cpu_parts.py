@@ -85,6 +85,9 @@ async def _main(a: argparse.Namespace) -> dict[str, Any]:
     entry = Entry(robot=0, round=0, obs=o, text=text, action=res.action, score=100.0,
                   reason="ok", meta=meta)
     slim = Entry(robot=0, round=0, obs=o, action=res.action, score=100.0, reason="ok")
+    # What the global critic reads of an observation: me, humans, and arrived teammates only.
+    o_min = msgspec.structs.replace(o, robots=tuple(r for r in o.robots if r.arrived))
+    minimal = Entry(robot=0, round=0, obs=o_min, action=res.action, score=100.0, reason="ok")
     codec = Codec()
     bundle = BundleMsg(episode=0, step=1, round=0, sender=1,
                        entries=tuple([entry] * (a.robots - 1)), hops=())
@@ -95,7 +98,13 @@ async def _main(a: argparse.Namespace) -> dict[str, Any]:
                                                     entries=(entry,), hops=())))
     out["entry_bytes_without_trace"] = len(codec.encode(BundleMsg(
         episode=0, step=1, round=0, sender=1, entries=(slim,), hops=())))
+    out["entry_bytes_minimal_obs"] = len(codec.encode(BundleMsg(
+        episode=0, step=1, round=0, sender=1, entries=(minimal,), hops=())))
     out["bundle_bytes_at_leader"] = len(blob)
+    # Every hop re-sends the entries below it: sum over depths of (N - d) entries.
+    per_round = a.robots * (a.robots - 1) // 2
+    out["chain_bytes_per_round"] = per_round * out["entry_bytes"]
+    out["chain_bytes_per_round_minimal"] = per_round * out["entry_bytes_minimal_obs"]
     out["bundle_encode_decode_at_leader"] = _cpu_ms(
         lambda: codec.decode(codec.encode(bundle), (BundleMsg,)), max(10, n // 10))
     out["bundle_encode_decode_without_trace"] = _cpu_ms(
