@@ -90,6 +90,10 @@ def build_zenoh_config(zcfg: ZenohConfig) -> zenoh.Config:
     put("listen/endpoints", listen)
     put("scouting/multicast/enabled", False)
     put("scouting/delay", 0)
+    # No shared memory: every session maps a 16 MiB /dev/shm pool that outlives a killed
+    # process, and a router keeps an fd to each client's segment after the client has gone
+    # (measured: +4 fds and segments per episode, for ever). Messages here are small.
+    put("transport/shared_memory/enabled", False)
     if zcfg.mode == "client":
         # Wait for the router instead of failing at once; keep retrying while running.
         put("connect/timeout_ms", zcfg.connect_timeout_ms)
