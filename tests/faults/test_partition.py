@@ -25,7 +25,7 @@ from tests.helpers.llm_servers import fake_llm_server
 pytestmark = [pytest.mark.slow, pytest.mark.netns]
 
 DEADLINE = 1.0
-OUTAGE = 2.5  # well inside Zenoh's 10 s lease: the robot is cut off, not dead
+LEASE_S = 10.0  # Zenoh's default session lease: a silent link is declared dead after it
 
 
 def _ip(*args: str) -> None:
@@ -61,7 +61,10 @@ def netns():
             _ip("netns", "del", ns)
 
 
-async def test_partitioned_robot_degrades_then_recovers(netns, tmp_path, figure):
+@pytest.mark.parametrize("outage", [2.5, LEASE_S + 3.0], ids=["short", "past-lease"])
+async def test_partitioned_robot_degrades_then_recovers(netns, tmp_path, figure, outage):
+    """Short: inside the lease, the robot is cut off, not dead, and comes back. Past the
+    lease: the router drops its session, the simulator marks it failed, the others go on."""
     ns, host_if, host_ip = netns
     port = free_port()
     local, far = f"tcp/127.0.0.1:{port}", f"tcp/{host_ip}:{port}"
@@ -69,7 +72,7 @@ async def test_partitioned_robot_degrades_then_recovers(netns, tmp_path, figure)
                          log_path=tmp_path / "router.log")
     try:
         assert wait_port("127.0.0.1", port, 20.0), router.log_tail()
-        cfg = short_config("fov360_h5_r3", "method=ablation", "sim.time_limit=6.0",
+        cfg = short_config("fov360_h5_r3", "method=ablation", "sim.time_limit=8.0",
                            f"runtime.step_deadline_s={DEADLINE}",
                            "runtime.round_deadline_s=0.6")
         with fake_llm_server(latency=0.05) as url:
@@ -83,7 +86,7 @@ async def test_partitioned_robot_degrades_then_recovers(netns, tmp_path, figure)
                     await w.wait_step(4, 90.0)
                     _ip("link", "set", host_if, "down")
                     t_down = time.monotonic()
-                    time.sleep(OUTAGE)
+                    time.sleep(outage)
                     _ip("link", "set", host_if, "up")
                     t_up = time.monotonic()
                     assert await ep.sim.wait(120.0) == 0, ep.logs()
@@ -96,18 +99,39 @@ async def test_partitioned_robot_degrades_then_recovers(netns, tmp_path, figure)
     assert alive(c.pid for c in [*ep.children, router]) == []
     rec = read_record(ep.record_path)
     assert rec.status == "completed", rec.error
-    assert [e for e in rec.events if e.kind == "robot_failed"] == []
+    failed = [e for e in rec.events if e.kind == "robot_failed"]
     steps = {d["step"]: d for d in rec.decisions}
     cut = [s for s, d in steps.items() if 2 in d["sim_fallback"] or "2" not in d["commands"]]
     assert cut, "the partition cost robot 2 no command"
     for s in cut:  # robots 0 and 1 kept deciding together
         assert sorted(k for k in steps[s]["commands"] if k != "2") == ["0", "1"]
+    figure(f"partition {outage:g} s: outage (s)", round(t_up - t_down, 2))
+    if outage > LEASE_S:
+        assert [e.robot for e in failed] == [2] and "liveliness" in failed[0].detail
+        t_failed = failed[0].time
+        first_cut = min(cut)
+        # While cut off but not yet failed, robot 2 may sit in the middle of the chain: the
+        # robots behind it then miss the decision and execute their own proposals.
+        behind = sum(1 for s in cut for c in steps[s]["commands"].values()
+                     if c["source"].startswith("no_decision"))
+        figure(f"partition {outage:g} s: commands of robots behind it on own proposal", behind)
+        figure(f"partition {outage:g} s: robot 2 failed at sim step", failed[0].step)
+        t_seen = next((t for t, m in w.states if m.step > failed[0].step), None)
+        if t_seen is not None:
+            figure(f"partition {outage:g} s: failure recorded after link down (s)",
+                   round(t_seen - t_down, 1))
+        figure(f"partition {outage:g} s: steps on the sim's fallback before that",
+               sum(1 for s in cut if 2 in steps[s]["sim_fallback"]))
+        assert t_failed >= first_cut * cfg.sim.dt
+        after = [d for s, d in steps.items() if s >= failed[0].step and "chain" in d]
+        assert after and all(sorted(d["chain"]) == [0, 1] for d in after)
+        return
+    assert failed == []
     back = [s for s, d in steps.items() if s > max(cut) and "2" in d["commands"]]
     assert back, "robot 2 never came back"
-    first_back = w.states[[m.step for _, m in w.states].index(back[0] + 1)][0] \
-        if any(m.step == back[0] + 1 for _, m in w.states) else None
-    figure("partition: outage (s)", round(t_up - t_down, 2))
-    figure("partition: steps with robot 2 on the sim's fallback", len(cut))
-    figure("partition: first step robot 2 commanded again", back[0])
+    first_back = next((t for t, m in w.states if m.step == back[0] + 1), None)
+    figure(f"partition {outage:g} s: steps with robot 2 on the sim's fallback", len(cut))
+    figure(f"partition {outage:g} s: first step robot 2 commanded again", back[0])
     if first_back is not None:
-        figure("partition: robot 2 back after link up (s)", round(first_back - t_up, 2))
+        figure(f"partition {outage:g} s: robot 2 back after link up (s)",
+               round(first_back - t_up, 2))
