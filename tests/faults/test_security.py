@@ -238,3 +238,23 @@ async def test_api_key_from_the_environment_never_reaches_logs_or_records(
     assert leaks == []
     assert secret not in msgspec.json.encode(msgspec.to_builtins(rec)).decode()
     figure("api key: files searched, leaks", (len(files), len(leaks)))
+
+
+@pytest.mark.slow
+def test_api_key_never_reaches_an_eval_folder(tmp_path, monkeypatch, figure):
+    secret = "secret-xyz-eval-987"
+    monkeypatch.setenv("SAMALM_LLM_API_KEY", secret)
+    with fake_llm_server(latency=0.0, api_key_env="SAMALM_LLM_API_KEY") as url:
+        proc = subprocess.run(
+            [sys.executable, "-m", "samalm.cli", "--log-level", "debug", "eval", "--preset",
+             "fov360_h5_r3", "--method", "ablation", "--cases", "0:2", "--llm", url, "--out",
+             str(tmp_path / "ev"), "--no-progress", "--render", "first", "--json",
+             "--set", "sim.time_limit=1.0"],
+            capture_output=True, text=True, timeout=300)
+        stats = fake_stats(url)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert stats["chat_requests"] > 0 and stats["faults"].get("http401", 0) == 0
+    files = [p for p in (tmp_path / "ev").rglob("*") if p.is_file()]
+    leaks = [str(p) for p in files if secret.encode() in p.read_bytes()]
+    assert leaks == [] and secret not in proc.stdout + proc.stderr
+    figure("api key: eval files searched, leaks", (len(files), len(leaks)))
