@@ -9,6 +9,7 @@ and iproute2 (marked ``netns``; skipped otherwise).
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import os
 import shutil
@@ -86,7 +87,7 @@ async def test_partitioned_robot_degrades_then_recovers(netns, tmp_path, figure,
                     await w.wait_step(4, 90.0)
                     _ip("link", "set", host_if, "down")
                     t_down = time.monotonic()
-                    time.sleep(outage)
+                    await asyncio.sleep(outage)  # the loop keeps timestamping states
                     _ip("link", "set", host_if, "up")
                     t_up = time.monotonic()
                     assert await ep.sim.wait(120.0) == 0, ep.logs()

@@ -4,6 +4,7 @@ declared failed for the router's outage."""
 
 from __future__ import annotations
 
+import asyncio
 import signal
 import time
 
@@ -40,7 +41,7 @@ async def test_router_restart_mid_episode_degrades_then_recovers(tmp_path, figur
             routers[0].signal(signal.SIGKILL)
             await routers[0].wait(5.0)
             t_down = time.monotonic()
-            time.sleep(OUTAGE)
+            await asyncio.sleep(OUTAGE)
             routers.append(_router(port, tmp_path / "router2.log"))
             t_up = time.monotonic()
             assert await ep.sim.wait(120.0) == 0, ep.logs()
@@ -58,6 +59,11 @@ async def test_router_restart_mid_episode_degrades_then_recovers(tmp_path, figur
     full = [d["step"] for d in rec.decisions if sorted(d["commands"]) == ["0", "1", "2"]
             and not d["sim_fallback"]]
     assert full and max(full) > max(degraded, default=-1), (degraded, full)
+    first_full = min(s for s in full if s > max(degraded, default=-1))
+    t_full = next((t for t, m in w.states if m.step > first_full), None)
     figure("router restart: outage (s)", round(t_up - t_down, 2))
+    if t_full is not None:
+        figure("router restart: first full step done after router up (s)",
+               round(t_full - t_up, 2))
     figure("router restart: degraded steps", degraded)
     figure("router restart: steps", rec.metrics.steps)
