@@ -37,7 +37,7 @@ async def test_sigkill_robot_mid_episode(router, tmp_path, figure, role):
                 st = await w.wait_step(3, 90.0)
                 order = chain_order({r.id: (r.px, r.py) for r in st.robots}, {0, 1, 2})
                 victim = order[0] if role == "leader" else order[1]
-                t_kill = time.monotonic()
+                t_kill, t_kill_wall = time.monotonic(), time.time()
                 ep.robots[victim].signal(signal.SIGKILL)
                 assert await ep.sim.wait(90.0) == 0, ep.logs()
                 t_end = time.monotonic()
@@ -69,6 +69,10 @@ async def test_sigkill_robot_mid_episode(router, tmp_path, figure, role):
         before = [d for d in rec.decisions if d["step"] < k and "leader" in d]
         assert before and all(d["leader"] == victim for d in before)
         assert all(d["leader"] == survivors[0] for d in after)
+        # The new leader ran the global critic and the fusion itself.
+        for d in after:
+            r0 = d["rounds_trace"]["rounds"][0]
+            assert r0["z"] is not None and r0["omega"] is not None
     # The step in flight at the kill ended within one step deadline (plus the sim's grace).
     assert recovery < DEADLINE, recovery
     kill_step = next(d for d in rec.decisions if d["step"] == k)
@@ -77,4 +81,9 @@ async def test_sigkill_robot_mid_episode(router, tmp_path, figure, role):
     figure(f"kill {role}: step in flight completed after (s)", round(recovery, 3))
     figure(f"kill {role}: sim wait in the kill step (s)", kill_step["sim"]["wait_s"])
     figure(f"kill {role}: steps with any fallback", fallback_steps)
+    figure(f"kill {role}: leader(s) of the step in flight", kill_step.get("leaders"))
+    hop0 = kill_step.get("decision_hop0") or []
+    if hop0 and hop0[0][4] > t_kill_wall:  # the step was decided after the kill
+        figure(f"kill {role}: decision of the step in flight sent after (s)",
+               round(hop0[0][4] - t_kill_wall, 3))
     figure(f"kill {role}: survivors exited after the result (s)", round(exit_s, 3))
