@@ -148,12 +148,17 @@ async def test_fuzz_every_key_of_a_live_samalm_run(router, tmp_path, figure):
 
     async def sprayer() -> None:
         oversized = b"\x00" * (MAX_BYTES + 1)
+        oversized_steps: set[int] = set()
         while not stop.is_set():
             step = watcher_state["step"]
-            if step >= 1 and not sent["oversized"]:
-                for key in keys:  # once per key, once everybody listens: 4 MB each
+            if step >= 1 and step % 2 and sent["oversized"] < 4 * len(keys) \
+                    and step not in oversized_steps:
+                # 4 MB per key, a few times (zenoh drops what its queues cannot take)
+                oversized_steps.add(step)
+                for key in keys:
                     spray.publish(key, oversized)
                     sent["oversized"] += 1
+                    await asyncio.sleep(0.02)
             for key in keys:
                 for raw in _mutations(rng, valid, started=step >= 1):
                     spray.publish(key, raw)
