@@ -93,3 +93,22 @@ async def test_llm_fault_costs_a_fallback_never_a_step(router, tmp_path, figure,
     figure(f"{fault}: proposals that missed the leader's round", missed)
     figure(f"{fault}: command sources", dict(sources))
     figure(f"{fault}: max sim wait per step (s)", max(waits))
+
+
+@pytest.mark.parametrize(("fault", "kind"), [("slow", "timeout"), ("garbage", "parse")])
+async def test_centralized_llm_fault_falls_back_for_the_whole_team(router, tmp_path, figure,
+                                                                   fault, kind):
+    cfg = short_config("fov360_h5_r3", *OVERRIDES[1:], "method=centralized")
+    with fake_llm_server(latency=0.0, fault=fault, slow_s=30.0) as url:
+        rec = await run_episode(cfg, 0, run=f"fz-central-{fault}", llm_url=url,
+                                connect=router, out_dir=tmp_path)
+    assert rec.status == "completed", rec.error
+    assert rec.metrics.steps == STEPS and rec.metrics.missing_commands == 0
+    waits = []
+    for d in rec.decisions:
+        waits.append(d["sim"]["wait_s"])
+        assert sorted(d["commands"]) == ["0", "1", "2"] and d["sim_fallback"] == []
+        assert d["sim"]["wait_s"] < DEADLINE + 0.3
+        assert d["central"]["actor"]["error_kind"] == kind
+        assert sorted(d["central"]["fallbacks"]) == ["0", "1", "2"]
+    figure(f"centralized {fault}: max sim wait per step (s)", max(waits))
