@@ -38,6 +38,7 @@ from samalm.llm.actor import LLMActor
 from samalm.llm.client import LLMClient, chat_url
 from samalm.llm.embedded import EmbeddedServer
 from samalm.llm.prompts import actor_messages
+from samalm.logs import configure_logging
 from samalm.state import HumanObs, Observation, SelfState
 
 
@@ -195,6 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--calls", type=int, default=6)
     ap.add_argument("--threads", type=int, default=None)
     args = ap.parse_args(argv)
+    configure_logging("warning", json=True)  # logs on stderr: stdout holds the one JSON line
     if args.calls < 2:
         print("llm_decision: --calls must be >= 2", file=sys.stderr)
         return 2

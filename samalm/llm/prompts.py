@@ -20,6 +20,7 @@ Any change of wording must bump :data:`PROMPT_VERSION`; the version is recorded 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -36,13 +37,14 @@ __all__ = [
     "TASK_DESCRIPTION",
     "actor_messages",
     "auto_cot",
+    "candidates_text",
     "central_messages",
     "critic_messages",
     "hybrid_reason_messages",
     "personality_text",
 ]
 
-PROMPT_VERSION = "samalm-prompts/1"
+PROMPT_VERSION = "samalm-prompts/2"
 
 Message = dict[str, str]
 
@@ -88,7 +90,9 @@ def _example(obs: Observation, why: str) -> tuple[str, str]:
     wm = build_world_model(obs, None, hints=True)
     assert wm.hints is not None
     vel = wm.hints.safer_velocity or wm.hints.goal_velocity
-    user = "\n".join([personality_text(obs), "Observation:", render_text(wm), "", AUTO_COT])
+    text = render_text(wm)
+    user = "\n".join([personality_text(obs), "Observation:", text, "", AUTO_COT,
+                      candidates_text(text, None)])
     answer = (f'{{"vx": {round(vel[0], 2) + 0.0}, "vy": {round(vel[1], 2) + 0.0}, '
               f'"reasoning": "{why}"}}')
     return user, answer
@@ -160,8 +164,39 @@ def actor_messages(
                                    getattr(feedback, "suggestion", None)))
     parts.append("")
     parts.append(auto_cot(hints))
+    if hints:
+        cands = candidates_text(world_text, getattr(feedback, "suggestion", None))
+        if cands:
+            parts.append(cands)
     msgs.append({"role": "user", "content": "\n".join(parts)})
     return msgs
+
+
+# Core's hint lines (samalm.core.world_model.render_text): "safer velocity [0.86, 0.51] (...)".
+_HINT_LINE = re.compile(r"^(goal velocity|safer velocity) \[(-?\d+(?:\.\d+)?), "
+                        r"(-?\d+(?:\.\d+)?)\]", re.MULTILINE)
+
+
+def candidates_text(world_text: str, suggestion: Any = None) -> str:
+    """Enhanced profile: the velocities worth taking, preferred first, in the answer's syntax.
+
+    Written last in the prompt, right before the answer. A probe on SmolLM2-135M: with the
+    hints only inside T_i (as ``[x, y]``) it copied the intended velocity in 0 of 4 cases; with
+    these lines in the answer's own JSON syntax at the end, in 3 of 4. Order: the critics'
+    suggestion (re-query), the safer velocity, the goal velocity.
+    """
+    found = {name: (float(x), float(y)) for name, x, y in _HINT_LINE.findall(world_text)}
+    rows: list[tuple[str, tuple[float, float]]] = []
+    if suggestion is not None:
+        rows.append(("critics' suggested velocity", (suggestion.vx, suggestion.vy)))
+    for name in ("safer velocity", "goal velocity"):
+        if name in found:
+            rows.append((name, found[name]))
+    return "\n".join(f'{name}: {{"vx": {_num(v[0])}, "vy": {_num(v[1])}}}' for name, v in rows)
+
+
+def _num(x: float) -> str:
+    return repr(round(float(x), 2) + 0.0)
 
 
 # --- LLM critic (Eq. 5 checklist E_c) -------------------------------------------------------------

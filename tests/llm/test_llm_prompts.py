@@ -60,3 +60,26 @@ def test_central_prompt_has_every_robot():
 
 def test_prompt_version_is_recorded():
     assert P.PROMPT_VERSION.startswith("samalm-prompts/")
+
+
+def test_candidates_are_last_in_answer_syntax_preferred_first():
+    from samalm.core.world_model import build_world_model, render_text
+    from samalm.state import Velocity
+
+    obs = make_obs(px=-1.0, py=0.5, gx=4.0, gy=0.5, vx=0.9, humans=[(-0.1, 0.6, -0.6, 0.0)],
+                   rtype="dog", v_pref=1.0, rho_pref=0.3)
+    wm = build_world_model(obs, None, hints=True)
+    text = render_text(wm)
+    sx, sy = wm.hints.safer_velocity
+    fb = Feedback(local_reason="r", global_reason="g", suggestion=Velocity(0.5, -0.25))
+    last = P.actor_messages(obs, text, fb, few_shot=True, hints=True)[-1]["content"]
+    tail = last.splitlines()[-3:]
+    assert tail == [
+        """critics' suggested velocity: {"vx": 0.5, "vy": -0.25}""",
+        f"""safer velocity: {{"vx": {round(sx, 2) + 0.0}, "vy": {round(sy, 2) + 0.0}}}""",
+        """goal velocity: {"vx": 1.0, "vy": 0.0}""",
+    ]
+    # faithful: no candidates at all
+    plain = P.actor_messages(obs, text, None, few_shot=False, hints=False)[-1]["content"]
+    assert plain.rstrip().endswith("answer with the JSON object.")
+    assert P.candidates_text("no hints here") == ""
