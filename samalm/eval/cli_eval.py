@@ -155,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--label: {label!r} must be letters, digits, '-', '_' or '.'")
     preset = args.preset
     llm_spec = None if cfg.method in LLM_FREE else args.llm
+    if args.episode_timeout is not None and not args.episode_timeout > 0:
+        raise ConfigError("--episode-timeout: must be > 0 seconds")
     timeout = args.episode_timeout or backend.episode_timeout_s(cfg)
 
     folder = EvalFolder(args.out, preset, label)
@@ -182,7 +184,13 @@ def run(args: argparse.Namespace) -> int:
         entry.ran, entry.crashed, entry.llm_url = result.ran, result.crashed, manifest.llm_url
         folder.write_manifest(manifest)
     _pictures(args, cfg, folder, cases, result.ran)
-    return _report(args, folder, cases, result)
+    status = _report(args, folder, cases, result)
+    if result.ran and set(result.crashed) >= set(result.ran):
+        # Every episode that ran crashed: the records say why, but a script must notice.
+        print(f"samalm eval: all {len(result.ran)} episode(s) crashed; see the records' error",
+              file=sys.stderr)
+        return status or 1
+    return status
 
 
 def _pictures(args: argparse.Namespace, cfg: Config, folder: EvalFolder, cases: list[int],

@@ -36,6 +36,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(str(exc)) from None
     if not record.steps:
         raise ConfigError(f"{args.episode}: the record holds no steps")
+    if args.step is not None and not 0 <= args.step < len(record.steps):
+        raise ConfigError(f"--step: {args.step} is outside the episode's steps "
+                          f"0..{len(record.steps) - 1}")
     if ext == ".gif":
         render_gif(record, out, max_frames=args.max_frames, fps=args.fps)
     else:

@@ -87,10 +87,8 @@ CASES: list = [
      "--parallel"),
     ("eval-llm", ("eval", "--method", "samalm", "--llm", "ftp://x", "--out", "{out}"),
      "--llm"),
-    pytest.param("eval-timeout", ("eval", "--method", "orca", "--episode-timeout", "-1",
-                                  "--out", "{out}", "--cases", "0:1"), "--episode-timeout",
-                 marks=pytest.mark.xfail(strict=True, reason="eval: a negative timeout is "
-                                         "accepted and every case crashes (exit 0)")),
+    ("eval-timeout", ("eval", "--method", "orca", "--episode-timeout", "-1",
+                      "--out", "{out}", "--cases", "0:1"), "--episode-timeout"),
     ("eval-label", ("eval", "--method", "orca", "--label", "../evil", "--out", "{out}"),
      "--label"),
     ("eval-zth", ("eval", "--method", "orca", "--set", "critic.z_th=200", "--out", "{out}"),
@@ -106,9 +104,7 @@ CASES: list = [
     ("render-garbage", ("render", "{garbage}", "--out", "{out}.gif"), "{garbage}"),
     ("render-out-ext", ("render", "{rec}", "--out", "{out}.txt"), "--out"),
     ("render-fps", ("render", "{rec}", "--out", "{out}.gif", "--fps", "0"), "--fps"),
-    pytest.param("render-step", ("render", "{rec}", "--out", "{out}.png", "--step", "9999"),
-                 "--step", marks=pytest.mark.xfail(strict=True, reason="render: a step past "
-                                                   "the episode is accepted (exit 0)")),
+    ("render-step", ("render", "{rec}", "--out", "{out}.png", "--step", "9999"), "--step"),
     ("render-frames", ("render", "{rec}", "--out", "{out}.gif", "--max-frames", "-3"),
      "--max-frames"),
 ]
