@@ -46,19 +46,20 @@ def test_gguf_is_found_without_importing_the_wheel():
 @pytest.mark.slow
 @pytest.mark.embedded
 @pytest.mark.timeout(600)
-def test_serve_runs_in_the_foreground_and_stops_on_sigterm():
+def test_serve_runs_in_the_foreground_and_stops_on_sigterm(tmp_path):
     pytest.importorskip("llama_cpp")
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "samalm.cli", "llm", "serve", "--port",
-                             str(port)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
+    log = tmp_path / "serve.log"  # a file, not a pipe: llama.cpp's loading log would fill it
+    with open(log, "w") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "samalm.cli", "llm", "serve", "--port",
+                                 str(port)], stdout=subprocess.DEVNULL, stderr=err)
     try:
         wait_ready(f"http://127.0.0.1:{port}", 300.0)
         r = httpx.get(f"http://127.0.0.1:{port}/v1/models", timeout=10)
         assert r.json()["data"][0]["id"] == "smollm2-135m-instruct"
         os.kill(proc.pid, signal.SIGTERM)
         assert proc.wait(timeout=30) == 0
-        assert "SmolLM2-135M-Instruct at http://127.0.0.1:" in proc.stderr.read()
+        assert "SmolLM2-135M-Instruct at http://127.0.0.1:" in log.read_text()
         # the llama.cpp child is gone with it: the port no longer answers
         with pytest.raises(httpx.HTTPError):
             httpx.get(f"http://127.0.0.1:{port}/v1/models", timeout=2)
