@@ -86,9 +86,12 @@ def test_sweep_smoke(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.embedded
+@pytest.mark.timeout(900)
 def test_llm_smoke():
+    # About 17 calls of ~1 200-token prompts on 2 cores: minutes, not seconds.
     pytest.importorskip("llama_cpp")
-    rc, out, err = bench("llm", "--calls", "2", "--json", timeout=290)
+    rc, out, err = bench("llm", "--calls", "2", "--json", timeout=850)
     assert rc == 0, err
     assert out["decision_s"] > 0 and out["decision_s_no_cache"] > 0
     assert out["prompt_tokens"] > 0 and out["completion_tokens"] > 0
