@@ -34,13 +34,20 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser; with ``only``, just that sub-command's module is imported.
+
+    Importing every command module costs ~0.3 s of CPU, more than a robot process needs for
+    itself, and every episode starts 1 + N processes.
+    """
     parser = _Parser(prog="samalm", description=__doc__.splitlines()[0])
     parser.add_argument("--log-level", default=None, help="debug, info, warning (default)")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text)
         p.set_defaults(_module=module)
+        if only is not None and name != only:
+            continue
         try:
             importlib.import_module(module).configure_parser(p)
         except ModuleNotFoundError as exc:
@@ -50,8 +57,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _command_in(argv: list[str]) -> str | None:
+    """The sub-command named in ``argv`` (skipping the global options), if any."""
+    rest = list(argv)
+    while rest:
+        word = rest.pop(0)
+        if word == "--log-level":
+            if rest:
+                rest.pop(0)
+            continue
+        if word.startswith("--log-level="):
+            continue
+        return word if word in COMMANDS else None
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(_command_in(argv))
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
     if getattr(args, "_missing", False):

@@ -192,6 +192,9 @@ class LLMClient:
             transport=transport,
             timeout=httpx.Timeout(cfg.timeout_s),
             limits=httpx.Limits(max_connections=8, max_keepalive_connections=4),
+            # A plain-HTTP endpoint never uses TLS; building the default SSL context costs
+            # ~85 ms of CPU at every robot process start (perf benchmark).
+            verify=not cfg.base_url.startswith("http://"),
         )
 
     def __repr__(self) -> str:  # no headers, hence no key
