@@ -10,13 +10,19 @@ import structlog
 
 __all__ = ["configure_logging", "get_logger"]
 
-_SECRET_WORDS = ("api_key", "password", "authorization", "token")
+_SECRET_WORDS = ("api_key", "apikey", "password", "authorization", "secret")
+
+
+def _is_secret(key: str) -> bool:
+    low = key.lower()
+    # "access_token" is a secret, "prompt_tokens" a count.
+    return any(w in low for w in _SECRET_WORDS) or low.endswith("token")
 
 
 def _redact(_logger: object, _name: str, event: dict) -> dict:
     # API keys come from the environment and must never reach a log line.
     for key in list(event):
-        if any(w in key.lower() for w in _SECRET_WORDS):
+        if _is_secret(key):
             event[key] = "***"
     return event
 
