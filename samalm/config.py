@@ -131,7 +131,7 @@ class CriticConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # robot-robot conflict alone never lowers Z below z_th = 90 (3 robots, 20 seeds: 19 robot
     # collisions); z_th 99, a global floor of 95 and a 4-step pair check gave 17/20 successes.
     z_th: float | msgspec.UnsetType = msgspec.UNSET  # faithful 90, enhanced 99
-    global_floor: float | None | msgspec.UnsetType = msgspec.UNSET  # faithful None, enhanced 95
+    global_floor: float | msgspec.UnsetType | None = msgspec.UNSET  # faithful None, enhanced 95
     pair_steps: int | msgspec.UnsetType = msgspec.UNSET  # faithful 1 (t+1), enhanced 4
     human_memory_s: float | msgspec.UnsetType = msgspec.UNSET  # faithful 0, enhanced 2 s
     kappa: float = 1.0
