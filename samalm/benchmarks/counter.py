@@ -31,6 +31,8 @@ def classify(key: str, prefix: str) -> str:
         return "obs"
     if parts[0] == "robot" and parts[-1] == "cmd":
         return "cmd"
+    if parts[0] == "robot" and parts[-1] == "detail":
+        return "detail"
     if parts[0] == "chain":
         return "chain"
     if parts[:2] == ["sim", "state"]:
@@ -70,7 +72,8 @@ class MessageCounter:
 
     def per_step(self, steps: int) -> dict[str, Any]:
         """Messages and kilobytes per simulator step, by kind (the result message left out)."""
-        kinds = [k for k in ("obs", "chain", "cmd", "trace", "state", "other") if self.count[k]]
+        kinds = [k for k in ("obs", "chain", "cmd", "detail", "trace", "state", "other")
+                 if self.count[k]]
         n = max(1, steps)
         total = sum(self.count[k] for k in kinds)
         return {"messages": round(total / n, 2),

@@ -7,6 +7,7 @@ several teams) share one router without seeing each other::
     samalm/<run>/sim/state              full state per step (viewers)      sim -> *
     samalm/<run>/sim/trace              the step's DecisionTrace           leader -> sim
     samalm/<run>/robot/<robot>/cmd      final velocity for this step       robot -> sim
+    samalm/<run>/robot/<robot>/detail   prompt/answer of an own proposal   robot -> sim
     samalm/<run>/chain/<robot>          chain messages addressed to robot  robot -> robot
     samalm/<run>/alive/<role>/<id>      liveliness tokens                  (sim, robot)
     samalm/<run>/episode/<n>/result     episode outcome and metrics        sim -> *
@@ -16,6 +17,8 @@ several teams) share one router without seeing each other::
 'samalm/demo/robot/2/cmd'
 >>> k.robot_from_key(k.cmd(2), k.cmd_prefix, "/cmd")
 2
+>>> k.detail(4), k.robot_from_key(k.detail(4), k.cmd_prefix, "/detail")
+('samalm/demo/robot/4/detail', 4)
 """
 
 from __future__ import annotations
@@ -49,6 +52,7 @@ class Keys:
         self.state = f"{self.base}/sim/state"
         self.trace = f"{self.base}/sim/trace"
         self.cmd_all = f"{self.base}/robot/*/cmd"
+        self.detail_all = f"{self.base}/robot/*/detail"  # (cmd_prefix is the robot prefix)
         self.alive_all = f"{self.base}/alive/**"
         self.alive_robots = f"{self.base}/alive/robot/*"
         self.alive_sim = f"{self.base}/alive/sim/*"
@@ -59,6 +63,9 @@ class Keys:
 
     def cmd(self, robot: int) -> str:
         return f"{self.cmd_prefix}{robot}/cmd"
+
+    def detail(self, robot: int) -> str:
+        return f"{self.cmd_prefix}{robot}/detail"
 
     def chain(self, robot: int) -> str:
         return f"{self.chain_prefix}{robot}"

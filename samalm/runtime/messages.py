@@ -35,6 +35,7 @@ __all__ = [
     "CmdMsg",
     "Codec",
     "DecisionMsg",
+    "DetailMsg",
     "Entry",
     "FeedbackWire",
     "Hop",
@@ -48,7 +49,7 @@ __all__ = [
 ]
 
 VERSION = 1
-MAX_BYTES = 4 * 1024 * 1024  # a bundle of 50 robots with prompts stays far below this
+MAX_BYTES = 4 * 1024 * 1024  # a bundle of 50 robots stays far below this
 
 
 class _Base(msgspec.Struct, tag_field="t", forbid_unknown_fields=True, frozen=True, kw_only=True):
@@ -107,7 +108,9 @@ class Entry(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=Tru
     reason: str = ""
     penalties: list[Any] = []
     suggested: Velocity | None = None
-    meta: dict[str, Any] = {}  # prompt, answer, fallback_used, error_kind, latency_s, tokens
+    # fallback_used, error_kind, latency_s, tokens; the prompt and answer text travel apart
+    # (DetailMsg), see samalm.runtime.detail_merge
+    meta: dict[str, Any] = {}
 
 
 class BundleMsg(_Base, tag="bundle"):
@@ -164,6 +167,23 @@ class TraceMsg(_Base, tag="trace"):
     trace: dict[str, Any]
 
 
+class DetailMsg(_Base, tag="detail"):
+    """robot -> sim: the heavy parts of one of this robot's own entries (prompt, answer text).
+
+    Sent once, straight to the simulator, instead of up the chain where every hop would
+    re-send it; the simulator merges it back into the step's trace
+    (:mod:`samalm.runtime.detail_merge`). ``seq`` is the ``detail_seq`` in the light entry's
+    meta, so that the detail finds its proposal when one robot proposed twice in a round.
+    """
+
+    episode: int  # the sim's episode (its seed): late messages of an earlier one are dropped
+    step: int
+    round: int
+    robot: int
+    seq: int
+    detail: dict[str, Any]  # {"actor": {"messages", "answer_text"}, "critic": {...}}
+
+
 class StateMsg(_Base, tag="state"):
     """sim -> *: the ground truth after a step (for viewers and recorders)."""
 
@@ -188,7 +208,8 @@ class ResultMsg(_Base, tag="result"):
 
 
 Message = (
-    ObsMsg | CmdMsg | BundleMsg | RequeryMsg | DecisionMsg | TraceMsg | StateMsg | ResultMsg
+    ObsMsg | CmdMsg | BundleMsg | RequeryMsg | DecisionMsg | TraceMsg | DetailMsg | StateMsg
+    | ResultMsg
 )
 
 

@@ -8,7 +8,9 @@ One control step, as this robot sees it (DESIGN.md, "One control step"):
 2. Every robot starts its own proposal at once (so the LLM calls of a round run concurrently).
 3. Bundles travel *up*: a robot sends its parent one bundle holding its own entry and all
    entries it got from its child, once both are there (or its hop deadline passed; anything
-   late is forwarded on its own). Each hop is recorded.
+   late is forwarded on its own). Each hop is recorded. The entries are light: a robot sends
+   the prompt and answer of its own proposal once, straight to the simulator
+   (``robot/<me>/detail``, :mod:`samalm.runtime.detail_merge`).
 4. The leader collects the round, runs the global critic, fusion and the round controller
    (``samalm.core.rounds.run_rounds``); a re-query travels *down* the chain carrying each
    re-queried robot's feedback D_i, and the bundles of that round come back up.
@@ -40,6 +42,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import itertools
 import os
 import time
 from collections import defaultdict
@@ -53,12 +56,14 @@ from samalm.errors import ConfigError
 from samalm.logs import get_logger
 from samalm.runtime import chain as chainlib
 from samalm.runtime.agent import LLM_METHODS, LeaderPlanner, RobotAgent
+from samalm.runtime.detail_merge import split_entry
 from samalm.runtime.keys import Keys
 from samalm.runtime.messages import (
     BundleMsg,
     CmdMsg,
     Codec,
     DecisionMsg,
+    DetailMsg,
     Entry,
     FeedbackWire,
     Hop,
@@ -150,6 +155,9 @@ class RobotNode:
         self.result: ResultMsg | None = None
         self.episode: int | None = None  # from our first observation
         self.stats: dict[str, int] = defaultdict(int)
+        # Numbers this robot's details (unique over the process: a step may see two
+        # proposals of one round, when a new leader re-opened the rounds).
+        self._detail_seq = itertools.count()
 
     # --- wiring -------------------------------------------------------------------------------
 
@@ -303,9 +311,18 @@ class RobotNode:
             self.stats["propose_errors"] += 1
             entry = Entry(robot=self.id, round=rs.index, obs=st.obs if rs.index == 0 else None,
                           meta={"error": repr(exc)[:200]})
-        rs.entries[self.id] = entry
+        # The chain carries the light entry; the prompt and answer go once, to the sim.
+        seq = next(self._detail_seq)
+        central = self.cfg.method == "centralized"  # its leader prompts with T_i and obs
+        light, detail = split_entry(entry, keep_text=central, seq=seq, trim_obs=not central)
+        rs.entries[self.id] = light
         rs.own_done = True
-        self._pump(st, rs)
+        self._pump(st, rs)  # first: the bundle is on the critical path, the detail is not
+        if detail is not None:
+            self.t.publish(self.keys.detail(self.id), self.codec.encode(DetailMsg(
+                episode=self._ep(), step=st.step, round=rs.index, robot=self.id, seq=seq,
+                detail=detail)))
+            self.stats["details_sent"] += 1
 
     def _pump(self, st: StepState, rs: RoundState) -> None:
         """Forward what this robot holds for round ``rs`` to its parent, when it is time."""

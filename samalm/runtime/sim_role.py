@@ -17,8 +17,9 @@ Real-time mode: the sim steps at a fixed wall-clock rate (``sim.dt * runtime.rea
 seconds per step) with the latest command of each robot (or its fallback when it has none).
 
 At the end it writes the episode record atomically (with the decision traces the leader sent
-on ``sim/trace`` and the commands as they arrived, including the hops the decision took down
-the chain), and publishes ``episode/<seed>/result``; robots exit when they see it.
+on ``sim/trace``, the prompts and answers each robot sent on ``robot/<id>/detail`` merged back
+into them, and the commands as they arrived, including the hops the decision took down the
+chain), and publishes ``episode/<seed>/result``; robots exit when they see it.
 
 Flags (and environment): ``--seed`` (0), ``--record PATH`` (default
 ``./episode_<seed>.msgpack``), ``--wait-robots-s`` (60: how long to wait for every robot's
@@ -34,6 +35,7 @@ import argparse
 import asyncio
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,10 +44,12 @@ import msgspec
 from samalm.config import Config
 from samalm.errors import ConfigError
 from samalm.logs import get_logger
+from samalm.runtime import detail_merge
 from samalm.runtime.keys import Keys
 from samalm.runtime.messages import (
     CmdMsg,
     Codec,
+    DetailMsg,
     ObsMsg,
     ResultMsg,
     StateMsg,
@@ -85,8 +89,10 @@ class SimNode:
         self.latest: dict[int, CmdMsg] = {}  # real time: the newest command of each robot
         self.last_action: dict[int, Velocity] = {}
         self.traces: dict[int, dict[str, Any]] = {}
+        self.details: dict[int, dict[detail_merge.DetailKey, DetailMsg]] = {}  # by step
         self.step_info: dict[int, dict[str, Any]] = {}
         self.changed = asyncio.Event()
+        self.detail_came = asyncio.Event()  # apart from `changed`: no command-wait wake-ups
         self.stop = asyncio.Event()
         self.step_times: list[float] = []
 
@@ -99,13 +105,14 @@ class SimNode:
         self.obs = self.env.reset(seed)
         self.failed = set()
         self.cmds, self.latest, self.last_action = {}, {}, {}
-        self.traces, self.step_info = {}, {}
+        self.traces, self.step_info, self.details = {}, {}, {}
         self.step_times = []
 
     def start(self) -> None:
         k = self.keys
         self.t.subscribe(k.cmd_all, self._on_cmd)
         self.t.subscribe(k.trace, self._on_trace)
+        self.t.subscribe(k.detail_all, self._on_detail)
         self.t.watch_liveliness(k.alive_robots, self._on_alive)
         self.t.declare_token(k.alive("sim", 0))
 
@@ -175,8 +182,7 @@ class SimNode:
         if msg.episode != self.seed:
             self.codec.drop("episode")
             return
-        oldest = self.env.step_index - 1 - 2 * self.cfg.runtime.decision_period
-        if not oldest <= msg.step <= self.env.step_index:
+        if not self._recent(msg.step):
             self.codec.drop("stale")  # a trace of a step not run, or long finished
             return
         # A leader that took over mid-step may send a second trace: keep both leaders' views.
@@ -185,6 +191,44 @@ class SimNode:
         else:
             self.traces[msg.step] = dict(msg.trace)
         self.changed.set()
+
+    def _recent(self, step: int) -> bool:
+        """Is ``step`` one whose trace (or details) may still come?"""
+        oldest = self.env.step_index - 1 - 2 * self.cfg.runtime.decision_period
+        return oldest <= step <= self.env.step_index
+
+    def _on_detail(self, key: str, payload: bytes) -> None:
+        msg: DetailMsg | None = self.codec.decode(payload, (DetailMsg,))
+        if msg is None:
+            return
+        if Keys.robot_from_key(key, self.keys.cmd_prefix, "/detail") != msg.robot \
+                or msg.robot not in self.env.robot_types:
+            self.codec.drop("sender")  # a robot sends only the details of its own proposals
+            return
+        if msg.episode != self.seed:
+            self.codec.drop("episode")
+            return
+        if not self._recent(msg.step):
+            self.codec.drop("stale")
+            return
+        if msg.round < 0 or not detail_merge.valid_detail(msg.detail):
+            self.codec.drop("malformed")  # it may not overwrite anything but prompt/answer
+            return
+        got = self.details.setdefault(msg.step, {})
+        key3 = (msg.robot, msg.round, msg.seq)
+        if key3 in got:
+            self.codec.drop("duplicate")
+            return
+        if len(got) >= self._details_per_step():
+            self.codec.drop("flood")  # more than every robot proposing in every round
+            return
+        got[key3] = msg
+        self.detail_came.set()
+
+    def _details_per_step(self) -> int:
+        # Every robot proposes at most once per round; +2 leaves room for a round re-opened
+        # by a new leader after a death.
+        return len(self.env.robot_types) * (self.cfg.critic.round_limit + 2)
 
     # --- the episode ---------------------------------------------------------------------------
 
@@ -299,25 +343,44 @@ class SimNode:
             events=msgspec.to_builtins(events))))
 
     async def finish_traces(self) -> None:
-        """Wait briefly for the decision trace of the last decided step."""
+        """Wait briefly for the decision trace of the last decided step, then its details.
+
+        The details its entries announce (none for the non-LLM methods: no wait) were sent
+        before the trace, so this second wait is almost always over at once.
+        """
         want = {s for s, i in self.step_info.items() if any(
             c["source"].startswith("decision") for c in i["commands"].values())}
-        end = time.monotonic() + TRACE_WAIT_S
-        while not want <= self.traces.keys() and time.monotonic() < end:
-            self.changed.clear()
-            try:
-                await asyncio.wait_for(self.changed.wait(), max(0.0, end - time.monotonic()))
-            except TimeoutError:
-                break
+        await _wait_until(lambda: want <= self.traces.keys(), self.changed, TRACE_WAIT_S)
+        last = max(want & self.traces.keys(), default=None)
+        if last is None:
+            return
+        expected = detail_merge.expected_details(self.traces[last])
+        await _wait_until(lambda: expected <= self.details.get(last, {}).keys(),
+                          self.detail_came, TRACE_WAIT_S)
 
     def decisions(self) -> list[dict[str, Any]]:
         out = []
-        for step in sorted(set(self.step_info) | set(self.traces)):
+        for step in sorted(set(self.step_info) | set(self.traces) | set(self.details)):
             d: dict[str, Any] = {"step": step}
-            d.update(self.traces.get(step, {}))
+            details = [(r, n, s, m.detail) for (r, n, s), m in self.details.get(step, {}).items()]
+            trace, late = detail_merge.merge_trace(self.traces.get(step, {}), details)
+            d.update(trace)
+            if late:  # proposals that missed their round: kept, so no LLM call goes unrecorded
+                d["late_details"] = late
             d.update(self.step_info.get(step, {}))
             out.append(d)
         return out
+
+
+async def _wait_until(done: Callable[[], bool], event: asyncio.Event, timeout_s: float) -> None:
+    """Wait until ``done()`` holds (re-checked whenever ``event`` fires), or ``timeout_s``."""
+    end = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < end:
+        event.clear()
+        try:
+            await asyncio.wait_for(event.wait(), max(0.0, end - time.monotonic()))
+        except TimeoutError:
+            break
 
 
 async def run_episode_process(cfg: Config, run_ns: str, seed: int, record_path: Path,

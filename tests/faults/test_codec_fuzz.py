@@ -15,7 +15,7 @@ from samalm.sim.env import CrowdEnv
 from samalm.state import Velocity
 
 KINDS = (m.ObsMsg, m.CmdMsg, m.BundleMsg, m.RequeryMsg, m.DecisionMsg, m.TraceMsg, m.StateMsg,
-         m.ResultMsg)
+         m.ResultMsg, m.DetailMsg)
 
 
 def _mk(cls: type, **kw: object) -> msgspec.Struct:
@@ -41,6 +41,9 @@ def _samples() -> list[msgspec.Struct]:
         _mk(m.TraceMsg, step=1, sender=0, trace={"x": [1, 2]}),
         _mk(m.StateMsg, step=1, time=0.25, done=False, robots=team, humans=team),
         _mk(m.ResultMsg, status="completed", metrics={"success": True}, record="r"),
+        _mk(m.DetailMsg, step=1, round=0, robot=1, seq=0,
+            detail={"actor": {"messages": [{"role": "user", "content": "x"}],
+                              "answer_text": "{}"}}),
     ]
 
 

@@ -28,6 +28,7 @@ from samalm.runtime.messages import (
     CmdMsg,
     Codec,
     DecisionMsg,
+    DetailMsg,
     Entry,
     ObsMsg,
     RequeryMsg,
@@ -50,6 +51,7 @@ SEED = 3
 
 OLD = -10**9  # the step of every template: a flipped bit keeps it far from any real step
 FOREIGN = 999  # the episode of the state and result templates
+SPOOF = "spoofed answer"  # must never reach the record
 
 
 def _mk(cls: type, **kw: object) -> msgspec.Struct:
@@ -80,6 +82,8 @@ def _templates(cfg) -> list[msgspec.Struct]:
         _mk(TraceMsg, step=OLD, sender=0, trace={"x": 1}),
         _mk(StateMsg, episode=FOREIGN, step=OLD, time=0.0, done=False, robots=team, humans=()),
         _mk(ResultMsg, episode=FOREIGN, status="completed", metrics={}, record=""),
+        _mk(DetailMsg, step=OLD, round=0, robot=1, seq=0,
+            detail={"actor": {"messages": [], "answer_text": "{}"}}),
     ]
 
 
@@ -91,6 +95,8 @@ def _wrong_but_valid(k: Keys, step: int, obs_by_robot) -> list[tuple[str, msgspe
         (k.cmd(9), _mk(CmdMsg, step=step, robot=9, action=Velocity(1.0, 0.0))),  # no such robot
         (k.chain(0), _mk(BundleMsg, step=step, round=0, sender=42, entries=(), hops=())),
         (k.chain(1), _mk(BundleMsg, step=step, round=0, sender=1, entries=(), hops=())),  # itself
+        # Every robot gets a sender it must refuse (itself), so no counter depends on luck.
+        (k.chain(2), _mk(BundleMsg, step=step, round=0, sender=2, entries=(), hops=())),
         (k.chain(1), _mk(BundleMsg, step=far, round=0, sender=0, entries=(), hops=())),
         (k.chain(2), _mk(DecisionMsg, step=far, sender=0, leader=0, chain=(0, 1, 2),
                          actions={2: Velocity(0.0, 0.0)}, hops=())),
@@ -100,6 +106,10 @@ def _wrong_but_valid(k: Keys, step: int, obs_by_robot) -> list[tuple[str, msgspe
         (k.obs(1), _mk(ObsMsg, step=far, obs=obs_by_robot[0], team=(),
                        step_deadline_s=1.0)),  # robot 0's observation on robot 1's key
         (k.result(999), _mk(ResultMsg, episode=999, status="completed", metrics={}, record="")),
+        (k.detail(2), _mk(DetailMsg, step=step, round=0, robot=1, seq=0,  # 1 speaks for 2
+                          detail={"actor": {"answer_text": SPOOF}})),
+        (k.detail(1), _mk(DetailMsg, step=step, round=0, robot=1, seq=0,  # not prompt/answer
+                          detail={"actor": {"action": [9.0, 9.0], "answer_text": SPOOF}})),
     ]
 
 
@@ -139,6 +149,8 @@ async def test_fuzz_every_key_of_a_live_samalm_run(router, tmp_path, figure):
     obs0 = CrowdEnv(cfg.sim).reset(SEED)
     keys = [k.obs(r) for r in range(3)] + [k.chain(r) for r in range(3)] + [
         k.cmd(r) for r in range(3)] + [k.trace, k.state, k.result(SEED)]
+    # The detail keys get the well-formed spoofs of _wrong_but_valid (their decoding is the
+    # codec's, fuzzed on the other keys); spraying them too overloads a 2-core VM.
     rng = random.Random(11)
     sent: Counter[str] = Counter()
     stop = asyncio.Event()
@@ -203,6 +215,7 @@ async def test_fuzz_every_key_of_a_live_samalm_run(router, tmp_path, figure):
         assert not any(c["source"] == "decision" and c["leader"] == -1
                        for c in d["commands"].values()), d["commands"]
         assert "other_traces" not in d, d["other_traces"]  # nobody else's trace kept
+        assert SPOOF not in msgspec.json.encode(d).decode()  # no forged prompt or answer
     logs = {c.name: c.log_path for c in ep.children}
     for name, path in logs.items():
         text = path.read_text()
