@@ -12,7 +12,11 @@
 #   PRESETS="fov90_h5_r3 fov360_h5_r3 fov360_h10_r5"
 #   VARIANTS="goal orca centralized ablation samalm samalm:faithful"
 #            METHOD[:PROFILE[:CRITIC[:SHIELD]]], e.g. samalm:enhanced:hybrid, samalm:enhanced:rule:orca
-#   PARALLEL=1       episodes at once per eval
+#   PARALLEL=1       episodes (or batches) at once per eval
+#   BATCH=1          cases per set of simulator + robot processes (`samalm eval --batch`); more
+#                    saves process start-up, but a robot that crashes stays dead for the rest
+#                    of its batch: keep 1 for fault experiments and final tables. An eval
+#                    runs at most CHUNK new cases, so BATCH > CHUNK gains nothing
 #   EXTRA=           more flags for every `samalm eval` (e.g. "--set runtime.step_deadline_s=30")
 #
 # Re-running the same command resumes: finished cases are skipped. The table is rewritten after
@@ -27,6 +31,7 @@ MODEL=${MODEL:-}
 PRESETS=${PRESETS:-"fov90_h5_r3 fov360_h5_r3 fov360_h10_r5"}
 VARIANTS=${VARIANTS:-"goal orca centralized ablation samalm samalm:faithful"}
 PARALLEL=${PARALLEL:-1}
+BATCH=${BATCH:-1}
 EXTRA=${EXTRA:-}
 HERE=$(cd "$(dirname "$0")/.." && pwd)
 SAMALM=${SAMALM:-$HERE/.venv/bin/samalm}
@@ -39,7 +44,9 @@ T0=$(date +%s)
 
 SERVER_PID=""
 cleanup() { if [ -n "$SERVER_PID" ]; then kill "$SERVER_PID" 2>/dev/null || true; wait "$SERVER_PID" 2>/dev/null || true; fi; }
-trap cleanup EXIT INT TERM
+trap cleanup EXIT
+# A signal stops the sweep (the eval in flight keeps what it finished); it must not go on.
+trap 'cleanup; exit 143' INT TERM
 
 NEEDS_LLM=0
 for v in $VARIANTS; do case "${v%%:*}" in goal|orca) ;; *) NEEDS_LLM=1 ;; esac; done
@@ -56,6 +63,8 @@ if [ "$LLM" = "embedded" ] && [ "$NEEDS_LLM" = 1 ]; then
     sleep 0.5
   done
   LLM_URL="http://127.0.0.1:$PORT/v1"
+  # llama-cpp-python's server answers HTTP 500 to json_schema: skip auto's probe per process.
+  EXTRA="--set llm.dialect=json_object $EXTRA"
 fi
 
 lo=$START
@@ -65,7 +74,7 @@ while [ "$lo" -lt "$STOP" ]; do
     for v in $VARIANTS; do
       IFS=: read -r method profile critic shield <<<"$v"
       args=(eval --preset "$preset" --method "$method" --cases "$START:$hi" --out "$OUT"
-            --parallel "$PARALLEL" --no-progress)
+            --parallel "$PARALLEL" --batch "$BATCH" --no-progress)
       case "$method" in goal|orca) ;; *) args+=(--llm "$LLM_URL") ;; esac
       [ -n "${profile:-}" ] && args+=(--profile "$profile")
       [ -n "${critic:-}" ] && args+=(--critic "$critic")

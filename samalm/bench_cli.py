@@ -100,7 +100,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--presets", default="fov90_h5_r3,fov360_h5_r3,fov360_h10_r5")
     p.add_argument("--methods", default="centralized,ablation,samalm")
     p.add_argument("--parallel", type=_positive_int("--parallel"), default=2,
-                   help="episodes at once per eval (default 2)")
+                   help="episodes (or batches) at once per eval (default 2)")
+    p.add_argument("--batch", type=_positive_int("--batch"), default=1,
+                   help="cases per set of simulator and robot processes, passed to every "
+                        "`samalm eval --batch` (default 1: one episode each)")
     p.add_argument("--out", default=None, help="keep the eval folders here (default: temp)")
     p.add_argument("--json", action="store_true")
 
@@ -164,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
 
         _exit_on_sigterm()
         out = run_sweep(cases=args.cases, presets=_csv(args.presets), methods=_csv(args.methods),
-                        parallel=args.parallel, out=args.out)
+                        parallel=args.parallel, batch=args.batch, out=args.out)
         _lines_sweep(out)
     elif kind == "llm":
         from samalm.benchmarks.llm import run_llm
@@ -232,7 +235,8 @@ def _lines_latency(o: dict[str, Any]) -> None:
 
 
 def _lines_sweep(o: dict[str, Any]) -> None:
-    _p(f"sweep: {len(o['cells'])} cells x {o['cases']} cases, parallel {o['parallel']}: "
+    _p(f"sweep: {len(o['cells'])} cells x {o['cases']} cases, parallel {o['parallel']}, "
+       f"batch {o['batch']}: "
        f"{o['wall_s']} s ({o['episodes']} episodes, {o['s_per_episode']} s each)")
     if o.get("extrapolated"):
         _p(f"  EXTRAPOLATED to the whole sweep (3 x 50 x 3 = 450 episodes): "

@@ -5,6 +5,8 @@ one ``samalm eval`` exactly as ``bench/table1_sweep.sh`` runs it (its own router
 per robot and per simulator, records written), against one fake LLM server (TEST DOUBLE)
 answering at once. ``--cases K`` (< 50) runs K cases per cell and extrapolates each cell
 linearly to 50 (``full_sweep_s_extrapolated``, labelled as such); with 50 it is measured.
+``--batch B`` is passed to every eval (``BATCH=B`` for the script): up to B consecutive cases
+share one simulator and one set of robot processes, instead of new ones per episode.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ def extrapolate(cells: list[dict[str, Any]], cases: int, full: int = FULL_CASES)
 
 
 def run_sweep(*, cases: int = FULL_CASES, presets: list[str] | None = None,
-              methods: list[str] | None = None, parallel: int = 2,
+              methods: list[str] | None = None, parallel: int = 2, batch: int = 1,
               out: str | None = None) -> dict[str, Any]:
     from samalm.runtime.procs import free_port, samalm_argv, start_child, stop_children, wait_port
 
@@ -48,6 +50,8 @@ def run_sweep(*, cases: int = FULL_CASES, presets: list[str] | None = None,
     for m in methods:
         if m not in LLM_METHODS:
             raise ConfigError(f"--methods: {m!r} is not an LLM method ({', '.join(LLM_METHODS)})")
+    if batch < 1:
+        raise ConfigError(f"--batch: must be >= 1, got {batch}")
     tmp = tempfile.TemporaryDirectory(prefix="samalm-sweep-") if out is None else None
     root = Path(out or tmp.name)  # type: ignore[union-attr]
     root.mkdir(parents=True, exist_ok=True)
@@ -63,7 +67,7 @@ def run_sweep(*, cases: int = FULL_CASES, presets: list[str] | None = None,
         url = f"http://127.0.0.1:{port}"
         for preset in presets:
             for method in methods:
-                cells.append(_cell(root, preset, method, cases, parallel, url))
+                cells.append(_cell(root, preset, method, cases, parallel, batch, url))
     finally:
         import asyncio
 
@@ -74,7 +78,8 @@ def run_sweep(*, cases: int = FULL_CASES, presets: list[str] | None = None,
     episodes = len(cells) * cases
     whole = cases >= FULL_CASES and len(presets) == 3 and len(methods) == 3
     return {
-        "bench": "sweep", "cases": cases, "parallel": parallel, "presets": presets,
+        "bench": "sweep", "cases": cases, "parallel": parallel, "batch": batch,
+        "presets": presets,
         "methods": methods, "episodes": episodes, "wall_s": round(wall, 1),
         "s_per_episode": round(wall / max(1, episodes), 2),
         "cells": cells,
@@ -87,11 +92,11 @@ def run_sweep(*, cases: int = FULL_CASES, presets: list[str] | None = None,
     }
 
 
-def _cell(root: Path, preset: str, method: str, cases: int, parallel: int, url: str
-          ) -> dict[str, Any]:
+def _cell(root: Path, preset: str, method: str, cases: int, parallel: int, batch: int,
+          url: str) -> dict[str, Any]:
     argv = [sys.executable, "-m", "samalm.cli", "eval", "--preset", preset, "--method", method,
             "--cases", f"0:{cases}", "--llm", url, "--out", str(root), "--parallel",
-            str(parallel), "--no-progress", "--render", "none"]
+            str(parallel), "--batch", str(batch), "--no-progress", "--render", "none"]
     t0 = time.monotonic()
     proc = subprocess.run(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                           stderr=subprocess.PIPE, check=False)

@@ -2,7 +2,8 @@
 
 ``open_stack`` starts the shared processes of an eval (a Zenoh router, and the embedded LLM
 server when asked) through :class:`samalm.runtime.launcher.LocalStack`; ``episode_fn`` binds
-:func:`samalm.runtime.launcher.run_episode` to one namespace per case; ``crashed_record_fn``
+:func:`samalm.runtime.launcher.run_episode` to one namespace per case, ``batch_fn`` binds
+:func:`samalm.runtime.launcher.run_episodes` to one namespace per batch; ``crashed_record_fn``
 builds the record of an episode that raised (initial state of the same seed, status
 "crashed", the error text), so a crash is a counted failure, never a missing row.
 """
@@ -20,7 +21,8 @@ import msgspec
 from samalm.config import Config
 from samalm.eval.store import EvalFolder
 
-__all__ = ["Stack", "crashed_record_fn", "episode_fn", "episode_timeout_s", "open_stack"]
+__all__ = ["Stack", "batch_fn", "crashed_record_fn", "episode_fn", "episode_timeout_s",
+           "open_stack"]
 
 
 class Stack(msgspec.Struct):
@@ -43,10 +45,12 @@ def open_stack(cfg: Config, llm: str | None) -> Iterator[Stack]:
         yield Stack(connect=list(ls.connect), llm_url=ls.llm_url, handle=ls)
 
 
-def _run_name(label: str, case: int) -> str:
-    # One Zenoh namespace per episode: runs sharing a router never see each other's keys.
+def _run_name(label: str, case: int, size: int = 1) -> str:
+    # One Zenoh namespace per episode (or batch): runs sharing a router never see each
+    # other's keys. At most 64 characters (keys.validate_run).
     safe = re.sub(r"[^A-Za-z0-9_.-]", "-", label)[:32]
-    return f"eval-{safe}-c{case}-{os.getpid()}-{os.urandom(3).hex()}"
+    tag = f"c{case}" if size == 1 else f"c{case}n{size}"
+    return f"eval-{safe}-{tag}-{os.getpid()}-{os.urandom(3).hex()}"
 
 
 def episode_timeout_s(cfg: Config) -> float:
@@ -79,6 +83,37 @@ def episode_fn(cfg: Config, stack: Stack, folder: EvalFolder, label: str, *,
         return rec
 
     return episode
+
+
+def batch_fn(cfg: Config, stack: Stack, folder: EvalFolder, label: str, *,
+             timeout_s: float | None = None
+             ) -> Callable[[list[int], Callable[[int, Any], None]], Awaitable[list[Any]]]:
+    """``batch(cases, report)``: cases one after another with ONE simulator and one set of
+    robot processes, in one namespace; ``report(case, record)`` as each episode ends.
+
+    ``timeout_s`` bounds one episode; the batch gets ``timeout_s`` per case. The children's
+    logs stay in ``<folder>/.work/cases-<first>-<last>/``.
+    """
+    from samalm.runtime.launcher import run_episodes
+
+    work = folder.path / ".work"
+
+    async def batch(cases: list[int], report: Callable[[int, Any], None]) -> list[Any]:
+        out_dir = work / f"cases-{cases[0]}-{cases[-1]}"
+        out_dir.mkdir(parents=True, exist_ok=True)
+        tmp_records = [out_dir / f"episode_{k}.msgpack" for k in cases]
+        try:
+            return await run_episodes(
+                cfg, list(cases), run=_run_name(label, cases[0], len(cases)),
+                llm_url=stack.llm_url, connect=stack.connect, out_dir=out_dir,
+                timeout_s=None if timeout_s is None else timeout_s * len(cases),
+                record_paths=tmp_records, on_record=lambda i, rec: report(cases[i], rec))
+        finally:
+            for p in tmp_records:  # the runner keeps the one copy that counts
+                with contextlib.suppress(FileNotFoundError):
+                    p.unlink()
+
+    return batch
 
 
 def crashed_record_fn(cfg: Config) -> Callable[[int, str], Any]:

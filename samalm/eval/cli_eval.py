@@ -6,6 +6,8 @@ namespace per episode) and its record lands in ``OUT/<preset>/<label>/case-<k>.m
 manifest beside the records says what produced them. Running the same command again resumes:
 cases with a readable record are skipped. A different configuration in an existing folder is
 refused (exit 2) unless ``--force``, which moves the old folder aside rather than mixing runs.
+``--batch B`` runs up to B consecutive cases with one simulator and one set of robot processes
+(each record is still saved as soon as its episode ends).
 
 Example::
 
@@ -57,7 +59,13 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--profile", default=None, choices=["enhanced", "faithful"])
     parser.add_argument("--shield", default=None, choices=["none", "orca"])
     parser.add_argument("--parallel", type=int, default=1, metavar="K",
-                        help="episodes at once (each its own processes and namespace)")
+                        help="episodes (or batches) at once, each its own processes and "
+                             "namespace")
+    parser.add_argument("--batch", type=int, default=1, metavar="B",
+                        help="run up to B consecutive cases with one simulator and one set of "
+                             "robot processes (saves their start-up; a robot that crashes "
+                             "stays dead for the rest of its batch). Default 1: every episode "
+                             "fully isolated")
     parser.add_argument("--out", required=True, metavar="DIR", help="eval folder root")
     parser.add_argument("--label", default=None,
                         help="row/folder name instead of the derived one (e.g. samalm-gpt4o)")
@@ -150,6 +158,8 @@ def run(args: argparse.Namespace) -> int:
     cases = parse_cases(args.cases)
     if args.parallel < 1:
         raise ConfigError("--parallel: must be >= 1")
+    if args.batch < 1:
+        raise ConfigError("--batch: must be >= 1")
     label = args.label or method_label(cfg.method, cfg.profile, cfg.critic.mode, cfg.shield)
     if not all(c.isalnum() or c in "-_." for c in label) or label.startswith("."):
         raise ConfigError(f"--label: {label!r} must be letters, digits, '-', '_' or '.'")
@@ -171,12 +181,15 @@ def run(args: argparse.Namespace) -> int:
                 if llm_spec == "embedded":
                     manifest.llm_url = f"embedded ({manifest.llm_url})"
                 folder.write_manifest(manifest)
+            # B = 1 keeps the per-case path (its own processes, .work/case-<k>/).
+            batch = (backend.batch_fn(cfg, stack, folder, label, timeout_s=timeout)
+                     if args.batch > 1 else None)
             result = asyncio.run(run_cases(
                 folder, cases, backend.episode_fn(cfg, stack, folder, label, timeout_s=timeout),
                 # the runtime stops a late episode itself; this bound only catches a stuck
-                # launcher
+                # launcher (both bounds grow with the size of a batch)
                 backend.crashed_record_fn(cfg), parallel=args.parallel, timeout_s=timeout + 60.0,
-                progress=not args.no_progress))
+                progress=not args.no_progress, batch=args.batch, batch_episode=batch))
         manifest.finished = utc_now()
         manifest.wall_s = round(time.monotonic() - t0, 3)
         entry = manifest.history[-1]

@@ -4,6 +4,13 @@ The runner knows nothing about how an episode runs: it is given ``episode(case)`
 callable returning an EpisodeRecord; the CLI binds it to the distributed runtime) and
 ``crashed(case, error)`` (builds the record of an episode that raised). Every finished case is
 written at once, atomically, so an interrupted eval loses at most the episodes in flight.
+
+With ``batch_episode(cases, report)`` instead, the to-do cases run in batches of up to
+``batch`` consecutive cases (one set of processes per batch, see :func:`plan_batches`);
+``report(case, record)`` saves an episode of a batch as soon as the runtime has it, and every
+case of a batch that is neither reported nor returned is saved as crashed, never dropped.
+``parallel`` bounds the batches in flight and ``timeout_s`` (per episode) scales with the
+batch's size.
 """
 
 from __future__ import annotations
@@ -21,15 +28,18 @@ from samalm.eval.store import EvalFolder, load_record, save_record
 from samalm.eval.summary import EpisodeSummary, summarize
 from samalm.logs import get_logger
 
-__all__ = ["RunResult", "plan", "run_cases"]
-
+__all__ = ["BatchFn", "RunResult", "plan", "plan_batches", "run_cases"]
 
 
 def _log():  # looked up per use: logging may be reconfigured after import (tests, CLI)
     return get_logger("samalm.eval.runner")
 
+
 EpisodeFn = Callable[[int], Awaitable[Any]]
 CrashFn = Callable[[int, str], Any]
+ReportFn = Callable[[int, Any], None]
+# ``batch_episode(cases, report)``: one record per case, in order; may ``report`` some earlier.
+BatchFn = Callable[[list[int], ReportFn], Awaitable[list[Any]]]
 
 
 class RunResult(msgspec.Struct, kw_only=True):
@@ -62,17 +72,54 @@ def plan(folder: EvalFolder, cases: Sequence[int]) -> tuple[dict[int, EpisodeSum
     return done, todo, unreadable
 
 
+def plan_batches(todo: Sequence[int], size: int) -> list[list[int]]:
+    """``todo`` in order, cut into batches of up to ``size`` consecutive cases (pure).
+
+    >>> plan_batches([0, 2, 3, 5, 6], 2)
+    [[0, 2], [3, 5], [6]]
+    """
+    size = max(1, size)
+    return [list(todo[i:i + size]) for i in range(0, len(todo), size)]
+
+
+def _one_by_one(episode: EpisodeFn) -> BatchFn:
+    """A batch made of single episodes, each reported as it ends."""
+
+    async def batch(cases: list[int], report: ReportFn) -> list[Any]:
+        records = []
+        for k in cases:
+            rec = await episode(k)
+            if rec is not None:
+                report(k, rec)
+            records.append(rec)
+        return records
+
+    return batch
+
+
 async def run_cases(
     folder: EvalFolder,
     cases: Sequence[int],
-    episode: EpisodeFn,
+    episode: EpisodeFn | None,
     crashed: CrashFn,
     *,
     parallel: int = 1,
     timeout_s: float | None = None,
     progress: bool = True,
+    batch: int = 1,
+    batch_episode: BatchFn | None = None,
 ) -> RunResult:
-    """Run every case of ``cases`` that has no readable record in ``folder``."""
+    """Run every case of ``cases`` that has no readable record in ``folder``.
+
+    ``episode`` runs one case; ``batch_episode`` (when given, it is used instead) runs up to
+    ``batch`` cases with one set of processes. ``timeout_s`` bounds one episode.
+    """
+    if batch_episode is not None:
+        run_batch = batch_episode
+    elif episode is not None:
+        run_batch = _one_by_one(episode)
+    else:
+        raise ValueError("run_cases: give episode or batch_episode")
     t0 = time.monotonic()
     done, todo, unreadable = plan(folder, cases)
     result = RunResult(summaries=dict(done), ran=[], skipped=sorted(done),
@@ -80,39 +127,63 @@ async def run_cases(
     sem = asyncio.Semaphore(max(1, parallel))
     bar = _Progress(len(cases), done, enabled=progress, title=f"{folder.preset}/{folder.label}")
 
-    async def one(k: int) -> None:
+    def finish(k: int, rec: Any) -> None:
+        save_record(folder.case_path(k), rec)
+        s = summarize(rec, case=k)
+        result.summaries[k] = s
+        result.ran.append(k)
+        if s.crashed:
+            result.crashed.append(k)
+        bar.advance(s)
+
+    async def one_batch(ks: list[int]) -> None:
         async with sem:
-            try:
-                if timeout_s is not None:
-                    rec = await asyncio.wait_for(episode(k), timeout_s)
-                else:
-                    rec = await episode(k)
-                if rec is None:
-                    raise RuntimeError("the runtime returned no record")
-            except asyncio.CancelledError:
-                raise
-            except TimeoutError:
-                rec = crashed(k, f"episode exceeded the eval timeout of {timeout_s:.0f} s")
-            except Exception as exc:  # a crashed episode is a result, never dropped
-                tb = traceback.format_exception_only(type(exc), exc)[-1].strip()
-                _log().warning("episode_crashed", case=k, error=tb)
-                rec = crashed(k, tb)
-            save_record(folder.case_path(k), rec)
-            s = summarize(rec, case=k)
-            result.summaries[k] = s
-            result.ran.append(k)
-            if s.crashed:
-                result.crashed.append(k)
-            bar.advance(s)
+            await _run_batch(ks, run_batch, crashed, finish, timeout_s)
 
     try:
         with bar:
-            await asyncio.gather(*(one(k) for k in todo))
+            await asyncio.gather(*(one_batch(ks) for ks in plan_batches(todo, batch)))
     finally:
         result.ran.sort()
         result.crashed.sort()
         result.wall_s = time.monotonic() - t0
     return result
+
+
+async def _run_batch(ks: list[int], batch_episode: BatchFn, crashed: CrashFn,
+                     finish: Callable[[int, Any], None], timeout_s: float | None) -> None:
+    """One batch: save what it reports at once, then the rest of its records (or crashes)."""
+    saved: set[int] = set()
+
+    def report(k: int, rec: Any) -> None:
+        if k in ks and k not in saved and rec is not None:
+            saved.add(k)
+            finish(k, rec)
+
+    records: list[Any] = []
+    error = "the runtime returned no record"
+    try:
+        run = batch_episode(list(ks), report)
+        if timeout_s is not None:
+            records = await asyncio.wait_for(run, timeout_s * len(ks))
+        else:
+            records = await run
+        if records is None or len(records) != len(ks):
+            got = "no" if records is None else str(len(records))
+            raise RuntimeError(f"the runtime returned {got} records for {len(ks)} case(s)")
+    except asyncio.CancelledError:
+        raise
+    except Exception as exc:  # a crashed episode is a result, never dropped
+        records = []
+        error = _crash_text(exc, len(ks), timeout_s)
+        if not isinstance(exc, TimeoutError):
+            _log().warning("episode_crashed", cases=ks, error=error)
+    for i, k in enumerate(ks):
+        if k in saved:
+            continue
+        rec = records[i] if i < len(records) else None
+        saved.add(k)
+        finish(k, rec if rec is not None else crashed(k, error))
 
 
 class _Progress:
@@ -178,6 +249,20 @@ class _Progress:
                    else "collision" if s.collision else "timeout" if s.timeout else "failed")
         print(f"[{self.finished}/{self.total}] {self.title} case {s.case}: {outcome}; "
               f"SR so far {self._sr()}; ETA {_hms(eta)}", file=sys.stderr, flush=True)
+
+
+def _crash_text(exc: Exception, n: int, timeout_s: float | None) -> str:
+    """The error a crashed record carries: the eval's timeout, or the exception's last line."""
+    if isinstance(exc, TimeoutError) and timeout_s is not None:
+        if n == 1:
+            return f"episode exceeded the eval timeout of {_secs(timeout_s)} s"
+        return (f"batch of {n} episodes exceeded the eval timeout of {_secs(timeout_s * n)} s "
+                f"({_secs(timeout_s)} s per episode)")
+    return traceback.format_exception_only(type(exc), exc)[-1].strip()
+
+
+def _secs(seconds: float) -> str:
+    return f"{seconds:.0f}" if seconds >= 10 else f"{seconds:.1f}"
 
 
 def _hms(seconds: float) -> str:

@@ -11,7 +11,9 @@ server, and stops them by PID::
 ``run`` against an already running router (and LLM), waits for the episode to finish, stops
 every child it started (SIGTERM, then SIGKILL) and returns the record the simulator wrote.
 :func:`run_episodes` does the same for a batch of seeds with one set of processes. Episodes
-in distinct namespaces may run concurrently on one router.
+in distinct namespaces may run concurrently on one router. ``on_record(i, record)`` hears of
+each episode of a batch as soon as the simulator has written its record, so a caller can keep
+finished episodes of a batch that is later interrupted.
 
 ``out_dir`` receives ``episode_<seed>.msgpack``, the exact configuration given to the
 children (``<run>.config.json``) and their logs (``logs/<run>-<role>.log``).
@@ -23,6 +25,7 @@ import asyncio
 import contextlib
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +48,12 @@ from samalm.runtime.procs import (
 __all__ = ["LocalStack", "episode_timeout_s", "run_episode", "run_episodes", "write_config_json"]
 
 log = get_logger("samalm.launcher")
+
+# How often a running batch looks for records the simulator has finished: a stat per pending
+# episode, negligible next to an episode's seconds.
+_RECORD_POLL_S = 0.25
+
+RecordFn = Callable[[int, Any], None]
 
 
 class LocalStack:
@@ -187,15 +196,19 @@ async def run_episode(cfg: Config, seed: int, *, run: str, llm_url: str | None,
 
 async def run_episodes(cfg: Config, seeds: list[int], *, run: str, llm_url: str | None,
                        connect: list[str], out_dir: Path, timeout_s: float | None = None,
-                       record_paths: list[Path] | None = None) -> list[Any]:
+                       record_paths: list[Path] | None = None,
+                       on_record: RecordFn | None = None) -> list[Any]:
     """Episodes ``seeds`` one after another with one simulator and one set of robot processes.
 
     Saves the start-up of ``1 + sim.robots`` processes per episode (seconds on a busy
     machine). A robot that dies stays dead for the rest of the batch (the later episodes count
     it failed), so fault experiments should run one episode per batch.
-    """
-    from samalm.sim.records import RecordError, read_record
 
+    ``on_record(i, record)`` is called once for each episode ``seeds[i]`` whose record the
+    simulator wrote, while the batch still runs (it writes each record before the next
+    episode starts). The records of episodes that never finished are returned as "crashed"
+    and are not reported. An exception from ``on_record`` stops the batch.
+    """
     validate_run(run)
     if not seeds:
         return []
@@ -214,17 +227,20 @@ async def run_episodes(cfg: Config, seeds: list[int], *, run: str, llm_url: str 
         out_dir / f"episode_{s}.msgpack" for s in seeds]
     if len(paths) != len(seeds):
         raise ConfigError("run_episodes: one record path per seed")
-    for p in paths:
-        p.parent.mkdir(parents=True, exist_ok=True)
-        with contextlib.suppress(FileNotFoundError):
-            p.unlink()  # never return a stale record of an earlier attempt
-    common = ["--config-json", str(conf), "--run", run]
     if len(seeds) == 1:
+        sources = paths  # the simulator writes the one record in place
         sim_args = ["--seed", str(seeds[0]), "--record", str(paths[0])]
     else:
         batch_dir = out_dir / f".{run}-records"
         batch_dir.mkdir(parents=True, exist_ok=True)
+        sources = [batch_dir / f"episode_{s}.msgpack" for s in seeds]
         sim_args = ["--seeds", ",".join(map(str, seeds)), "--record-dir", str(batch_dir)]
+    for p in {*paths, *sources}:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()  # never return a stale record of an earlier attempt
+    common = ["--config-json", str(conf), "--run", run]
+    collector = _Collector(sources, paths, on_record)
     children: list[Child] = []
     t0 = time.monotonic()
     error = ""
@@ -237,7 +253,7 @@ async def run_episodes(cfg: Config, seeds: list[int], *, run: str, llm_url: str 
                 "robot", *common, "--id", str(rid)), log_path=logs / f"{run}-robot{rid}.log"))
         budget = timeout_s if timeout_s is not None else (
             episode_timeout_s(cfg) + (len(seeds) - 1) * episode_timeout_s(cfg, startup_s=5.0))
-        rc = await sim.wait(budget)
+        rc = await _wait_collecting(sim, budget, collector)
         if rc is None:
             error = f"episodes exceeded {budget:.0f} s; simulator stopped"
             await stop_children([sim], grace_s=5.0)
@@ -249,21 +265,51 @@ async def run_episodes(cfg: Config, seeds: list[int], *, run: str, llm_url: str 
             await c.wait(max(0.0, end - time.monotonic()))
     finally:
         await stop_children(children)
-    if len(seeds) > 1:
-        for s, p in zip(seeds, paths, strict=True):
-            src = batch_dir / f"episode_{s}.msgpack"
-            if src.exists() and src != p:
-                p.parent.mkdir(parents=True, exist_ok=True)
-                src.replace(p)  # atomic on one file system
-    records = []
-    for s, p in zip(seeds, paths, strict=True):
-        try:
-            records.append(read_record(p))
-        except RecordError as exc:
-            records.append(_crashed(cfg, s, error or str(exc)))
+    collector.collect()  # the last record(s), written just before the simulator exited
+    records = [rec if rec is not None else _crashed(cfg, s, error or collector.errors[i])
+               for i, (s, rec) in enumerate(zip(seeds, collector.records, strict=True))]
     log.info("episodes", run=run, seeds=len(seeds), wall_s=round(time.monotonic() - t0, 2),
              statuses=[r.status for r in records])
     return records
+
+
+class _Collector:
+    """Moves each record the simulator finished to its path, reads it, reports it once."""
+
+    def __init__(self, sources: list[Path], paths: list[Path],
+                 on_record: RecordFn | None) -> None:
+        self.sources = sources
+        self.paths = paths
+        self.on_record = on_record
+        self.records: list[Any] = [None] * len(paths)
+        self.errors = [f"{p}: no such episode file" for p in paths]
+
+    def collect(self) -> None:
+        from samalm.sim.records import RecordError, read_record
+
+        for i, (src, dst) in enumerate(zip(self.sources, self.paths, strict=True)):
+            # The simulator writes atomically (temp file + rename): a visible file is whole.
+            if self.records[i] is not None or not src.exists():
+                continue
+            if src != dst:
+                src.replace(dst)  # atomic on one file system
+            try:
+                self.records[i] = read_record(dst)
+            except RecordError as exc:
+                self.errors[i] = str(exc)
+                continue
+            if self.on_record is not None:
+                self.on_record(i, self.records[i])
+
+
+async def _wait_collecting(sim: Child, budget: float, collector: _Collector) -> int | None:
+    """``sim.wait(budget)``, collecting finished records every ``_RECORD_POLL_S``."""
+    end = time.monotonic() + budget
+    while True:
+        rc = await sim.wait(max(0.0, min(_RECORD_POLL_S, end - time.monotonic())))
+        collector.collect()
+        if rc is not None or time.monotonic() >= end:
+            return rc
 
 
 def _crashed(cfg: Config, seed: int, error: str) -> Any:
