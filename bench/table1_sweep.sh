@@ -52,6 +52,7 @@ NEEDS_LLM=0
 for v in $VARIANTS; do case "${v%%:*}" in goal|orca) ;; *) NEEDS_LLM=1 ;; esac; done
 
 LLM_URL="$LLM"
+LLM_EXTRA=()
 if [ "$LLM" = "embedded" ] && [ "$NEEDS_LLM" = 1 ]; then
   # One embedded server for the whole sweep instead of one per eval.
   PORT=$("$HERE/.venv/bin/python" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
@@ -64,7 +65,7 @@ if [ "$LLM" = "embedded" ] && [ "$NEEDS_LLM" = 1 ]; then
   done
   LLM_URL="http://127.0.0.1:$PORT/v1"
   # llama-cpp-python's server answers HTTP 500 to json_schema: skip auto's probe per process.
-  EXTRA="--set llm.dialect=json_object $EXTRA"
+  LLM_EXTRA=(--set llm.dialect=json_object)
 fi
 
 lo=$START
@@ -75,7 +76,7 @@ while [ "$lo" -lt "$STOP" ]; do
       IFS=: read -r method profile critic shield <<<"$v"
       args=(eval --preset "$preset" --method "$method" --cases "$START:$hi" --out "$OUT"
             --parallel "$PARALLEL" --batch "$BATCH" --no-progress)
-      case "$method" in goal|orca) ;; *) args+=(--llm "$LLM_URL") ;; esac
+      case "$method" in goal|orca) ;; *) args+=(--llm "$LLM_URL" "${LLM_EXTRA[@]}") ;; esac
       [ -n "${profile:-}" ] && args+=(--profile "$profile")
       [ -n "${critic:-}" ] && args+=(--critic "$critic")
       [ -n "${shield:-}" ] && args+=(--shield "$shield")
