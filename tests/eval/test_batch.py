@@ -182,7 +182,10 @@ def test_interrupted_batch_keeps_its_finished_episodes(tmp_path: Path) -> None:
     out = tmp_path / "runs"
     argv = [sys.executable, "-m", "samalm.cli", "eval", "--preset", PRESET, "--method", "orca",
             "--cases", "0:6", "--batch", "3", "--out", str(out), "--no-progress",
-            "--render", "none", "--json"]
+            "--render", "none", "--json",
+            # Real time at half speed: an episode lasts seconds, so on a quiet machine the
+            # batch cannot finish cases 1 and 2 between case 0's record and the SIGINT.
+            "--set", "runtime.mode=realtime", "--set", "runtime.realtime_rate=0.5"]
     folder = out / PRESET / "orca"
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
