@@ -127,6 +127,10 @@ def build(
                     "connect_private_key": f"{certs}/router-key.pem",
                     "verify_name_on_connect": True,
                 },
+                # As samalm.runtime.transport sets for its own sessions: without the grace a
+                # queue full for 1 ms drops a message, and the step waits its whole deadline.
+                "tx": {"queue": {"size": {"data": 16},
+                                 "congestion_control": {"drop": {"wait_before_drop": 50000}}}},
             },
             "auth": {"usrpwd": usrpwd},
         },

@@ -94,6 +94,12 @@ def build_zenoh_config(zcfg: ZenohConfig) -> zenoh.Config:
     # process, and a router keeps an fd to each client's segment after the client has gone
     # (measured: +4 fds and segments per episode, for ever). Messages here are small.
     put("transport/shared_memory/enabled", False)
+    # Zenoh drops a message when a link's queue (2 batches per priority) stays full for 1 ms.
+    # With many robot processes on few cores a reader is often off-CPU for longer, and one
+    # lost observation, bundle or command costs its step the whole deadline. Larger queues
+    # and a 50 ms grace keep the drop policy (a dead link never blocks anyone) but absorb it.
+    put("transport/link/tx/queue/size/data", 16)
+    put("transport/link/tx/queue/congestion_control/drop/wait_before_drop", 50_000)
     if zcfg.mode == "client":
         # Wait for the router instead of failing at once; keep retrying while running.
         put("connect/timeout_ms", zcfg.connect_timeout_ms)
