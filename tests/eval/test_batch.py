@@ -172,12 +172,11 @@ def test_batched_eval_equals_isolated_episodes(
 @pytest.mark.slow
 def test_interrupted_batch_keeps_its_finished_episodes(tmp_path: Path) -> None:
     """Records are saved per episode, not per batch: Ctrl-C in a batch of 3 keeps case 0."""
-    import signal
     import subprocess
     import sys
     import time
 
-    from tests.eval.test_interrupt import _procs_mentioning
+    from tests.eval.test_interrupt import _procs_mentioning, sigint_after_first_record
 
     out = tmp_path / "runs"
     argv = [sys.executable, "-m", "samalm.cli", "eval", "--preset", PRESET, "--method", "orca",
@@ -187,20 +186,8 @@ def test_interrupted_batch_keeps_its_finished_episodes(tmp_path: Path) -> None:
             # batch cannot finish cases 1 and 2 between case 0's record and the SIGINT.
             "--set", "runtime.mode=realtime", "--set", "runtime.realtime_rate=0.5"]
     folder = out / PRESET / "orca"
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    try:
-        end = time.monotonic() + 120
-        while not folder.joinpath("case-0.msgpack").exists() and time.monotonic() < end:
-            time.sleep(0.05)
-        assert folder.joinpath("case-0.msgpack").exists(), proc.stderr.read().decode()[-2000:]
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    err = proc.stderr.read().decode()[-3000:]
-    assert proc.returncode == 130, err
+    rc, err = sigint_after_first_record(argv, folder / "case-0.msgpack")
+    assert rc == 130, err
     done = sorted(int(p.stem.split("-")[1]) for p in folder.glob("case-*.msgpack"))
     # case 0 was saved while cases 1 and 2 of its batch still had to run
     assert 0 in done and 2 not in done, (done, err)

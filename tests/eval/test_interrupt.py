@@ -32,26 +32,31 @@ def _procs_mentioning(text: str) -> list[int]:
     return pids
 
 
-def test_sigint_keeps_finished_cases_and_resume_runs_the_rest(tmp_path: Path) -> None:
-    out = tmp_path / "runs"
-    argv = [sys.executable, "-m", "samalm.cli", "eval", "--preset", "fov90_h5_r3",
-            "--method", "orca", "--cases", "0:6", "--out", str(out), "--no-progress",
-            "--render", "none", "--json"]
-    folder = out / "fov90_h5_r3" / "orca"
+def sigint_after_first_record(argv: list[str], first: Path) -> tuple[int, str]:
+    """Start ``argv``, send SIGINT once ``first`` exists; ``(returncode, stderr tail)``."""
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         end = time.monotonic() + 120
-        while not (folder / "case-0.msgpack").exists() and time.monotonic() < end:
-            time.sleep(0.1)
-        assert (folder / "case-0.msgpack").exists(), proc.stderr.read().decode()[-2000:]
+        while not first.exists() and time.monotonic() < end:
+            time.sleep(0.05)
+        assert first.exists(), proc.stderr.read().decode()[-2000:]
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    err = proc.stderr.read().decode()[-3000:]
-    assert proc.returncode == 130, err  # interrupted, not finished
+    return proc.returncode, proc.stderr.read().decode()[-3000:]
+
+
+def test_sigint_keeps_finished_cases_and_resume_runs_the_rest(tmp_path: Path) -> None:
+    out = tmp_path / "runs"
+    argv = [sys.executable, "-m", "samalm.cli", "eval", "--preset", "fov90_h5_r3",
+            "--method", "orca", "--cases", "0:6", "--out", str(out), "--no-progress",
+            "--render", "none", "--json"]
+    folder = out / "fov90_h5_r3" / "orca"
+    rc, err = sigint_after_first_record(argv, folder / "case-0.msgpack")
+    assert rc == 130, err  # interrupted, not finished
     done = sorted(int(p.stem.split("-")[1]) for p in folder.glob("case-*.msgpack"))
     assert 0 in done and len(done) < 6, err
     for k in done:
