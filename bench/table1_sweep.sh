@@ -17,6 +17,10 @@
 #                    saves process start-up, but a robot that crashes stays dead for the rest
 #                    of its batch: keep 1 for fault experiments and final tables. An eval
 #                    runs at most CHUNK new cases, so BATCH > CHUNK gains nothing
+#   LLM_THREADS=     CPU threads of the embedded server (default: samalm llm serve's, <= 4).
+#                    Two sweeps over disjoint cases, each with LLM_THREADS=1, finish sooner on
+#                    2 cores than one sweep with 2 threads: a 135M model's matmuls are too small
+#                    to keep two threads busy (measured 1.26x the decisions per second)
 #   EXTRA=           more flags for every `samalm eval` (e.g. "--set runtime.step_deadline_s=30")
 #
 # Re-running the same command resumes: finished cases are skipped. The table is rewritten after
@@ -33,6 +37,7 @@ VARIANTS=${VARIANTS:-"goal orca centralized ablation samalm samalm:faithful"}
 PARALLEL=${PARALLEL:-1}
 BATCH=${BATCH:-1}
 EXTRA=${EXTRA:-}
+LLM_THREADS=${LLM_THREADS:-}
 HERE=$(cd "$(dirname "$0")/.." && pwd)
 SAMALM=${SAMALM:-$HERE/.venv/bin/samalm}
 [ -x "$SAMALM" ] || SAMALM=samalm
@@ -56,7 +61,9 @@ LLM_EXTRA=()
 if [ "$LLM" = "embedded" ] && [ "$NEEDS_LLM" = 1 ]; then
   # One embedded server for the whole sweep instead of one per eval.
   PORT=$("$HERE/.venv/bin/python" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
-  "$SAMALM" llm serve --host 127.0.0.1 --port "$PORT" >"$OUT/llm-server.log" 2>&1 &
+  THREAD_ARGS=()
+  [ -n "$LLM_THREADS" ] && THREAD_ARGS=(--threads "$LLM_THREADS")
+  "$SAMALM" llm serve --host 127.0.0.1 --port "$PORT" "${THREAD_ARGS[@]}" >"$OUT/llm-server.log" 2>&1 &
   SERVER_PID=$!
   for _ in $(seq 1 240); do
     if curl -sf "http://127.0.0.1:$PORT/v1/models" >/dev/null 2>&1; then break; fi
