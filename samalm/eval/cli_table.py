@@ -5,6 +5,10 @@ record, and prints Table I (rows = methods, columns = configurations, SR and SS)
 table as Markdown. ``--csv``/``--markdown`` also write files, ``--plot`` a bar chart,
 ``--steps-plot RECORD`` the per-step Z/ω/rounds plot of one episode; ``--json`` ends the output
 with one JSON line ``{"rows": [...]}`` (plus the top-level figures when there is one row).
+
+The same variant found under two DIRs is two rows (two models, two machines to compare), unless
+``--merge``: then folders with the same preset, label, model and result-affecting config are
+pooled into one row (a sweep split over processes or machines), each case counted once.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from samalm.errors import ConfigError
 from samalm.eval.store import (
     EvalFolder,
     atomic_write_bytes,
+    comparable_config,
     find_folders,
     load_record,
 )
@@ -49,6 +54,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="also list every episode (outcome, steps, SS, LLM figures, error)")
     parser.add_argument("--cases", metavar="SPEC",
                         help="only these cases, e.g. 0:5 (a paired comparison on a prefix)")
+    parser.add_argument("--merge", action="store_true",
+                        help="pool the same variant (preset, label, model, config) found under "
+                             "several DIRs into one row; a case in two folders counts once")
 
 
 def emit(text: str = "", *, file=None) -> None:
@@ -80,23 +88,55 @@ def folder_summaries(folder: EvalFolder, cases: Sequence[int] | None = None
     return out, bad
 
 
+def _pool_key(folder: EvalFolder) -> tuple[str, str, str, bytes]:
+    """Folders with equal keys hold episodes of one experiment (URL and Zenoh aside)."""
+    man = folder.read_manifest()
+    if man is None:  # no manifest to compare: never pooled with another folder
+        return (folder.preset, folder.label, "", str(folder.path).encode())
+    cfg = json.dumps(comparable_config(man.config), sort_keys=True).encode()
+    return (man.preset, man.label, man.model, cfg)
+
+
+def _groups(paths: Sequence[str | Path], merge: bool) -> list[list[EvalFolder]]:
+    folders = find_folders(list(paths))
+    if not merge:
+        return [[f] for f in folders]
+    groups: dict[tuple[str, str, str, bytes], list[EvalFolder]] = {}
+    for f in folders:
+        groups.setdefault(_pool_key(f), []).append(f)
+    return list(groups.values())
+
+
 def collect_rows(paths: Sequence[str | Path], cases: Sequence[int] | None = None,
-                 *, warn: bool = True) -> list[Row]:
+                 *, warn: bool = True, merge: bool = False) -> list[Row]:
     rows = []
-    for folder in find_folders(list(paths)):
-        man = folder.read_manifest()
-        summaries, bad = folder_summaries(folder, cases)
-        if bad and warn:
-            print(f"samalm table: {folder.path}: {len(bad)} unreadable record(s) left out "
-                  f"(cases {', '.join(map(str, bad))}); rerun samalm eval to redo them",
-                  file=sys.stderr)
+    for group in _groups(paths, merge):
+        summaries: list[EpisodeSummary] = []
+        seen: dict[int, EvalFolder] = {}
+        for folder in group:
+            found, bad = folder_summaries(folder, cases)
+            if bad and warn:
+                print(f"samalm table: {folder.path}: {len(bad)} unreadable record(s) left out "
+                      f"(cases {', '.join(map(str, bad))}); rerun samalm eval to redo them",
+                      file=sys.stderr)
+            for s in found:
+                if s.case in seen:
+                    if warn:
+                        print(f"samalm table: case {s.case} is in {seen[s.case].path} and "
+                              f"{folder.path}; counted once (the first)", file=sys.stderr)
+                    continue
+                seen[s.case] = folder
+                summaries.append(s)
         if not summaries:
             continue
+        first = group[0]
+        man = first.read_manifest()
         rows.append(aggregate(
-            man.preset if man else folder.preset, man.label if man else folder.label,
-            summaries, method=man.method if man else "", profile=man.profile if man else "",
+            man.preset if man else first.preset, man.label if man else first.label,
+            sorted(summaries, key=lambda s: s.case),
+            method=man.method if man else "", profile=man.profile if man else "",
             model=man.model if man and man.method not in ("orca", "goal") else "",
-            source=str(folder.root)))
+            source=" + ".join(dict.fromkeys(str(f.root) for f in group))))
     return rows
 
 
@@ -138,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
         if not Path(d).exists():
             raise ConfigError(f"{d}: no such folder")
     cases = parse_cases(args.cases) if args.cases else None
-    rows = collect_rows(args.dirs, cases)
+    rows = collect_rows(args.dirs, cases, merge=args.merge)
     if not rows and not args.steps_plot:
         raise ConfigError(f"no eval records under {', '.join(args.dirs)}")
     if rows:

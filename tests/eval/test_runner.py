@@ -163,3 +163,37 @@ def test_table_cli_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFix
     assert main(["table", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all("error" in line for line in err)
+
+
+def test_table_merge_pools_a_split_sweep(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """A sweep split over two processes (or machines) is one experiment with --merge."""
+    from samalm.sim.records import write_record
+
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    for root, label, method, cases, extra in (
+        (a, "orca", "orca", [0, 1], []),
+        (b, "orca", "orca", [1, 2], []),  # case 1 twice: counted once
+        (b, "goal", "goal", [0], []),
+        (c, "orca", "orca", [3], ["sim.time_limit=30.0"]),  # another experiment: never pooled
+    ):
+        cfg = load_config(PRESET, None, [f'method="{method}"', *extra])
+        folder, _ = prepare_folder(root, PRESET, label, cfg, [], "", force=False)
+        for k in cases:
+            write_record(folder.case_path(k), run_inprocess(cfg, k, policy=method))
+
+    apart = collect_rows([a, b, c], warn=False)
+    assert sorted((r.label, r.cases) for r in apart) == [
+        ("goal", [0]), ("orca", [0, 1]), ("orca", [1, 2]), ("orca", [3])]
+    pooled = {(r.label, tuple(r.cases)): r for r in collect_rows([a, b, c], merge=True)}
+    assert set(pooled) == {("goal", (0,)), ("orca", (0, 1, 2)), ("orca", (3,))}
+    assert "case 1 is in" in capsys.readouterr().err
+    row = pooled[("orca", (0, 1, 2))]
+    recs = [read_record(a / PRESET / "orca" / f"case-{k}.msgpack") for k in (0, 1)]
+    recs.append(read_record(b / PRESET / "orca" / "case-2.msgpack"))
+    assert row.episodes == 3 and row.successes == sum(r.metrics.success for r in recs)
+    assert row.source == f"{a} + {b}"
+
+    assert main(["table", str(a), str(b), "--merge", "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert sorted(r["episodes"] for r in payload["rows"]) == [1, 3]
