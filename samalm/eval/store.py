@@ -159,6 +159,11 @@ def comparable_config(cfg: Config | dict[str, Any]) -> dict[str, Any]:
     data = msgspec.to_builtins(cfg) if isinstance(cfg, Config) else dict(cfg)
     data = msgspec.json.decode(msgspec.json.encode(data))  # deep copy, JSON-normal keys
     data.pop("zenoh", None)
+    if data.get("method") in ("orca", "goal"):
+        # The references call no LLM and no critic: a sweep that changes llm.* or critic.*
+        # for its LLM methods still resumes (and pools) their folders.
+        for key in ("llm", "robot_llm", "critic"):
+            data.pop(key, None)
     llm = data.get("llm")
     if isinstance(llm, dict):
         llm.pop("base_url", None)

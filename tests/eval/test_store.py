@@ -136,3 +136,26 @@ def test_second_eval_on_a_folder_fails_at_once(tmp_path: Path) -> None:
         assert f"pid {os.getpid()}" in str(err.value)
     with f.lock():  # released
         pass
+
+
+def test_references_ignore_llm_and_critic_settings(tmp_path: Path) -> None:
+    base = ["method=\"orca\""]
+    prepare_folder(tmp_path, "fov90_h5_r3", "orca", load_config("fov90_h5_r3", None, base), [0],
+                   "", force=False)
+    # An LLM sweep's flags change nothing for orca: the folder resumes.
+    llm_flags = [*base, "llm.max_tokens=48", "critic.z_th=90.0"]
+    _, man = prepare_folder(tmp_path, "fov90_h5_r3", "orca",
+                            load_config("fov90_h5_r3", None, llm_flags), [1], "", force=False)
+    assert man.cases == [0, 1]
+    # ...but the world still counts.
+    with pytest.raises(ConfigError, match=r"sim\.humans"):
+        prepare_folder(tmp_path, "fov90_h5_r3", "orca",
+                       load_config("fov90_h5_r3", None, [*base, "sim.humans=7"]), [2], "",
+                       force=False)
+    # For an LLM method the same llm.* change is a different experiment.
+    prepare_folder(tmp_path, "fov90_h5_r3", "samalm", load_config("fov90_h5_r3", None, []), [0],
+                   "", force=False)
+    with pytest.raises(ConfigError, match=r"llm\.max_tokens"):
+        prepare_folder(tmp_path, "fov90_h5_r3", "samalm",
+                       load_config("fov90_h5_r3", None, ["llm.max_tokens=48"]), [1], "",
+                       force=False)
