@@ -36,6 +36,7 @@ __all__ = [
     "emit",
     "episodes_text",
     "folder_summaries",
+    "pooled_summaries",
     "run",
     "write_steps_plot",
 ]
@@ -107,47 +108,54 @@ def _groups(paths: Sequence[str | Path], merge: bool) -> list[list[EvalFolder]]:
     return list(groups.values())
 
 
+def pooled_summaries(group: Sequence[EvalFolder], cases: Sequence[int] | None = None,
+                     *, warn: bool = True) -> list[EpisodeSummary]:
+    """The readable records of one or more folders of one variant, each case once, by case."""
+    summaries: list[EpisodeSummary] = []
+    seen: dict[int, EvalFolder] = {}
+    for folder in group:
+        found, bad = folder_summaries(folder, cases)
+        if bad and warn:
+            print(f"samalm table: {folder.path}: {len(bad)} unreadable record(s) left out "
+                  f"(cases {', '.join(map(str, bad))}); rerun samalm eval to redo them",
+                  file=sys.stderr)
+        for s in found:
+            if s.case in seen:
+                if warn:
+                    print(f"samalm table: case {s.case} is in {seen[s.case].path} and "
+                          f"{folder.path}; counted once (the first)", file=sys.stderr)
+                continue
+            seen[s.case] = folder
+            summaries.append(s)
+    return sorted(summaries, key=lambda s: s.case)
+
+
 def collect_rows(paths: Sequence[str | Path], cases: Sequence[int] | None = None,
                  *, warn: bool = True, merge: bool = False) -> list[Row]:
     rows = []
     for group in _groups(paths, merge):
-        summaries: list[EpisodeSummary] = []
-        seen: dict[int, EvalFolder] = {}
-        for folder in group:
-            found, bad = folder_summaries(folder, cases)
-            if bad and warn:
-                print(f"samalm table: {folder.path}: {len(bad)} unreadable record(s) left out "
-                      f"(cases {', '.join(map(str, bad))}); rerun samalm eval to redo them",
-                      file=sys.stderr)
-            for s in found:
-                if s.case in seen:
-                    if warn:
-                        print(f"samalm table: case {s.case} is in {seen[s.case].path} and "
-                              f"{folder.path}; counted once (the first)", file=sys.stderr)
-                    continue
-                seen[s.case] = folder
-                summaries.append(s)
+        summaries = pooled_summaries(group, cases, warn=warn)
         if not summaries:
             continue
         first = group[0]
         man = first.read_manifest()
         rows.append(aggregate(
-            man.preset if man else first.preset, man.label if man else first.label,
-            sorted(summaries, key=lambda s: s.case),
+            man.preset if man else first.preset, man.label if man else first.label, summaries,
             method=man.method if man else "", profile=man.profile if man else "",
             model=man.model if man and man.method not in ("orca", "goal") else "",
             source=" + ".join(dict.fromkeys(str(f.root) for f in group))))
     return rows
 
 
-def episodes_text(paths: Sequence[str | Path], cases: Sequence[int] | None = None) -> str:
+def episodes_text(paths: Sequence[str | Path], cases: Sequence[int] | None = None,
+                  *, merge: bool = False) -> str:
     from samalm.eval.table import episodes_markdown
 
     parts = []
-    for folder in find_folders(list(paths)):
-        summaries, _ = folder_summaries(folder, cases)
+    for group in _groups(paths, merge):
+        summaries = pooled_summaries(group, cases, warn=False)
         if summaries:
-            parts.append(episodes_markdown(f"{folder.preset}/{folder.label}", summaries))
+            parts.append(episodes_markdown(f"{group[0].preset}/{group[0].label}", summaries))
     return "\n".join(parts)
 
 
@@ -187,7 +195,7 @@ def run(args: argparse.Namespace) -> int:
         if pairs:
             md += "\n" + pairs
         if args.episodes:
-            md += "\n" + episodes_text(args.dirs, cases)
+            md += "\n" + episodes_text(args.dirs, cases, merge=args.merge)
         emit(md)
         if args.markdown:
             atomic_write_bytes(args.markdown, md.encode())

@@ -194,6 +194,12 @@ def test_table_merge_pools_a_split_sweep(tmp_path: Path,
     assert row.episodes == 3 and row.successes == sum(r.metrics.success for r in recs)
     assert row.source == f"{a} + {b}"
 
-    assert main(["table", str(a), str(b), "--merge", "--json"]) == 0
-    payload = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert main(["table", str(a), str(b), "--merge", "--json", "--episodes"]) == 0
+    out = capsys.readouterr().out
+    payload = json.loads(out.strip().splitlines()[-1])
     assert sorted(r["episodes"] for r in payload["rows"]) == [1, 3]
+    # the episode listing pools too: one block for orca, with its three cases
+    assert out.count(f"Episodes — {PRESET}/orca") == 1
+    block = out.split(f"Episodes — {PRESET}/orca")[1].split("Episodes —")[0]
+    assert [ln.split("|")[1].strip() for ln in block.splitlines()
+            if ln.startswith("| ") and ln[2].isdigit()] == ["0", "1", "2"]
