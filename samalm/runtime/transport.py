@@ -20,7 +20,8 @@ Sessions (DESIGN.md, "Known facts"):
 Environment variables (read by :func:`zenoh_settings`, overridden by command-line flags):
 ``SAMALM_CONNECT`` (comma-separated endpoints), ``SAMALM_LISTEN`` (comma-separated),
 ``SAMALM_ZENOH_MODE`` (client|peer|router), and the password named by ``zenoh.password_env``
-(default ``SAMALM_ZENOH_PASSWORD``).
+(default ``SAMALM_ZENOH_PASSWORD``). ``ZENOH_RUNTIME`` (zenoh's own) defaults to
+:data:`ZENOH_RUNTIME_DEFAULT`.
 """
 
 from __future__ import annotations
@@ -71,6 +72,31 @@ def zenoh_settings(
         if "/" not in ep:
             raise ConfigError(f"--connect/--listen: endpoint {ep!r} must look like tcp/HOST:PORT")
     return msgspec.structs.replace(zcfg, mode=mode, connect=connect, listen=listen)
+
+
+# Zenoh runs received messages and accepted links on runtimes of their own (2 + 1 worker
+# threads); handing both to the application runtime saves a thread hop per message, which is
+# what a 2-core machine running many robot processes pays for. `samalm bench overhead
+# --robots 5 --episodes 5`, two pairs: step p50 16.0 / 15.5 ms against 18.6 / 16.6, p90 18.3 /
+# 17.6 against 22.9 / 19.7, CPU 23.6 / 22.8 against 25.9 / 26.7 ms per step. Zenoh reads the
+# variable once per process, at its first session; a ZENOH_RUNTIME set by the user wins.
+ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
+ZENOH_RUNTIME_DEFAULT = "(rx: (handover: app), acc: (handover: app))"
+
+
+def _zenoh_open(conf: zenoh.Config) -> zenoh.Session:
+    os.environ.setdefault(ZENOH_RUNTIME_ENV, ZENOH_RUNTIME_DEFAULT)
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError:
+        raise
+    except BaseException as exc:  # a Rust panic (pyo3's PanicException is a BaseException)
+        if type(exc).__name__ != "PanicException":
+            raise
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"zenoh refused to start (is ${ZENOH_RUNTIME_ENV}="
+                          f"{os.environ.get(ZENOH_RUNTIME_ENV)!r} valid RON?): {first[:200]}"
+                          ) from None
 
 
 def build_zenoh_config(zcfg: ZenohConfig) -> zenoh.Config:
@@ -148,7 +174,7 @@ class Transport:
         """Open a session (in a worker thread: opening blocks while it connects)."""
         conf = build_zenoh_config(zcfg)
         try:
-            session = await asyncio.to_thread(zenoh.open, conf)
+            session = await asyncio.to_thread(_zenoh_open, conf)
         except zenoh.ZError as exc:
             raise TransportError(f"cannot open zenoh session ({zcfg.mode} -> "
                                  f"{','.join(zcfg.connect) or '-'}): {exc}") from None
@@ -158,7 +184,7 @@ class Transport:
     def open_blocking(zcfg: ZenohConfig) -> zenoh.Session:
         """A bare session for processes without a loop (the router)."""
         try:
-            return zenoh.open(build_zenoh_config(zcfg))
+            return _zenoh_open(build_zenoh_config(zcfg))
         except zenoh.ZError as exc:
             raise TransportError(f"cannot open zenoh session: {exc}") from None
 

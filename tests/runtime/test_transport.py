@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import signal
+import subprocess
 import sys
 import textwrap
 import time
@@ -132,3 +133,48 @@ def test_codec_drops_by_reason():
 
     assert c.decode(c.encode(TraceMsg(episode=0, step=0, sender=0, trace={})), (CmdMsg,)) is None
     assert dict(c.dropped) == {"malformed": 2, "oversized": 1, "version": 1, "kind": 1}
+
+
+_RUNTIME_PROBE = textwrap.dedent("""
+    import os, sys
+    from samalm.config import ZenohConfig
+    from samalm.errors import ConfigError
+    from samalm.runtime.transport import Transport
+    z = ZenohConfig(mode="peer", connect=[], listen=["tcp/127.0.0.1:0"])
+    try:
+        s = Transport.open_blocking(z)
+    except ConfigError as exc:
+        print("config-error", exc)
+        sys.exit(2)
+    print("runtime", os.environ.get("ZENOH_RUNTIME"), "threads", len(os.listdir("/proc/self/task")))
+    s.close()
+""")
+
+
+def _probe(env_runtime: str | None) -> subprocess.CompletedProcess[str]:
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    if env_runtime is not None:
+        env["ZENOH_RUNTIME"] = env_runtime
+    return subprocess.run([sys.executable, "-c", _RUNTIME_PROBE], env=env, capture_output=True,
+                          text=True, timeout=60)
+
+
+def test_zenoh_runtime_default_hands_rx_to_app_and_user_value_wins() -> None:
+    from samalm.runtime.transport import ZENOH_RUNTIME_DEFAULT
+
+    ours = _probe(None)
+    assert ours.returncode == 0, ours.stderr
+    assert f"runtime {ZENOH_RUNTIME_DEFAULT} " in ours.stdout
+    theirs = _probe("(rx: (worker_threads: 2))")  # zenoh's own default, set by hand
+    assert theirs.returncode == 0, theirs.stderr
+    assert "runtime (rx: (worker_threads: 2)) " in theirs.stdout
+
+
+def test_bad_zenoh_runtime_is_one_line() -> None:
+    bad = _probe("(bogus: (x: 1))")
+    assert bad.returncode == 2
+    assert bad.stdout.startswith("config-error zenoh refused to start")
+    assert "ZENOH_RUNTIME" in bad.stdout
+    assert "Traceback" not in bad.stderr
