@@ -20,8 +20,8 @@ Sessions (DESIGN.md, "Known facts"):
 Environment variables (read by :func:`zenoh_settings`, overridden by command-line flags):
 ``SAMALM_CONNECT`` (comma-separated endpoints), ``SAMALM_LISTEN`` (comma-separated),
 ``SAMALM_ZENOH_MODE`` (client|peer|router), and the password named by ``zenoh.password_env``
-(default ``SAMALM_ZENOH_PASSWORD``). ``ZENOH_RUNTIME`` (zenoh's own) defaults to
-:data:`ZENOH_RUNTIME_DEFAULT`.
+(default ``SAMALM_ZENOH_PASSWORD``). ``ZENOH_RUNTIME`` is zenoh's own (a value it
+cannot parse is one :class:`ConfigError` line, not a Rust panic).
 """
 
 from __future__ import annotations
@@ -74,18 +74,15 @@ def zenoh_settings(
     return msgspec.structs.replace(zcfg, mode=mode, connect=connect, listen=listen)
 
 
-# Zenoh runs received messages and accepted links on runtimes of their own (2 + 1 worker
-# threads); handing both to the application runtime saves a thread hop per message, which is
-# what a 2-core machine running many robot processes pays for. `samalm bench overhead
-# --robots 5 --episodes 5`, two pairs: step p50 16.0 / 15.5 ms against 18.6 / 16.6, p90 18.3 /
-# 17.6 against 22.9 / 19.7, CPU 23.6 / 22.8 against 25.9 / 26.7 ms per step. Zenoh reads the
-# variable once per process, at its first session; a ZENOH_RUNTIME set by the user wins.
+# Zenoh's thread layout is its ZENOH_RUNTIME variable (RON), left to the user on purpose:
+# handing RX and accept work to the app runtime, "(rx: (handover: app), acc: (handover: app))",
+# cut step time and CPU by ~10 % at 3-5 robots on 2 cores, but while one robot's link was down
+# the other robots' commands went missing (tests/faults/test_partition.py, past-lease: 2 of 2
+# runs failed with it, 2 of 2 passed without). A dead link must cost time, never commands.
 ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
-ZENOH_RUNTIME_DEFAULT = "(rx: (handover: app), acc: (handover: app))"
 
 
 def _zenoh_open(conf: zenoh.Config) -> zenoh.Session:
-    os.environ.setdefault(ZENOH_RUNTIME_ENV, ZENOH_RUNTIME_DEFAULT)
     try:
         return zenoh.open(conf)
     except zenoh.ZError:

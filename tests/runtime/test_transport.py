@@ -161,12 +161,12 @@ def _probe(env_runtime: str | None) -> subprocess.CompletedProcess[str]:
                           text=True, timeout=60)
 
 
-def test_zenoh_runtime_default_hands_rx_to_app_and_user_value_wins() -> None:
-    from samalm.runtime.transport import ZENOH_RUNTIME_DEFAULT
-
+def test_zenoh_runtime_is_the_users() -> None:
+    """Not set by samalm (see transport.py: a handover default lost commands in a partition);
+    a value the user sets reaches zenoh unchanged."""
     ours = _probe(None)
     assert ours.returncode == 0, ours.stderr
-    assert f"runtime {ZENOH_RUNTIME_DEFAULT} " in ours.stdout
+    assert "runtime None " in ours.stdout
     theirs = _probe("(rx: (worker_threads: 2))")  # zenoh's own default, set by hand
     assert theirs.returncode == 0, theirs.stderr
     assert "runtime (rx: (worker_threads: 2)) " in theirs.stdout
