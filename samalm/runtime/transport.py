@@ -85,8 +85,6 @@ ZENOH_RUNTIME_ENV = "ZENOH_RUNTIME"
 def _zenoh_open(conf: zenoh.Config) -> zenoh.Session:
     try:
         return zenoh.open(conf)
-    except zenoh.ZError:
-        raise
     except BaseException as exc:  # a Rust panic (pyo3's PanicException is a BaseException)
         if type(exc).__name__ != "PanicException":
             raise
