@@ -29,6 +29,7 @@ from samalm.cliutil import add_config_args
 from samalm.config import Config, load_config
 from samalm.errors import ConfigError
 from samalm.eval.store import (
+    LLM_FREE,
     EvalFolder,
     Manifest,
     RunEntry,
@@ -43,7 +44,6 @@ from samalm.eval.store import (
 
 __all__ = ["build_config", "configure_parser", "prepare_folder", "run"]
 
-LLM_FREE = ("orca", "goal")
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:

@@ -21,6 +21,7 @@ from pathlib import Path
 
 from samalm.errors import ConfigError
 from samalm.eval.store import (
+    LLM_FREE,
     EvalFolder,
     atomic_write_bytes,
     comparable_config,
@@ -142,7 +143,7 @@ def collect_rows(paths: Sequence[str | Path], cases: Sequence[int] | None = None
         rows.append(aggregate(
             man.preset if man else first.preset, man.label if man else first.label, summaries,
             method=man.method if man else "", profile=man.profile if man else "",
-            model=man.model if man and man.method not in ("orca", "goal") else "",
+            model=man.model if man and man.method not in LLM_FREE else "",
             source=" + ".join(dict.fromkeys(str(f.root) for f in group))))
     return rows
 

@@ -34,6 +34,7 @@ from samalm.config import Config
 from samalm.logs import get_logger
 
 __all__ = [
+    "LLM_FREE",
     "MANIFEST_NAME",
     "MANIFEST_VERSION",
     "EvalFolder",
@@ -52,6 +53,8 @@ __all__ = [
 ]
 
 MANIFEST_NAME = "manifest.json"
+# The references: they call no LLM and no critic.
+LLM_FREE = ("orca", "goal")
 MANIFEST_VERSION = 1
 _CASE_RE = re.compile(r"^case-(\d+)\.msgpack$")
 
@@ -159,7 +162,7 @@ def comparable_config(cfg: Config | dict[str, Any]) -> dict[str, Any]:
     data = msgspec.to_builtins(cfg) if isinstance(cfg, Config) else dict(cfg)
     data = msgspec.json.decode(msgspec.json.encode(data))  # deep copy, JSON-normal keys
     data.pop("zenoh", None)
-    if data.get("method") in ("orca", "goal"):
+    if data.get("method") in LLM_FREE:
         # The references call no LLM and no critic: a sweep that changes llm.* or critic.*
         # for its LLM methods still resumes (and pools) their folders.
         for key in ("llm", "robot_llm", "critic"):
