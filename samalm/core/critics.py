@@ -9,6 +9,9 @@ Settled readings (DESIGN.md) and the choices made here where the paper is silent
   distance plus both radii); the collision clause fires below ``dis_c + 0.1``,
   ``dis_c = rho_r + rho_h``.
 * Humans move at constant velocity; the robot holds the proposed action for the whole horizon.
+  An action faster than the robot's ``v_pref`` is judged clamped to it, as the simulator
+  executes it (otherwise a suggestion, which never exceeds ``v_pref``, could score worse
+  than an over-speed proposal that the robot cannot fly).
 * Short-term clauses are evaluated *now* (positions as observed; the same for every action) and
   at *t+1* (after one step of the action). The long-term clause counts the humans inside
   ``dis_s`` at *t+k* and fires when more than ``n_th`` are (penalty ``5 * (n - n_th)``).
@@ -37,7 +40,7 @@ import numpy as np
 
 from samalm.config import CriticConfig, SimConfig
 from samalm.core.checks import COLLISION_MARGIN, LocalCheck, local_check
-from samalm.core.velocity_set import velocity_set
+from samalm.core.velocity_set import clamp_speed, velocity_set
 from samalm.deadline import Deadline
 from samalm.state import Observation, Velocity
 
@@ -129,10 +132,11 @@ def validate_score(x: object) -> float:
 
 def local_critic(obs: Observation, action: Velocity, params: CriticParams, *,
                  suggest: bool) -> CriticResult:
-    """Eq. 5 for robot ``obs.me`` taking ``action``."""
-    a = np.array([[action.vx, action.vy]], dtype=np.float64)
-    if not np.isfinite(a).all():
+    """Eq. 5 for robot ``obs.me`` taking ``action`` (clamped to v_pref, as executed)."""
+    if not (math.isfinite(action.vx) and math.isfinite(action.vy)):
         raise ValueError("local_critic: action must be finite")
+    action = clamp_speed(action.vx, action.vy, obs.me.v_pref)[0]
+    a = np.array([[action.vx, action.vy]], dtype=np.float64)
     chk = local_check(obs, a, k=params.k, margin=params.collision_margin)
     penalties = _local_penalties(chk, params.n_th)
     total = sum(p.amount for p in penalties)
@@ -190,10 +194,8 @@ def _candidates(obs: Observation, params: CriticParams, action: Velocity) -> np.
     suggestion is never worse than the proposal."""
     me = obs.me
     heading0 = math.atan2(me.gy - me.py, me.gx - me.px)
-    own = np.array([action.vx, action.vy])
-    norm = float(np.hypot(*own))
-    if norm > me.v_pref > 0:
-        own = own * (me.v_pref / norm)
+    own_v = clamp_speed(action.vx, action.vy, me.v_pref)[0]
+    own = np.array([own_v.vx, own_v.vy])
     vs = velocity_set(me.v_pref, params.velocity_samples, heading0=heading0)
     return np.vstack([vs, own[None, :]])
 
@@ -274,7 +276,9 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
     of their own, but a parked robot (an arrived entry, or an arrived teammate in any entry's
     observation) is still an obstacle for the pair clauses, standing still.
     """
-    nav = [(o, a) for o, a in entries if not o.me.arrived]
+    # Actions as the simulator executes them: clamped to each robot's v_pref.
+    nav = [(o, clamp_speed(a.vx, a.vy, o.me.v_pref)[0] if math.isfinite(a.vx + a.vy) else a)
+           for o, a in entries if not o.me.arrived]
     if not nav:
         return CriticResult(score=100.0, reason="ok: no robot is navigating")
     ids = [o.me.id for o, _ in nav]

@@ -17,7 +17,9 @@ import math
 
 import numpy as np
 
-__all__ = ["SPEED_FRACTIONS", "goal_velocity", "velocity_set"]
+from samalm.state import Velocity
+
+__all__ = ["SPEED_FRACTIONS", "clamp_speed", "goal_velocity", "velocity_set"]
 
 # Three speed rings: a careful creep, a walk, and the preferred speed (the type's maximum).
 SPEED_FRACTIONS = (1.0, 2.0 / 3.0, 1.0 / 3.0)
@@ -49,3 +51,22 @@ def goal_velocity(px: float, py: float, gx: float, gy: float, v_pref: float, dt:
         return 0.0, 0.0
     speed = min(v_pref, dist / dt) if dt > 0 else v_pref
     return dx / dist * speed, dy / dist * speed
+
+
+def clamp_speed(vx: float, vy: float, v_max: float) -> tuple[Velocity, bool]:
+    """Scale (vx, vy) down to speed ``v_max`` keeping its direction; True when it was clamped.
+
+    The simulator clips every command this way, so the critics judge a proposal clamped.
+
+    Non-finite input gives the zero velocity (and counts as clamped).
+
+    >>> clamp_speed(3.0, 4.0, 2.5)
+    (Velocity(vx=1.5, vy=2.0), True)
+    """
+    if not (math.isfinite(vx) and math.isfinite(vy)):
+        return Velocity(0.0, 0.0), True
+    speed = math.hypot(vx, vy)
+    if speed <= v_max or speed == 0.0:
+        return Velocity(float(vx), float(vy)), False
+    s = v_max / speed
+    return Velocity(vx * s, vy * s), True

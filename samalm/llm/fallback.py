@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 
+from samalm.core.velocity_set import clamp_speed
 from samalm.state import Observation, Velocity
 
 __all__ = ["FALLBACKS", "HORIZON_S", "clamp_speed", "fallback_velocity"]
@@ -27,23 +28,6 @@ __all__ = ["FALLBACKS", "HORIZON_S", "clamp_speed", "fallback_velocity"]
 FALLBACKS = ("hold", "stop", "safe_heading")
 HORIZON_S = 1.0
 _FRACTIONS = (1.0, 0.5, 0.25)
-
-
-def clamp_speed(vx: float, vy: float, v_max: float) -> tuple[Velocity, bool]:
-    """Scale (vx, vy) down to speed ``v_max`` keeping its direction; True when it was clamped.
-
-    Non-finite input gives the zero velocity (and counts as clamped).
-
-    >>> clamp_speed(3.0, 4.0, 2.5)
-    (Velocity(vx=1.5, vy=2.0), True)
-    """
-    if not (math.isfinite(vx) and math.isfinite(vy)):
-        return Velocity(0.0, 0.0), True
-    speed = math.hypot(vx, vy)
-    if speed <= v_max or speed == 0.0:
-        return Velocity(float(vx), float(vy)), False
-    s = v_max / speed
-    return Velocity(vx * s, vy * s), True
 
 
 def fallback_velocity(kind: str, obs: Observation, last: Velocity | None = None) -> Velocity:

@@ -45,6 +45,9 @@ def _suggestion_no_worse(hs, a, t) -> None:
         return
     s = res.suggested
     assert math.hypot(s.vx, s.vy) <= o.me.v_pref + 0.01  # inside the velocity set (cm)
+    speed = math.hypot(*a)
+    if speed > o.me.v_pref:  # the critic judges the proposal as executed: clamped to v_pref
+        a = (a[0] * o.me.v_pref / speed, a[1] * o.me.v_pref / speed)
     chk = local_check(o, np.array([a, (s.vx, s.vy)]), k=P.k)
     pen = chk.action_penalty(P.n_th)
     # rounded to centimetres the suggested velocity can only cross a threshold by ~1 cm
@@ -52,19 +55,24 @@ def _suggestion_no_worse(hs, a, t) -> None:
         np.isclose(chk.d_k[1], chk.dis_s, atol=0.01).any()
 
 
-# Derandomized: a random seed found the case below on 2026-12-15 (a clean-clone run); a fixed
-# seed keeps CI about this code, not about which scenes a run happens to draw.
+# Derandomized: a fixed seed keeps CI about this code, not about which scenes a run draws;
+# run with HYPOTHESIS_PROFILE-free seeds locally to search (it found the case above).
 @settings(max_examples=80, deadline=None, derandomize=True)
 @given(humans, action, rtype)
 def test_suggestion_never_does_worse_than_the_proposal(hs, a, t):
     _suggestion_no_worse(hs, a, t)
 
 
-@pytest.mark.xfail(strict=True, reason="known bug, open: with a human already 0.28 m away the "
-                   "suggestion (penalty 15) is worse than the proposal (penalty 5); when fixed, "
-                   "drop this mark")
-def test_known_case_suggestion_worse_than_proposal():
-    _suggestion_no_worse([(0.0, -0.28125, 0.75, -0.5)], (0.0, 1.125), "dog")
+def test_over_speed_proposal_is_judged_as_executed():
+    # Found by a random seed (2026-12-15): the dog (v_pref 1.0) proposes 1.125 m/s, which
+    # clears the human at t+1 (penalty 5) where every velocity the dog can fly collides
+    # (penalty 15). The critic used to score the proposal unclamped, so its suggestion looked
+    # worse than a proposal the simulator would have clipped into the collision anyway.
+    hs, a = [(0.0, -0.28125, 0.75, -0.5)], (0.0, 1.125)
+    _suggestion_no_worse(hs, a, "dog")
+    o = scene(hs, "dog")
+    clamped = local_critic(o, Velocity(0.0, 1.0), P, suggest=False)
+    assert local_critic(o, Velocity(*a), P, suggest=False).score == clamped.score == 70.0
 
 
 @settings(max_examples=100, deadline=None)
