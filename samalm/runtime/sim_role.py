@@ -9,8 +9,10 @@ Lock-step mode (evaluation; ``runtime.mode = "lockstep"``), per step:
 3. a late robot gets ``runtime.fallback`` (recorded as ``sim_fallback`` in the step's trace);
    a robot whose token vanished is marked failed (``env.mark_failed``) unless the token is
    back within ``--failed-after-s`` (1 s: a router restart drops every token for about
-   0.5 s); until then it is still waited for, and a command it never sent is left out, which
-   the env records as ``missing_command``;
+   0.5 s; when the simulator's own link was down too, 4 s more, one zenoh reconnect period,
+   since a robot may retry the new router that much later); until then it is still waited
+   for, and a command it never sent is left out, which the env records as
+   ``missing_command``;
 4. step the env, publish ``sim/state``.
 
 Real-time mode: the sim steps at a fixed wall-clock rate (``sim.dt * runtime.realtime_rate``
@@ -64,6 +66,9 @@ __all__ = ["SimNode", "configure_parser", "run"]
 log = get_logger("samalm.sim_role")
 
 GRACE_S = 0.5  # the sim waits this much longer than the robots' own step deadline
+# Zenoh clients retry a lost router 1, 2, 4, 4, ... s apart (connect.retry defaults), so after
+# a router restart a robot can be back up to one period (4 s) after the simulator itself.
+ZENOH_RETRY_MAX_S = 4.0
 TRACE_WAIT_S = 0.5  # at the end, how long to wait for the last decision trace
 
 
@@ -140,7 +145,8 @@ class SimNode:
         now = time.monotonic()
         if not self.t.connected():
             self.link_down_at = now  # our own link is down: nobody's death is known
-        if self.link_down_at is not None and now - self.link_down_at < self.failed_after_s:
+        back_by = self.failed_after_s + ZENOH_RETRY_MAX_S
+        if self.link_down_at is not None and now - self.link_down_at < back_by:
             asyncio.get_running_loop().call_later(0.25, self._confirm_lost, rid)
             return
         if self.env.mark_failed(rid, "robot process vanished (liveliness token lost)"):
