@@ -1,6 +1,6 @@
 """Profile the runtime's own processes (pyinstrument) during one benchmark episode.
 
-    python bench/profile_runtime.py [--robots 5] [--rounds 1] [--latency 0] [--steps 30]
+    python bench/profile_runtime.py [--robots 5] [--rounds 1] [--latency 0] [--steps 30] [--set K=V]
                                     [--profile sim,0,4] [--out /tmp/prof]
 
 Starts a router and the fake LLM server (TEST DOUBLE) with ``LocalStack``, then the simulator
@@ -42,7 +42,8 @@ async def _main(a: argparse.Namespace) -> None:
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    cfg = bench_config(robots=a.robots, rounds=a.rounds, steps=a.steps, critic=a.critic)
+    cfg = bench_config(robots=a.robots, rounds=a.rounds, steps=a.steps, critic=a.critic,
+                       extra=a.set)
     targets = set(a.profile.split(",")) if a.profile else set()
     stack = LocalStack(cfg, "fake", log_dir=out / "logs", fake_latency=a.latency)
     await asyncio.to_thread(stack.start)
@@ -87,6 +88,9 @@ def main() -> int:
     ap.add_argument("--critic", default="rule")
     ap.add_argument("--profile", default="sim,0")
     ap.add_argument("--out", default="/tmp/samalm-prof")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="configuration override (repeatable), e.g. sim.circle_radius=25 for "
+                         "an episode long enough that start-up does not dominate")
     ap.add_argument("--tool", default="pyinstrument", choices=["pyinstrument", "cprofile"],
                     help="cprofile: CPU-time clock, OUT/<role>.prof (default pyinstrument)")
     args = ap.parse_args()

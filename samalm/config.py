@@ -201,6 +201,10 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     fallback: Fallback = "safe_heading"
     realtime_rate: float = 1.0  # realtime mode: wall seconds per sim second
     sim_wait_s: float = 10.0  # robots exit when the simulator is gone this long
+    # How re-queries and the decision reach the robots: "fanout" sends them from the leader
+    # to every robot's chain key at once (one hop each); "chain" passes them down hop by hop
+    # (N-1 sequential hops, the brief's reading). Bundles always aggregate up the chain.
+    downlink: Literal["fanout", "chain"] = "fanout"
 
     def __post_init__(self) -> None:
         _require(self.step_deadline_s > 0, "runtime.step_deadline_s", "must be > 0")

@@ -159,7 +159,7 @@ async def _samalm(node: RobotNode, st: StepState, commit_by: Deadline, note_roun
 
 def _start_requery(node: RobotNode, st: StepState, index: int, requests: dict[int, Any]
                    ) -> RoundState:
-    """Open round ``index`` here and send the re-query down the chain."""
+    """Open round ``index`` here and send the re-query down (``runtime.downlink``)."""
     st.rounds.pop(index, None)  # a round an earlier (now dead) leader opened here
     rs = node._round(st, index, requested=node.id in requests)
     rs.leader = node.id
@@ -167,14 +167,14 @@ def _start_requery(node: RobotNode, st: StepState, index: int, requests: dict[in
                                 None if fb.suggestion is None
                                 else (fb.suggestion.vx, fb.suggestion.vy))
                 for r, fb in requests.items() if fb is not None}
-    nxt = node._next_down(st.chain)
-    if nxt is not None:
-        hop = Hop("requery", index, node.id, nxt, time.time())
+    fanout = node.cfg.runtime.downlink == "fanout"
+    for dst in node.down_targets(st.chain):
+        hop = Hop("requery", index, node.id, dst, time.time())
         rs.add_hops([hop])
-        node._send(nxt, RequeryMsg(episode=node._ep(), step=st.step, round=index,
+        node._send(dst, RequeryMsg(episode=node._ep(), step=st.step, round=index,
                                    sender=node.id,
                                    chain=tuple(st.chain), requested=tuple(sorted(requests)),
-                                   feedback=feedback, hops=(hop,)))
+                                   feedback=feedback, hops=(hop,), fanout=fanout))
     if node.id in requests:
         fb = requests[node.id]
         node._spawn(st, node._propose(st, rs, fb))

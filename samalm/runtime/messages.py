@@ -134,7 +134,8 @@ class FeedbackWire(msgspec.Struct, frozen=True, forbid_unknown_fields=True, arra
 
 class RequeryMsg(_Base, tag="requery"):
     """leader -> down the chain: round ``round``; the ``requested`` robots propose again
-    (with their D_i from ``feedback``, or none if they had not answered yet)."""
+    (with their D_i from ``feedback``, or none if they had not answered yet). ``fanout``:
+    the leader sent it to every robot itself, so nobody forwards it."""
 
     episode: int  # the sim's episode (its seed): late messages of an earlier one are dropped
     step: int
@@ -144,10 +145,12 @@ class RequeryMsg(_Base, tag="requery"):
     requested: tuple[int, ...]
     feedback: dict[int, FeedbackWire]
     hops: tuple[Hop, ...]
+    fanout: bool = False
 
 
 class DecisionMsg(_Base, tag="decision"):
-    """leader -> down the chain: the committed joint action of this step."""
+    """leader -> down the chain: the committed joint action of this step (``fanout``: sent
+    by the leader to every robot itself, so nobody forwards it)."""
 
     episode: int  # the sim's episode (its seed): late messages of an earlier one are dropped
     step: int
@@ -156,6 +159,7 @@ class DecisionMsg(_Base, tag="decision"):
     chain: tuple[int, ...]
     actions: dict[int, Velocity]
     hops: tuple[Hop, ...]
+    fanout: bool = False
 
 
 class TraceMsg(_Base, tag="trace"):

@@ -12,11 +12,16 @@ One control step, as this robot sees it (DESIGN.md, "One control step"):
    the prompt and answer of its own proposal once, straight to the simulator
    (``robot/<me>/detail``, :mod:`samalm.runtime.detail_merge`).
 4. The leader collects the round, runs the global critic, fusion and the round controller
-   (``samalm.core.rounds.run_rounds``); a re-query travels *down* the chain carrying each
-   re-queried robot's feedback D_i, and the bundles of that round come back up.
-5. The decision travels *down* the chain, hop by hop; every robot publishes its own command
-   (``robot/<me>/cmd``, with the hops the decision took). The leader sends the step's decision
-   trace to the simulator (``sim/trace``).
+   (``samalm.core.rounds.run_rounds``); a re-query travels *down* carrying each re-queried
+   robot's feedback D_i, and the bundles of that round come back up the chain.
+5. The decision travels *down*; every robot publishes its own command (``robot/<me>/cmd``,
+   with the hops the decision took). The leader sends the step's decision trace to the
+   simulator (``sim/trace``).
+
+Down-going messages (re-queries, the decision) add nothing on the way, so by default
+(``runtime.downlink = "fanout"``) the leader sends each robot its own copy on that robot's
+chain key: one hop for everyone instead of up to N-1 sequential ones. ``"chain"`` passes them
+down hop by hop. The bundles always aggregate up the chain.
 
 Bounds: every robot's step ends at ``runtime.step_deadline_s`` after its observation arrived;
 a robot that by then has no decision executes its best own proposal, else the configured
@@ -390,7 +395,11 @@ class RobotNode:
             self._on_decision(st, msg)
 
     def _on_bundle(self, st: StepState, msg: BundleMsg) -> None:
-        rs = self._round(st, msg.round, requested=False)
+        # A re-query round we have not heard of: our child's bundle overtook our copy of the
+        # re-query (fanout). Until the copy says, we may have to propose ourselves, so hold
+        # the child's entries (up to the hop deadline) instead of forwarding them at once.
+        unheard = msg.round > 0 and msg.round not in st.rounds and not st.leading
+        rs = self._round(st, msg.round, requested=unheard)
         rs.senders.add(msg.sender)
         for e in msg.entries:
             if e.round != msg.round or e.robot not in st.team:
@@ -410,10 +419,17 @@ class RobotNode:
         if old is not None:
             if old.leader == leader and old.forwarded_to is not None:
                 return  # a duplicate
-            if old.leader != leader:
+            if old.leader == -1:
+                # Opened by our child's bundle, which overtook this re-query (fanout): keep
+                # what the child sent and join the round, as asked or not.
+                old.leader = leader
+                if self.id not in msg.requested:
+                    old.requested, old.own_done = False, True
+                self.stats["bundle_before_requery"] += 1
+            elif old.leader != leader:
                 del st.rounds[msg.round]  # a new leader restarted the rounds after a death
         hop_in = list(msg.hops)
-        nxt = self._next_down(msg.chain)
+        nxt = None if msg.fanout else self._next_down(msg.chain)
         if nxt is not None:  # forward first: the robots below start their calls sooner
             hops = (*hop_in, Hop("requery", msg.round, self.id, nxt, time.time()))
             self._send(nxt, msgspec.structs.replace(msg, sender=self.id, hops=hops))
@@ -433,7 +449,7 @@ class RobotNode:
             return
         if st.leading and msg.leader > self.id:
             return
-        nxt = self._next_down(msg.chain)
+        nxt = None if msg.fanout else self._next_down(msg.chain)
         hops = tuple(msg.hops)
         if nxt is not None:
             hops_out = (*hops, Hop("decision", 0, self.id, nxt, time.time()))
@@ -447,6 +463,19 @@ class RobotNode:
             if r not in self.gone:
                 return r
         return None
+
+    def down_targets(self, chain: tuple[int, ...] | list[int]) -> list[int]:
+        """Who this robot (leading) sends a re-query or decision to: every other live robot
+        of the chain (``runtime.downlink = "fanout"``), or only the next one ("chain").
+
+        Fanout goes tail first: the tail's bundle has the longest way up, so it starts first.
+        A child's bundle can then reach its parent before the parent's own copy (the router
+        forwards the two on different threads); ``_on_bundle`` and ``_on_requery`` handle
+        it."""
+        if self.cfg.runtime.downlink == "chain":
+            nxt = self._next_down(chain)
+            return [] if nxt is None else [nxt]
+        return [r for r in reversed(chain) if r != self.id and r not in self.gone]
 
     def _send(self, robot: int, msg: Any) -> None:
         self.t.publish(self.keys.chain(robot), self.codec.encode(msg))
@@ -489,16 +518,18 @@ class RobotNode:
         self.decide(st, actions, trace)
 
     def decide(self, st: StepState, actions: dict[int, Velocity], trace: dict[str, Any]) -> None:
-        """Send the decision down the chain, execute our own part, send the trace to the sim."""
-        nxt = self._next_down(st.chain)
-        hops: tuple[Hop, ...] = ()
-        if nxt is not None:
-            hops = (Hop("decision", 0, self.id, nxt, time.time()),)
-            self._send(nxt, DecisionMsg(episode=self._ep(), step=st.step, sender=self.id,
-                                        leader=self.id,
-                                        chain=tuple(st.chain), actions=actions, hops=hops))
+        """Send the decision down (``runtime.downlink``), execute our own part, send the
+        trace to the sim."""
+        fanout = self.cfg.runtime.downlink == "fanout"
+        sent: list[Hop] = []
+        for dst in self.down_targets(st.chain):
+            hop = Hop("decision", 0, self.id, dst, time.time())
+            sent.append(hop)
+            self._send(dst, DecisionMsg(episode=self._ep(), step=st.step, sender=self.id,
+                                        leader=self.id, chain=tuple(st.chain),
+                                        actions=actions, hops=(hop,), fanout=fanout))
         self._execute(st, actions.get(self.id), "decision", leader=self.id, hops=())
-        trace = {**trace, "decision_hop0": msgspec.to_builtins(hops)}
+        trace = {**trace, "decision_hop0": msgspec.to_builtins(sent)}
         self.t.publish(self.keys.trace, self.codec.encode(
             TraceMsg(episode=self._ep(), step=st.step, sender=self.id, trace=trace)))
 

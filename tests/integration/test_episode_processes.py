@@ -45,12 +45,14 @@ async def test_goal_episode_over_processes_equals_in_process_run(router, tmp_pat
     assert (tmp_path / "episode_3.msgpack").exists()
 
 
-async def test_proposals_and_decisions_travel_hop_by_hop(router, tmp_path):
+@pytest.mark.parametrize("downlink", ["chain", "fanout"])
+async def test_proposals_travel_up_the_chain_and_decisions_down(router, tmp_path, downlink):
     cfg = load_config("fov360_h5_r3", overrides=["method=samalm", "sim.time_limit=1.0",
-                                                 "runtime.step_deadline_s=5.0"])
+                                                 "runtime.step_deadline_s=5.0",
+                                                 f"runtime.downlink={downlink}"])
     with fake_llm_server(latency=0.0) as url:
-        rec = await run_episode(cfg, 0, run="it-hops", llm_url=url, connect=router,
-                                out_dir=tmp_path)
+        rec = await run_episode(cfg, 0, run=f"it-hops-{downlink}", llm_url=url,
+                                connect=router, out_dir=tmp_path)
     assert rec.status == "completed", rec.error
     assert len(rec.decisions) == 4
     for d in rec.decisions:
@@ -59,10 +61,13 @@ async def test_proposals_and_decisions_travel_hop_by_hop(router, tmp_path):
         # Up: the tail's bundle goes to the middle robot, the middle robot's to the leader.
         ups = [(h[2], h[3]) for h in d["rounds"][0]["hops"] if h[0] == "bundle"]
         assert ups == [(chain[2], chain[1]), (chain[1], chain[0])]
-        # Down: the tail's command arrived through the middle robot.
+        # Down: through the middle robot ("chain"), or straight from the leader ("fanout").
         tail = d["commands"][str(chain[2])]
-        assert [(h[2], h[3]) for h in tail["hops"]] == [(chain[0], chain[1]),
-                                                        (chain[1], chain[2])]
+        assert [(h[2], h[3]) for h in tail["hops"]] == (
+            [(chain[0], chain[1]), (chain[1], chain[2])] if downlink == "chain"
+            else [(chain[0], chain[2])])
+        assert sorted(h[3] for h in d["decision_hop0"]) == sorted(
+            chain[1:2] if downlink == "chain" else chain[1:])
         assert [(h[2], h[3]) for h in d["commands"][str(chain[1])]["hops"]] == [
             (chain[0], chain[1])]
         assert all(c["source"] == "decision" and c["leader"] == 0
@@ -154,28 +159,35 @@ async def test_other_methods_run_through_the_same_runtime(router, tmp_path, meth
             assert "rounds_trace" not in d  # no critics, first proposal executed
 
 
-async def test_requery_travels_down_with_feedback_and_back_up(router, tmp_path):
+@pytest.mark.parametrize("downlink", ["chain", "fanout"])
+async def test_requery_travels_down_with_feedback_and_back_up(router, tmp_path, downlink):
     # z_th = 100: any penalty triggers a re-query (seed 0 has a human inside robot 1's social
     # distance at step 0, hand-checked: local score 95).
     cfg = load_config("fov360_h10_r5", overrides=[
         "method=samalm", "critic.z_th=100", "critic.round_limit=1", "sim.time_limit=0.5",
-        "runtime.step_deadline_s=5.0"])
+        "runtime.step_deadline_s=5.0", f"runtime.downlink={downlink}"])
     with fake_llm_server(latency=0.0) as url:
-        rec = await run_episode(cfg, 0, run="it-requery", llm_url=url, connect=router,
-                                out_dir=tmp_path)
+        rec = await run_episode(cfg, 0, run=f"it-requery-{downlink}", llm_url=url,
+                                connect=router, out_dir=tmp_path)
     assert rec.status == "completed", rec.error
     d = rec.decisions[0]
     chain = d["chain"]
     rt = d["rounds_trace"]
     assert len(rt["rounds"]) == 2 and rt["stop_reason"] == "round_limit"
+    # No robot sat out its hop deadline (seconds here) in the re-query round.
+    assert rt["rounds"][1]["duration_s"] < 1.0, rt["rounds"][1]["duration_s"]
     r0 = rt["rounds"][0]
     low = sorted(p["robot"] for p in r0["proposals"] if p["score"] < r0["z"])
     assert low and d["rounds"][1]["requested"] == low
     hops = [(h[0], h[2], h[3]) for h in d["rounds"][1]["hops"]]
-    down = [("requery", a, b) for a, b in itertools.pairwise(chain)]
+    down = ([("requery", a, b) for a, b in itertools.pairwise(chain)] if downlink == "chain"
+            else [("requery", chain[0], b) for b in chain[1:]])
     up = [("bundle", b, a) for a, b in reversed(list(itertools.pairwise(chain)))]
-    assert [h for h in hops if h[0] == "requery"] == down
-    assert [h for h in hops if h[0] == "bundle"] == up
+    assert sorted(h for h in hops if h[0] == "requery") == sorted(down)
+    if downlink == "chain":  # fanout: the hops are recorded as they arrive
+        assert [h for h in hops if h[0] == "bundle"] == up
+    else:
+        assert sorted(h for h in hops if h[0] == "bundle") == sorted(up)
     reasons = {e["robot"]: e["reason"] for e in d["rounds"][0]["entries"]}
     for e in d["rounds"][1]["entries"]:
         prompt = e["actor"]["messages"][-1]["content"]
