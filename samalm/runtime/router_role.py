@@ -2,7 +2,10 @@
 
 Flags: ``--listen EP`` (repeatable; env ``SAMALM_LISTEN``; default ``tcp/127.0.0.1:7447``),
 ``--connect EP`` to join other routers (multi-host; env ``SAMALM_CONNECT``), plus the config
-flags (``[zenoh]`` TLS/user settings). Exits 0 on SIGTERM or SIGINT after closing the session.
+flags (``[zenoh]`` TLS/user settings). ``--zenoh-config FILE.json5`` runs the router from a
+whole zenoh configuration instead (TLS, users and access control, as in ``deploy/zenoh/``);
+``--listen``/``--connect`` then replace the file's endpoints. Exits 0 on SIGTERM or SIGINT
+after closing the session.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ import os
 import signal
 import sys
 import threading
+from typing import Any
 
 import msgspec
 
@@ -30,14 +34,18 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
     parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                         help="another router to connect to (repeatable)")
+    parser.add_argument("--zenoh-config", metavar="FILE",
+                        help="a whole zenoh JSON5 router configuration (TLS, users, access "
+                             "control: deploy/zenoh/); --listen/--connect replace its "
+                             "endpoints, the [zenoh] config flags do not apply")
 
 
 def router_settings(args: argparse.Namespace) -> ZenohConfig:
     from samalm.cliutil import config_from_args
 
     cfg = config_from_args(args)
-    listen = [p for v in args.listen for p in v.split(",") if p]
-    connect = [p for v in args.connect for p in v.split(",") if p]
+    listen = _endpoints(args.listen)
+    connect = _endpoints(args.connect)
     z = zenoh_settings(cfg.zenoh, mode="router", connect=connect or None, listen=listen or None)
     # A router connects only where told (flag or SAMALM_CONNECT), never to the client default.
     if not connect and not os.environ.get("SAMALM_CONNECT"):
@@ -47,17 +55,32 @@ def router_settings(args: argparse.Namespace) -> ZenohConfig:
     return z
 
 
+def _endpoints(values: list[str]) -> list[str]:
+    return [p for v in values for p in v.split(",") if p]
+
+
 def run(args: argparse.Namespace) -> int:
-    z = router_settings(args)
+    conf: ZenohConfig | Any
+    if args.zenoh_config:
+        from samalm.runtime.transport import router_config_from_file
+
+        conf, listen = router_config_from_file(args.zenoh_config,
+                                               listen=_endpoints(args.listen),
+                                               connect=_endpoints(args.connect))
+    else:
+        conf = router_settings(args)
+        listen = list(conf.listen)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     try:
-        session = Transport.open_blocking(z)
+        session = Transport.open_blocking(conf)
+    except ConfigError:
+        raise
     except Exception as exc:
-        raise ConfigError(f"cannot start router on {', '.join(z.listen)}: {exc}") from None
+        raise ConfigError(f"cannot start router on {', '.join(listen)}: {exc}") from None
     try:
-        print(f"samalm router: listening on {', '.join(z.listen)}", file=sys.stderr, flush=True)
+        print(f"samalm router: listening on {', '.join(listen)}", file=sys.stderr, flush=True)
         while not stop.wait(0.5):
             pass
     finally:

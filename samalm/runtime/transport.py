@@ -30,6 +30,7 @@ import asyncio
 import contextlib
 import json
 import os
+import re
 import threading
 from collections import Counter, deque
 from collections.abc import Callable
@@ -42,7 +43,7 @@ from samalm.config import ZenohConfig
 from samalm.errors import ConfigError, TransportError
 from samalm.logs import get_logger
 
-__all__ = ["Transport", "build_zenoh_config", "zenoh_settings"]
+__all__ = ["Transport", "build_zenoh_config", "router_config_from_file", "zenoh_settings"]
 
 log = get_logger("samalm.transport")
 
@@ -92,6 +93,31 @@ def _zenoh_open(conf: zenoh.Config) -> zenoh.Session:
         raise ConfigError(f"zenoh refused to start (is ${ZENOH_RUNTIME_ENV}="
                           f"{os.environ.get(ZENOH_RUNTIME_ENV)!r} valid RON?): {first[:200]}"
                           ) from None
+
+
+def router_config_from_file(path: str, *, listen: list[str], connect: list[str]
+                            ) -> tuple[zenoh.Config, list[str]]:
+    """A router's whole JSON5 configuration (TLS, users, access control) as zenoh reads it;
+    ``listen``/``connect``, when given, replace the file's endpoints. Returns the config and
+    the endpoints it listens on; a file zenoh cannot read, or one not in router mode, is a
+    one-line :class:`ConfigError`."""
+    try:
+        conf = zenoh.Config.from_file(path)
+        if listen:
+            conf.insert_json5("listen/endpoints", json.dumps(listen))
+        if connect:
+            conf.insert_json5("connect/endpoints", json.dumps(connect))
+        mode = json.loads(conf.get_json("mode"))
+        endpoints = json.loads(conf.get_json("listen/endpoints"))
+    except (zenoh.ZError, OSError, ValueError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        first = re.sub(r" at \S+\.rs:\d+\.?$", "", first)  # zenoh's Rust source location
+        raise ConfigError(f"--zenoh-config {path}: {first[:300]}") from None
+    if mode != "router":
+        raise ConfigError(f"--zenoh-config {path}: mode is {mode!r}, not 'router'")
+    if isinstance(endpoints, dict):  # mode-dependent form: {router: [...], peer: [...]}
+        endpoints = endpoints.get("router", [])
+    return conf, [str(e) for e in endpoints]
 
 
 def build_zenoh_config(zcfg: ZenohConfig) -> zenoh.Config:
@@ -176,10 +202,12 @@ class Transport:
         return cls(session, asyncio.get_running_loop(), zcfg.mode)
 
     @staticmethod
-    def open_blocking(zcfg: ZenohConfig) -> zenoh.Session:
-        """A bare session for processes without a loop (the router)."""
+    def open_blocking(zcfg: ZenohConfig | zenoh.Config) -> zenoh.Session:
+        """A bare session for processes without a loop (the router); ``zcfg`` is ours, or a
+        whole zenoh configuration (:func:`router_config_from_file`)."""
+        conf = build_zenoh_config(zcfg) if isinstance(zcfg, ZenohConfig) else zcfg
         try:
-            return _zenoh_open(build_zenoh_config(zcfg))
+            return _zenoh_open(conf)
         except zenoh.ZError as exc:
             raise TransportError(f"cannot open zenoh session: {exc}") from None
 

@@ -66,3 +66,45 @@ def test_router_on_a_busy_port_is_a_one_line_error():
         proc = _run("router", "--listen", f"tcp/127.0.0.1:{port}")
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "cannot start router" in proc.stderr
+
+
+@pytest.mark.parametrize("content, needle", [
+    (None, "No such file"),
+    ('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:7447"] } }', "not 'router'"),
+    ('{ mode: "router", listen: ', "--zenoh-config"),
+])
+def test_router_zenoh_config_errors_are_one_line(tmp_path, content, needle):
+    path = tmp_path / "router.json5"
+    if content is not None:
+        path.write_text(content)
+    proc = _run("router", "--zenoh-config", str(path))
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and ".rs:" not in lines[0], proc.stderr
+
+
+async def test_router_from_a_zenoh_config_file_routes_an_episode(tmp_path):
+    from pathlib import Path
+
+    from samalm.config import load_config
+    from samalm.runtime.launcher import run_episode
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    conf = Path(__file__).resolve().parents[2] / "deploy/zenoh/router.json5"
+    proc = subprocess.Popen(samalm_argv("router", "--zenoh-config", str(conf), "--listen", ep),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        assert "listening on " + ep in proc.stderr.readline()
+        cfg = load_config("fov360_h5_r3", overrides=["method=goal", "sim.time_limit=1.0",
+                                                     "runtime.step_deadline_s=2.0"])
+        rec = await run_episode(cfg, 1, run="it-router-file", llm_url=None, connect=[ep],
+                                out_dir=tmp_path)
+        assert rec.status == "completed", rec.error
+        assert rec.metrics.steps == 4 and all(len(d["commands"]) == 3 for d in rec.decisions)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
