@@ -162,6 +162,11 @@ def comparable_config(cfg: Config | dict[str, Any]) -> dict[str, Any]:
     data = msgspec.to_builtins(cfg) if isinstance(cfg, Config) else dict(cfg)
     data = msgspec.json.decode(msgspec.json.encode(data))  # deep copy, JSON-normal keys
     data.pop("zenoh", None)
+    runtime = data.get("runtime")
+    if isinstance(runtime, dict):
+        # How re-queries and decisions travel costs time, not outcomes (and folders written
+        # before the option existed must still resume).
+        runtime.pop("downlink", None)
     if data.get("method") in LLM_FREE:
         # The references call no LLM and no critic: a sweep that changes llm.* or critic.*
         # for its LLM methods still resumes (and pools) their folders.

@@ -13,6 +13,7 @@ from samalm.eval.cli_eval import prepare_folder
 from samalm.eval.store import (
     EvalFolder,
     atomic_write_bytes,
+    comparable_config,
     find_folders,
     method_label,
     parse_cases,
@@ -159,3 +160,15 @@ def test_references_ignore_llm_and_critic_settings(tmp_path: Path) -> None:
         prepare_folder(tmp_path, "fov90_h5_r3", "samalm",
                        load_config("fov90_h5_r3", None, ["llm.max_tokens=48"]), [1], "",
                        force=False)
+
+
+def test_the_downlink_is_not_part_of_an_experiment(tmp_path: Path) -> None:
+    # runtime.downlink changes how fast a decision travels, not what it is; folders written
+    # before the option existed (no such key in their manifest) resume as well.
+    cfg = load_config("fov90_h5_r3", None, ["runtime.downlink=chain"])
+    prepare_folder(tmp_path, "fov90_h5_r3", "samalm", cfg, [0], "", force=False)
+    _, man = prepare_folder(tmp_path, "fov90_h5_r3", "samalm", load_config("fov90_h5_r3"),
+                            [1], "", force=False)
+    assert man.cases == [0, 1]
+    old = comparable_config(load_config("fov90_h5_r3"))
+    assert "downlink" not in old["runtime"] and "round_deadline_s" in old["runtime"]
