@@ -7,7 +7,7 @@ router's fan-out, a cost the overhead benchmark carries too (stated in its outpu
 
 :func:`classify` is pure:
 
->>> classify("samalm/r1/sim/obs/3", "samalm/r1/"), classify("samalm/r1/chain/0", "samalm/r1/")
+>>> classify("samalm/r1/sim/obs/3", "samalm/r1/"), classify("samalm/r1/chain/0/2", "samalm/r1/")
 ('obs', 'chain')
 >>> classify("samalm/r1/robot/2/cmd", "samalm/r1/")
 'cmd'

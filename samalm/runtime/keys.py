@@ -5,10 +5,11 @@ several teams) share one router without seeing each other::
 
     samalm/<run>/sim/obs/<robot>        Observation for one robot          sim -> robot
     samalm/<run>/sim/state              full state per step (viewers)      sim -> *
-    samalm/<run>/sim/trace              the step's DecisionTrace           leader -> sim
+    samalm/<run>/sim/trace/<robot>      the step's DecisionTrace           leader -> sim
     samalm/<run>/robot/<robot>/cmd      final velocity for this step       robot -> sim
     samalm/<run>/robot/<robot>/detail   prompt/answer of an own proposal   robot -> sim
-    samalm/<run>/chain/<robot>          chain messages addressed to robot  robot -> robot
+    samalm/<run>/chain/<to>/<from>      chain messages from one robot      robot -> robot
+                                        to another
     samalm/<run>/alive/<role>/<id>      liveliness tokens                  (sim, robot)
     samalm/<run>/episode/<n>/result     episode outcome and metrics        sim -> *
 
@@ -19,6 +20,12 @@ several teams) share one router without seeing each other::
 2
 >>> k.detail(4), k.robot_from_key(k.detail(4), k.cmd_prefix, "/detail")
 ('samalm/demo/robot/4/detail', 4)
+>>> k.chain(2, 0), k.chain_sender(k.chain(2, 0), 2), k.chain_sender(k.chain(2, 0), 1)
+('samalm/demo/chain/2/0', 0, None)
+
+The sending robot's id is the last chunk of every key it publishes on, so a router's access
+control can give robot N its own keys only (``deploy/zenoh/secure_config.py``), and a
+receiver drops a message whose ``sender`` is not the key's.
 """
 
 from __future__ import annotations
@@ -50,7 +57,7 @@ class Keys:
         self.cmd_prefix = f"{self.base}/robot/"
         self.chain_prefix = f"{self.base}/chain/"
         self.state = f"{self.base}/sim/state"
-        self.trace = f"{self.base}/sim/trace"
+        self.trace_all = f"{self.base}/sim/trace/*"
         self.cmd_all = f"{self.base}/robot/*/cmd"
         self.detail_all = f"{self.base}/robot/*/detail"  # (cmd_prefix is the robot prefix)
         self.alive_all = f"{self.base}/alive/**"
@@ -67,8 +74,19 @@ class Keys:
     def detail(self, robot: int) -> str:
         return f"{self.cmd_prefix}{robot}/detail"
 
-    def chain(self, robot: int) -> str:
-        return f"{self.chain_prefix}{robot}"
+    def chain(self, to: int, sender: int) -> str:
+        return f"{self.chain_prefix}{to}/{sender}"
+
+    def chain_in(self, robot: int) -> str:
+        """Every chain message addressed to ``robot``, whoever sent it."""
+        return f"{self.chain_prefix}{robot}/*"
+
+    def chain_sender(self, key: str, to: int) -> int | None:
+        """The sender of a chain key addressed to ``to``; None when the key does not fit."""
+        return self.robot_from_key(key, f"{self.chain_prefix}{to}/")
+
+    def trace(self, sender: int) -> str:
+        return f"{self.base}/sim/trace/{sender}"
 
     def alive(self, role: str, ident: int | str) -> str:
         return f"{self.base}/alive/{role}/{ident}"

@@ -16,7 +16,7 @@ One control step, as this robot sees it (DESIGN.md, "One control step"):
    robot's feedback D_i, and the bundles of that round come back up the chain.
 5. The decision travels *down*; every robot publishes its own command (``robot/<me>/cmd``,
    with the hops the decision took). The leader sends the step's decision trace to the
-   simulator (``sim/trace``).
+   simulator (``sim/trace/<me>``).
 
 Down-going messages (re-queries, the decision) add nothing on the way, so by default
 (``runtime.downlink = "fanout"``) the leader sends each robot its own copy on that robot's
@@ -169,7 +169,7 @@ class RobotNode:
     def start(self) -> None:
         k = self.keys
         self.t.subscribe(k.obs(self.id), self._on_obs)
-        self.t.subscribe(k.chain(self.id), self._on_chain)
+        self.t.subscribe(k.chain_in(self.id), self._on_chain)
         self.t.subscribe(k.results, self._on_result)
         self.t.watch_liveliness(k.alive_all, self._on_alive)
         # Declared last: the simulator waits for this token, so our subscriptions must exist.
@@ -368,8 +368,9 @@ class RobotNode:
         if self.episode is not None and msg.episode != self.episode:
             self.codec.drop("episode")
             return
-        if msg.sender == self.id or msg.sender < 0:
-            self.codec.drop("sender")
+        if msg.sender == self.id or msg.sender < 0 or \
+                self.keys.chain_sender(key, self.id) != msg.sender:
+            self.codec.drop("sender")  # robot 1 may not speak for robot 2
             return
         st = self.steps.get(msg.step)
         if st is None:
@@ -478,7 +479,7 @@ class RobotNode:
         return [r for r in reversed(chain) if r != self.id and r not in self.gone]
 
     def _send(self, robot: int, msg: Any) -> None:
-        self.t.publish(self.keys.chain(robot), self.codec.encode(msg))
+        self.t.publish(self.keys.chain(robot, self.id), self.codec.encode(msg))
         self.stats["chain_sent"] += 1
 
     # --- membership ---------------------------------------------------------------------------
@@ -530,7 +531,7 @@ class RobotNode:
                                         actions=actions, hops=(hop,), fanout=fanout))
         self._execute(st, actions.get(self.id), "decision", leader=self.id, hops=())
         trace = {**trace, "decision_hop0": msgspec.to_builtins(sent)}
-        self.t.publish(self.keys.trace, self.codec.encode(
+        self.t.publish(self.keys.trace(self.id), self.codec.encode(
             TraceMsg(episode=self._ep(), step=st.step, sender=self.id, trace=trace)))
 
     # --- commands -----------------------------------------------------------------------------

@@ -19,9 +19,9 @@ Real-time mode: the sim steps at a fixed wall-clock rate (``sim.dt * runtime.rea
 seconds per step) with the latest command of each robot (or its fallback when it has none).
 
 At the end it writes the episode record atomically (with the decision traces the leader sent
-on ``sim/trace``, the prompts and answers each robot sent on ``robot/<id>/detail`` merged back
-into them, and the commands as they arrived, including the hops the decision took down the
-chain), and publishes ``episode/<seed>/result``; robots exit when they see it.
+on ``sim/trace/<leader>``, the prompts and answers each robot sent on ``robot/<id>/detail``
+merged back into them, and the commands as they arrived, including the hops the decision
+took), and publishes ``episode/<seed>/result``; robots exit when they see it.
 
 Flags (and environment): ``--seed`` (0), ``--record PATH`` (default
 ``./episode_<seed>.msgpack``), ``--wait-robots-s`` (60: how long to wait for every robot's
@@ -116,7 +116,7 @@ class SimNode:
     def start(self) -> None:
         k = self.keys
         self.t.subscribe(k.cmd_all, self._on_cmd)
-        self.t.subscribe(k.trace, self._on_trace)
+        self.t.subscribe(k.trace_all, self._on_trace)
         self.t.subscribe(k.detail_all, self._on_detail)
         self.t.watch_liveliness(k.alive_robots, self._on_alive)
         self.t.declare_token(k.alive("sim", 0))
@@ -182,8 +182,9 @@ class SimNode:
         msg: TraceMsg | None = self.codec.decode(payload, (TraceMsg,))
         if msg is None:
             return
-        if msg.sender not in self.env.robot_types:
-            self.codec.drop("sender")
+        sender = Keys.robot_from_key(key, self.keys.trace_all[:-1])
+        if msg.sender not in self.env.robot_types or sender != msg.sender:
+            self.codec.drop("sender")  # robot 1 may not send a trace as robot 2
             return
         if msg.episode != self.seed:
             self.codec.drop("episode")

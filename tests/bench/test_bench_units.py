@@ -71,9 +71,9 @@ def test_classify_keys():
     p = "samalm/r/"
     assert classify(p + "sim/obs/0", p) == "obs"
     assert classify(p + "robot/12/cmd", p) == "cmd"
-    assert classify(p + "chain/3", p) == "chain"
+    assert classify(p + "chain/3/0", p) == "chain"
     assert classify(p + "sim/state", p) == "state"
-    assert classify(p + "sim/trace", p) == "trace"
+    assert classify(p + "sim/trace/0", p) == "trace"
     assert classify(p + "episode/0/result", p) == "result"
     assert classify(p + "alive/robot/0", p) == "other"
 

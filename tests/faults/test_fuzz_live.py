@@ -52,6 +52,7 @@ SEED = 3
 OLD = -10**9  # the step of every template: a flipped bit keeps it far from any real step
 FOREIGN = 999  # the episode of the state and result templates
 SPOOF = "spoofed answer"  # must never reach the record
+FORGED = Velocity(0.987, -0.123)  # a forged decision's velocity: must never be executed
 
 
 def _mk(cls: type, **kw: object) -> msgspec.Struct:
@@ -93,16 +94,20 @@ def _wrong_but_valid(k: Keys, step: int, obs_by_robot) -> list[tuple[str, msgspe
     return [
         (k.cmd(2), _mk(CmdMsg, step=step, robot=1, action=Velocity(1.0, 0.0))),  # 1 speaks for 2
         (k.cmd(9), _mk(CmdMsg, step=step, robot=9, action=Velocity(1.0, 0.0))),  # no such robot
-        (k.chain(0), _mk(BundleMsg, step=step, round=0, sender=42, entries=(), hops=())),
-        (k.chain(1), _mk(BundleMsg, step=step, round=0, sender=1, entries=(), hops=())),  # itself
+        (k.chain(0, 42), _mk(BundleMsg, step=step, round=0, sender=42, entries=(), hops=())),
+        (k.chain(1, 1), _mk(BundleMsg, step=step, round=0, sender=1, entries=(), hops=())),  # self
         # Every robot gets a sender it must refuse (itself), so no counter depends on luck.
-        (k.chain(2), _mk(BundleMsg, step=step, round=0, sender=2, entries=(), hops=())),
-        (k.chain(1), _mk(BundleMsg, step=far, round=0, sender=0, entries=(), hops=())),
-        (k.chain(2), _mk(DecisionMsg, step=far, sender=0, leader=0, chain=(0, 1, 2),
-                         actions={2: Velocity(0.0, 0.0)}, hops=())),
-        (k.chain(2), _mk(DecisionMsg, step=max(0, step - 3), sender=0, leader=0,
-                         chain=(0, 1, 2), actions={2: Velocity(0.0, 0.0)}, hops=())),  # stale
-        (k.trace, _mk(TraceMsg, step=step, sender=77, trace={"spoof": True})),
+        (k.chain(2, 2), _mk(BundleMsg, step=step, round=0, sender=2, entries=(), hops=())),
+        # Robot 1 sending as the leader (robot 0) on its own key: the key names the sender.
+        (k.chain(2, 1), _mk(DecisionMsg, step=step, sender=0, leader=0, chain=(0, 1, 2),
+                            actions={2: FORGED}, hops=())),
+        (k.chain(1, 0), _mk(BundleMsg, step=far, round=0, sender=0, entries=(), hops=())),
+        (k.chain(2, 0), _mk(DecisionMsg, step=far, sender=0, leader=0, chain=(0, 1, 2),
+                            actions={2: Velocity(0.0, 0.0)}, hops=())),
+        (k.chain(2, 0), _mk(DecisionMsg, step=max(0, step - 3), sender=0, leader=0,
+                            chain=(0, 1, 2), actions={2: Velocity(0.0, 0.0)}, hops=())),  # stale
+        (k.trace(77), _mk(TraceMsg, step=step, sender=77, trace={"spoof": True})),
+        (k.trace(1), _mk(TraceMsg, step=step, sender=0, trace={"spoof": True})),  # 1 as 0
         (k.obs(1), _mk(ObsMsg, step=far, obs=obs_by_robot[0], team=(),
                        step_deadline_s=1.0)),  # robot 0's observation on robot 1's key
         (k.result(999), _mk(ResultMsg, episode=999, status="completed", metrics={}, record="")),
@@ -147,8 +152,8 @@ async def test_fuzz_every_key_of_a_live_samalm_run(router, tmp_path, figure):
     wrong_version = [raw.replace(b"\xa1v\x01", b"\xa1v\x07") for raw in valid]
     assert all(w != v for w, v in zip(wrong_version, valid, strict=True))
     obs0 = CrowdEnv(cfg.sim).reset(SEED)
-    keys = [k.obs(r) for r in range(3)] + [k.chain(r) for r in range(3)] + [
-        k.cmd(r) for r in range(3)] + [k.trace, k.state, k.result(SEED)]
+    keys = [k.obs(r) for r in range(3)] + [k.chain(r, (r + 1) % 3) for r in range(3)] + [
+        k.cmd(r) for r in range(3)] + [k.trace(0), k.state, k.result(SEED)]
     # The detail keys get the well-formed spoofs of _wrong_but_valid (their decoding is the
     # codec's, fuzzed on the other keys); spraying them too overloads a 2-core VM.
     rng = random.Random(11)
@@ -216,6 +221,7 @@ async def test_fuzz_every_key_of_a_live_samalm_run(router, tmp_path, figure):
                        for c in d["commands"].values()), d["commands"]
         assert "other_traces" not in d, d["other_traces"]  # nobody else's trace kept
         assert SPOOF not in msgspec.json.encode(d).decode()  # no forged prompt or answer
+        assert all(c["action"] != [FORGED.vx, FORGED.vy] for c in d["commands"].values())
     logs = {c.name: c.log_path for c in ep.children}
     for name, path in logs.items():
         text = path.read_text()

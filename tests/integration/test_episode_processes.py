@@ -208,7 +208,8 @@ async def test_garbage_on_every_key_changes_nothing(router, tmp_path):
     cfg = load_config("fov360_h5_r3", overrides=["method=goal", *SHORT])
     run = "it-garbage"
     k = Keys(run)
-    keys = [k.obs(0), k.obs(1), k.cmd(0), k.cmd(2), k.chain(0), k.chain(1), k.chain(2), k.trace,
+    keys = [k.obs(0), k.obs(1), k.cmd(0), k.cmd(2), k.chain(0, 1), k.chain(1, 0), k.chain(2, 1),
+            k.trace(0),
             k.state, k.result(3)]
     codec = Codec()
     # robot 1's command on robot 2's key, and a newer protocol version:

@@ -43,7 +43,11 @@ def test_keys_of_a_run_namespace():
     k = Keys("ep-7")
     assert k.obs(3) == "samalm/ep-7/sim/obs/3"
     assert k.cmd(12) == "samalm/ep-7/robot/12/cmd"
-    assert k.chain(0) == "samalm/ep-7/chain/0"
+    assert k.chain(0, 2) == "samalm/ep-7/chain/0/2" and k.chain_in(0) == "samalm/ep-7/chain/0/*"
+    assert k.chain_sender("samalm/ep-7/chain/0/2", 0) == 2
+    assert k.chain_sender("samalm/ep-7/chain/0/2", 1) is None  # addressed to robot 0, not 1
+    assert k.chain_sender("samalm/ep-7/chain/0/x", 0) is None
+    assert k.trace(3) == "samalm/ep-7/sim/trace/3" and k.trace_all == "samalm/ep-7/sim/trace/*"
     assert k.alive("robot", 2) == "samalm/ep-7/alive/robot/2"
     assert k.result(4) == "samalm/ep-7/episode/4/result"
     assert Keys.robot_from_key("samalm/ep-7/robot/12/cmd", k.cmd_prefix, "/cmd") == 12
