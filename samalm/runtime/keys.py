@@ -88,6 +88,10 @@ class Keys:
     def trace(self, sender: int) -> str:
         return f"{self.base}/sim/trace/{sender}"
 
+    def trace_sender(self, key: str) -> int | None:
+        """The sender of a trace key; None when the key does not fit."""
+        return self.robot_from_key(key, f"{self.base}/sim/trace/")
+
     def alive(self, role: str, ident: int | str) -> str:
         return f"{self.base}/alive/{role}/{ident}"
 

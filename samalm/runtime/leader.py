@@ -167,14 +167,13 @@ def _start_requery(node: RobotNode, st: StepState, index: int, requests: dict[in
                                 None if fb.suggestion is None
                                 else (fb.suggestion.vx, fb.suggestion.vy))
                 for r, fb in requests.items() if fb is not None}
-    fanout = node.cfg.runtime.downlink == "fanout"
     for dst in node.down_targets(st.chain):
         hop = Hop("requery", index, node.id, dst, time.time())
         rs.add_hops([hop])
         node._send(dst, RequeryMsg(episode=node._ep(), step=st.step, round=index,
                                    sender=node.id,
                                    chain=tuple(st.chain), requested=tuple(sorted(requests)),
-                                   feedback=feedback, hops=(hop,), fanout=fanout))
+                                   feedback=feedback, hops=(hop,), fanout=node.fanout))
     if node.id in requests:
         fb = requests[node.id]
         node._spawn(st, node._propose(st, rs, fb))

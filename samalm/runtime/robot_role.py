@@ -465,6 +465,11 @@ class RobotNode:
                 return r
         return None
 
+    @property
+    def fanout(self) -> bool:
+        """Does this robot, leading, send re-queries and decisions to everyone at once?"""
+        return self.cfg.runtime.downlink == "fanout"
+
     def down_targets(self, chain: tuple[int, ...] | list[int]) -> list[int]:
         """Who this robot (leading) sends a re-query or decision to: every other live robot
         of the chain (``runtime.downlink = "fanout"``), or only the next one ("chain").
@@ -473,7 +478,7 @@ class RobotNode:
         A child's bundle can then reach its parent before the parent's own copy (the router
         forwards the two on different threads); ``_on_bundle`` and ``_on_requery`` handle
         it."""
-        if self.cfg.runtime.downlink == "chain":
+        if not self.fanout:
             nxt = self._next_down(chain)
             return [] if nxt is None else [nxt]
         return [r for r in reversed(chain) if r != self.id and r not in self.gone]
@@ -521,14 +526,13 @@ class RobotNode:
     def decide(self, st: StepState, actions: dict[int, Velocity], trace: dict[str, Any]) -> None:
         """Send the decision down (``runtime.downlink``), execute our own part, send the
         trace to the sim."""
-        fanout = self.cfg.runtime.downlink == "fanout"
         sent: list[Hop] = []
         for dst in self.down_targets(st.chain):
             hop = Hop("decision", 0, self.id, dst, time.time())
             sent.append(hop)
             self._send(dst, DecisionMsg(episode=self._ep(), step=st.step, sender=self.id,
                                         leader=self.id, chain=tuple(st.chain),
-                                        actions=actions, hops=(hop,), fanout=fanout))
+                                        actions=actions, hops=(hop,), fanout=self.fanout))
         self._execute(st, actions.get(self.id), "decision", leader=self.id, hops=())
         trace = {**trace, "decision_hop0": msgspec.to_builtins(sent)}
         self.t.publish(self.keys.trace(self.id), self.codec.encode(

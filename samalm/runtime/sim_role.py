@@ -182,8 +182,7 @@ class SimNode:
         msg: TraceMsg | None = self.codec.decode(payload, (TraceMsg,))
         if msg is None:
             return
-        sender = Keys.robot_from_key(key, self.keys.trace_all[:-1])
-        if msg.sender not in self.env.robot_types or sender != msg.sender:
+        if msg.sender not in self.env.robot_types or self.keys.trace_sender(key) != msg.sender:
             self.codec.drop("sender")  # robot 1 may not send a trace as robot 2
             return
         if msg.episode != self.seed:

@@ -48,6 +48,7 @@ def test_keys_of_a_run_namespace():
     assert k.chain_sender("samalm/ep-7/chain/0/2", 1) is None  # addressed to robot 0, not 1
     assert k.chain_sender("samalm/ep-7/chain/0/x", 0) is None
     assert k.trace(3) == "samalm/ep-7/sim/trace/3" and k.trace_all == "samalm/ep-7/sim/trace/*"
+    assert k.trace_sender(k.trace(3)) == 3 and k.trace_sender("samalm/ep-7/sim/trace/x") is None
     assert k.alive("robot", 2) == "samalm/ep-7/alive/robot/2"
     assert k.result(4) == "samalm/ep-7/episode/4/result"
     assert Keys.robot_from_key("samalm/ep-7/robot/12/cmd", k.cmd_prefix, "/cmd") == 12
