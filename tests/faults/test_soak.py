@@ -24,7 +24,7 @@ from tests.faults.helpers import descendants, established_to, open_fds, rss_kib,
 pytestmark = pytest.mark.slow
 
 PHASE1 = 10
-PHASE2 = 30
+PHASE2 = 100  # ~10 s: enough samples after the first record to see a trend
 
 
 def _shm_fds(pid: int) -> int:
@@ -40,14 +40,18 @@ def _probe(pid: int) -> dict[str, int]:
             "sockets": sockets(pid), "shm": _shm_fds(pid)}
 
 
-async def _sample(pids_of: dict[str, int], samples: dict[str, list[int]], stop: asyncio.Event
-                  ) -> None:
+async def _sample(pids_of: dict[str, int], samples: dict[str, list[int]], stop: asyncio.Event,
+                  warm: asyncio.Event) -> None:
+    # From the first record on: before it the batch's processes are still importing (the
+    # LLM client loads its HTTP stack lazily), which is start-up, not growth.
+    while not stop.is_set() and not warm.is_set():
+        await asyncio.sleep(0.05)
     while not stop.is_set():
         for name, pid in pids_of.items():
             r = rss_kib(pid)
             if r:
                 samples.setdefault(name, []).append(r)
-        await asyncio.sleep(0.25)
+        await asyncio.sleep(0.1)
 
 
 async def test_soak_many_short_episodes(tmp_path, figure):
@@ -96,12 +100,14 @@ async def test_soak_many_short_episodes(tmp_path, figure):
                 await asyncio.sleep(0.2)
 
         finder = asyncio.create_task(find_batch())
-        sampler = asyncio.create_task(_sample(pids, samples, stop))
+        warm = asyncio.Event()
+        sampler = asyncio.create_task(_sample(pids, samples, stop, warm))
         t2 = time.monotonic()
         try:
             recs = await run_episodes(cfg, list(range(100, 100 + PHASE2)), run="soak-batch",
                                       llm_url=stack.llm_url, connect=stack.connect,
-                                      out_dir=tmp_path / "p2")
+                                      out_dir=tmp_path / "p2",
+                                      on_record=lambda i, rec: warm.set())
         finally:
             stop.set()
             await asyncio.gather(finder, sampler)
@@ -127,9 +133,12 @@ async def test_soak_many_short_episodes(tmp_path, figure):
         growth[name] = round((after2[name]["rss_kib"] - base[name]["rss_kib"]) / 1024, 1)
         assert growth[name] < 16, (name, base[name], after1[name], after2[name])
     batch_growth = {}
+    assert sorted(n for n in samples if n not in ("router", "llm")) == [
+        "robot0", "robot1", "robot2", "sim"], samples.keys()
     for name, rss in samples.items():
-        if name in ("router", "llm") or len(rss) < 8:
+        if name in ("router", "llm"):
             continue
+        assert len(rss) >= 20, (name, len(rss))  # else the trend below says nothing
         q = len(rss) // 4
         early, late = statistics.median(rss[q:2 * q]), statistics.median(rss[-q:])
         batch_growth[name] = round((late - early) / 1024, 1)
