@@ -5,7 +5,8 @@
 Builds a real observation of a ``--robots`` team (the benchmark arena, 5 humans), then times
 with ``time.process_time`` (CPU, not wall: the VM's run queue does not count) each piece a
 robot runs per round: world model + text, prompt messages, the HTTP round trip of the LLM
-client to the fake server (TEST DOUBLE, its own process, latency 0; client side CPU only),
+client to the fake server (TEST DOUBLE, its own process, latency 0; client side CPU only;
+both ``llm.http`` stacks, alternated three times),
 the rule local critic, the Entry and its bundle (MessagePack encode + decode), and the
 leader's global critic. Prints one JSON line of ms per call.
 """
@@ -76,11 +77,14 @@ async def _main(a: argparse.Namespace) -> dict[str, Any]:
     out["global_critic_team"] = _cpu_ms(lambda: global_critic(entries, 1.0, params,
                                                               suggest=True), max(10, n // 10))
     with fake_llm_server(latency=0.0) as url:
-        async with LLMClient(LLMConfig(base_url=url), name="parts") as client:
-            actor = LLMActor(client, few_shot=True, fallback="stop")
-            res = await actor.propose(o, text, None, dl)
-            out["llm_actor_call_client_side"] = await _acpu_ms(
-                lambda: actor.propose(o, text, None, dl), n)
+        # Both HTTP stacks under httpx (llm.http), alternated so that load hits both alike.
+        for _ in range(3):
+            for http in ("httpcore", "aiohttp"):
+                async with LLMClient(LLMConfig(base_url=url, http=http), name="parts") as client:
+                    actor = LLMActor(client, few_shot=True, fallback="stop")
+                    res = await actor.propose(o, text, None, dl)
+                    ms = await _acpu_ms(lambda a=actor: a.propose(o, text, None, dl), n)
+                out.setdefault(f"llm_actor_call_client_side_{http}", []).append(ms)
     meta = {"actor": result_trace(res)}
     entry = Entry(robot=0, round=0, obs=o, text=text, action=res.action, score=100.0,
                   reason="ok", meta=meta)

@@ -181,6 +181,9 @@ class LLMConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     timeout_s: float = 20.0  # total budget of one call, retries included
     retries: int = 1
     seed: int = 0
+    # The HTTP machinery under the httpx client: "aiohttp" (httpx-aiohttp's transport, whose
+    # C parser halves the client's CPU per call) or "httpcore" (httpx's own, pure Python).
+    http: Literal["aiohttp", "httpcore"] = "aiohttp"
 
     def __post_init__(self) -> None:
         _require(self.base_url == "" or self.base_url.startswith(("http://", "https://")),
@@ -205,6 +208,10 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # to every robot's chain key at once (one hop each); "chain" passes them down hop by hop
     # (N-1 sequential hops, the brief's reading). Bundles always aggregate up the chain.
     downlink: Literal["fanout", "chain"] = "fanout"
+    # How proposals reach the leader: "chain" (the paper's message chain: each robot waits
+    # for the bundle of the robot below it and forwards it with its own entry, N-1
+    # sequential hops) or "direct" (each robot sends its own entry to the leader, one hop).
+    uplink: Literal["chain", "direct"] = "chain"
 
     def __post_init__(self) -> None:
         _require(self.step_deadline_s > 0, "runtime.step_deadline_s", "must be > 0")

@@ -167,19 +167,17 @@ def comparable_config(cfg: Config | dict[str, Any]) -> dict[str, Any]:
         # How re-queries and decisions travel costs time, not outcomes (and folders written
         # before the option existed must still resume).
         runtime.pop("downlink", None)
+        runtime.pop("uplink", None)
     if data.get("method") in LLM_FREE:
         # The references call no LLM and no critic: a sweep that changes llm.* or critic.*
         # for its LLM methods still resumes (and pools) their folders.
         for key in ("llm", "robot_llm", "critic"):
             data.pop(key, None)
-    llm = data.get("llm")
-    if isinstance(llm, dict):
-        llm.pop("base_url", None)
-        llm.pop("api_key_env", None)
-    for sub in (data.get("robot_llm") or {}).values():
+    # The HTTP stack under the client (llm.http) changes CPU per call, not answers.
+    for sub in [data.get("llm"), *(data.get("robot_llm") or {}).values()]:
         if isinstance(sub, dict):
-            sub.pop("base_url", None)
-            sub.pop("api_key_env", None)
+            for key in ("base_url", "api_key_env", "http"):
+                sub.pop(key, None)
     return data
 
 

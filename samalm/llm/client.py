@@ -187,14 +187,18 @@ class LLMClient:
         key = os.environ.get(cfg.api_key_env, "") if cfg.api_key_env else ""
         if key:
             headers["Authorization"] = f"Bearer {key}"
+        limits = httpx.Limits(max_connections=8, max_keepalive_connections=4)
+        # A plain-HTTP endpoint never uses TLS; building the default SSL context costs
+        # ~85 ms of CPU at every robot process start (perf benchmark).
+        verify = not url.startswith("http://")
+        if transport is None and cfg.http == "aiohttp":
+            transport = _aiohttp_transport(verify, limits)
         self._http = httpx.AsyncClient(
             headers=headers,
             transport=transport,
             timeout=httpx.Timeout(cfg.timeout_s),
-            limits=httpx.Limits(max_connections=8, max_keepalive_connections=4),
-            # A plain-HTTP endpoint never uses TLS; building the default SSL context costs
-            # ~85 ms of CPU at every robot process start (perf benchmark).
-            verify=not cfg.base_url.startswith("http://"),
+            limits=limits,
+            verify=verify,
         )
 
     def __repr__(self) -> str:  # no headers, hence no key
@@ -414,9 +418,32 @@ async def _read_limited(resp: httpx.Response) -> bytes:
     return b"".join(chunks)
 
 
+def _aiohttp_transport(verify: bool, limits: httpx.Limits) -> httpx.AsyncBaseTransport:
+    # Imported here: a client on httpcore never loads aiohttp.
+    from httpx_aiohttp import AiohttpTransport
+
+    return AiohttpTransport(verify=verify, limits=limits)
+
+
+def _dropped_under_aiohttp(exc: httpx.HTTPError) -> bool:
+    """httpx-aiohttp maps a server that hung up mid-answer to ``ConnectError``; the cause
+    says whether a connection was ever made (refused: connect) or broke (dropped)."""
+    cause = exc.__cause__
+    if cause is None or type(cause).__module__.split(".")[0] != "aiohttp":
+        return False
+    import aiohttp
+
+    if isinstance(cause, aiohttp.ClientConnectorError):
+        return False
+    return isinstance(cause, aiohttp.ServerDisconnectedError | aiohttp.ClientOSError
+                      | aiohttp.ClientPayloadError)
+
+
 def _transport_error(exc: httpx.HTTPError) -> LLMError:
     # Messages name the failure class only: httpx messages can carry the URL, never headers,
     # but keeping them short keeps traces readable.
+    if _dropped_under_aiohttp(exc):
+        return LLMDropped(f"connection dropped: {type(exc.__cause__).__name__}")
     if isinstance(exc, httpx.TimeoutException) and not isinstance(exc, httpx.ConnectTimeout):
         return LLMTimeout(f"{type(exc).__name__} before the budget ran out")
     if isinstance(exc, httpx.ConnectError | httpx.ConnectTimeout):

@@ -21,7 +21,10 @@ One control step, as this robot sees it (DESIGN.md, "One control step"):
 Down-going messages (re-queries, the decision) add nothing on the way, so by default
 (``runtime.downlink = "fanout"``) the leader sends each robot its own copy on that robot's
 chain key: one hop for everyone instead of up to N-1 sequential ones. ``"chain"`` passes them
-down hop by hop. The bundles always aggregate up the chain.
+down hop by hop. The bundles aggregate up the chain (``runtime.uplink = "chain"``, the
+paper's message chain), or each robot sends its own entry straight to the leader
+(``"direct"``): through a Zenoh router every robot reaches the leader in one hop anyway, and
+the chain's N-1 sequential wake-ups are then pure latency.
 
 Bounds: every robot's step ends at ``runtime.step_deadline_s`` after its observation arrived;
 a robot that by then has no decision executes its best own proposal, else the configured
@@ -301,6 +304,8 @@ class RobotNode:
 
     def _set_hop_deadline(self, st: StepState, rs: RoundState) -> None:
         d = chainlib.depth(st.chain, self.id)
+        if self.direct_uplink:
+            d = min(d, 1)  # everyone is one hop from the leader
         hop, commit = chainlib.margins(st.budget_s, len(st.chain))
         rs.hop_deadline = Deadline(min(rs.deadline.at, st.deadline.at - commit) - hop * d)
         st.timers.append(asyncio.get_running_loop().call_at(
@@ -336,18 +341,18 @@ class RobotNode:
         if st.leading:
             st.changed.set()
             return
-        par = chainlib.parent(st.chain, self.id)
+        par = self.up_target(st.chain)
         if par is None:
             return
         if rs.forwarded_to is not None and par != rs.forwarded_to:
             rs.forwarded_to, rs.sent = None, set()  # the parent changed: re-send everything
         if rs.forwarded_to is None:
-            kid = chainlib.child(st.chain, self.id)
+            kid = None if self.direct_uplink else chainlib.child(st.chain, self.id)
             ready = rs.own_done and (kid is None or kid in rs.senders)
             if not ready and not rs.hop_deadline.expired():
                 return
-            if not rs.entries and not ready:
-                return
+            if not rs.entries and (not ready or self.direct_uplink):
+                return  # (direct: nobody waits for an empty bundle from a robot not asked)
         new = [e for r, e in sorted(rs.entries.items()) if r not in rs.sent]
         if not new and rs.forwarded_to is not None:
             return
@@ -464,6 +469,18 @@ class RobotNode:
             if r not in self.gone:
                 return r
         return None
+
+    @property
+    def direct_uplink(self) -> bool:
+        """Does this robot send its entries straight to the leader (``runtime.uplink``)?"""
+        return self.cfg.runtime.uplink == "direct"
+
+    def up_target(self, chain: list[int]) -> int | None:
+        """Where this robot's bundle goes: its parent in the chain, or (direct uplink) the
+        leader; None for the leader itself or a robot not in the chain."""
+        if self.direct_uplink:
+            return chain[0] if self.id in chain and chain[0] != self.id else None
+        return chainlib.parent(chain, self.id)
 
     @property
     def fanout(self) -> bool:

@@ -162,13 +162,18 @@ def test_references_ignore_llm_and_critic_settings(tmp_path: Path) -> None:
                        force=False)
 
 
-def test_the_downlink_is_not_part_of_an_experiment(tmp_path: Path) -> None:
-    # runtime.downlink changes how fast a decision travels, not what it is; folders written
-    # before the option existed (no such key in their manifest) resume as well.
-    cfg = load_config("fov90_h5_r3", None, ["runtime.downlink=chain"])
+@pytest.mark.parametrize("timing", [["runtime.downlink=chain"], ["runtime.uplink=direct"],
+                                    ["llm.http=httpcore"]])
+def test_how_messages_travel_is_not_part_of_an_experiment(tmp_path: Path, timing) -> None:
+    # The down- and uplink and the HTTP stack change how fast a decision travels, not what
+    # it is; folders written before the options existed (no such keys in their manifest)
+    # resume as well.
+    cfg = load_config("fov90_h5_r3", None, timing)
     prepare_folder(tmp_path, "fov90_h5_r3", "samalm", cfg, [0], "", force=False)
     _, man = prepare_folder(tmp_path, "fov90_h5_r3", "samalm", load_config("fov90_h5_r3"),
                             [1], "", force=False)
     assert man.cases == [0, 1]
     old = comparable_config(load_config("fov90_h5_r3"))
-    assert "downlink" not in old["runtime"] and "round_deadline_s" in old["runtime"]
+    assert "downlink" not in old["runtime"] and "uplink" not in old["runtime"]
+    assert "round_deadline_s" in old["runtime"]
+    assert "http" not in old["llm"] and "max_tokens" in old["llm"]

@@ -45,22 +45,30 @@ async def test_goal_episode_over_processes_equals_in_process_run(router, tmp_pat
     assert (tmp_path / "episode_3.msgpack").exists()
 
 
-@pytest.mark.parametrize("downlink", ["chain", "fanout"])
-async def test_proposals_travel_up_the_chain_and_decisions_down(router, tmp_path, downlink):
+LINKS = [("chain", "chain"), ("fanout", "chain"), ("fanout", "direct")]  # (down, up)
+
+
+@pytest.mark.parametrize(("downlink", "uplink"), LINKS)
+async def test_proposals_travel_up_the_chain_and_decisions_down(router, tmp_path, downlink,
+                                                                uplink):
     cfg = load_config("fov360_h5_r3", overrides=["method=samalm", "sim.time_limit=1.0",
                                                  "runtime.step_deadline_s=5.0",
-                                                 f"runtime.downlink={downlink}"])
+                                                 f"runtime.downlink={downlink}",
+                                                 f"runtime.uplink={uplink}"])
     with fake_llm_server(latency=0.0) as url:
-        rec = await run_episode(cfg, 0, run=f"it-hops-{downlink}", llm_url=url,
+        rec = await run_episode(cfg, 0, run=f"it-hops-{downlink}-{uplink}", llm_url=url,
                                 connect=router, out_dir=tmp_path)
     assert rec.status == "completed", rec.error
     assert len(rec.decisions) == 4
     for d in rec.decisions:
         chain = d["chain"]
         assert sorted(chain) == [0, 1, 2] and chain[0] == 0 == d["leader"]
-        # Up: the tail's bundle goes to the middle robot, the middle robot's to the leader.
         ups = [(h[2], h[3]) for h in d["rounds"][0]["hops"] if h[0] == "bundle"]
-        assert ups == [(chain[2], chain[1]), (chain[1], chain[0])]
+        if uplink == "chain":
+            # The tail's bundle goes to the middle robot, the middle robot's to the leader.
+            assert ups == [(chain[2], chain[1]), (chain[1], chain[0])]
+        else:  # each robot's own bundle, straight to the leader, in any order
+            assert sorted(ups) == [(r, chain[0]) for r in sorted(chain[1:])]
         # Down: through the middle robot ("chain"), or straight from the leader ("fanout").
         tail = d["commands"][str(chain[2])]
         assert [(h[2], h[3]) for h in tail["hops"]] == (
@@ -102,13 +110,14 @@ async def test_round_past_its_deadline_still_commands_every_robot(router, tmp_pa
     assert wall < 3 * 1.8 + 30  # three bounded steps plus process start-up
 
 
+@pytest.mark.parametrize("uplink", ["chain", "direct"])
 @pytest.mark.parametrize("victim", [0, 1])
 async def test_a_killed_robot_leaves_the_chain_and_a_dead_leader_is_replaced(router, tmp_path,
-                                                                            victim):
+                                                                            victim, uplink):
     cfg = load_config("fov360_h5_r3", overrides=[
         "method=samalm", "sim.time_limit=3.0", "runtime.step_deadline_s=3.0",
-        "runtime.round_deadline_s=1.5"])
-    run = f"it-kill{victim}"
+        "runtime.round_deadline_s=1.5", f"runtime.uplink={uplink}"])
+    run = f"it-kill{victim}-{uplink}"
     with fake_llm_server(latency=0.15) as url:
         cfg = msgspec.structs.replace(cfg, llm=msgspec.structs.replace(cfg.llm, base_url=url),
                                       zenoh=msgspec.structs.replace(cfg.zenoh, connect=router))
@@ -159,15 +168,17 @@ async def test_other_methods_run_through_the_same_runtime(router, tmp_path, meth
             assert "rounds_trace" not in d  # no critics, first proposal executed
 
 
-@pytest.mark.parametrize("downlink", ["chain", "fanout"])
-async def test_requery_travels_down_with_feedback_and_back_up(router, tmp_path, downlink):
+@pytest.mark.parametrize(("downlink", "uplink"), LINKS)
+async def test_requery_travels_down_with_feedback_and_back_up(router, tmp_path, downlink,
+                                                              uplink):
     # z_th = 100: any penalty triggers a re-query (seed 0 has a human inside robot 1's social
     # distance at step 0, hand-checked: local score 95).
     cfg = load_config("fov360_h10_r5", overrides=[
         "method=samalm", "critic.z_th=100", "critic.round_limit=1", "sim.time_limit=0.5",
-        "runtime.step_deadline_s=5.0", f"runtime.downlink={downlink}"])
+        "runtime.step_deadline_s=5.0", f"runtime.downlink={downlink}",
+        f"runtime.uplink={uplink}"])
     with fake_llm_server(latency=0.0) as url:
-        rec = await run_episode(cfg, 0, run=f"it-requery-{downlink}", llm_url=url,
+        rec = await run_episode(cfg, 0, run=f"it-requery-{downlink}-{uplink}", llm_url=url,
                                 connect=router, out_dir=tmp_path)
     assert rec.status == "completed", rec.error
     d = rec.decisions[0]
@@ -183,6 +194,8 @@ async def test_requery_travels_down_with_feedback_and_back_up(router, tmp_path, 
     down = ([("requery", a, b) for a, b in itertools.pairwise(chain)] if downlink == "chain"
             else [("requery", chain[0], b) for b in chain[1:]])
     up = [("bundle", b, a) for a, b in reversed(list(itertools.pairwise(chain)))]
+    if uplink == "direct":  # only the robots asked answer, each straight to the leader
+        up = [("bundle", r, chain[0]) for r in low if r != chain[0]]
     assert sorted(h for h in hops if h[0] == "requery") == sorted(down)
     if downlink == "chain":  # fanout: the hops are recorded as they arrive
         assert [h for h in hops if h[0] == "bundle"] == up

@@ -25,6 +25,7 @@ from samalm.llm.answers import ActorAnswer, CriticAnswer
 from samalm.llm.client import LLMClient, LLMDropped, chat_url, response_format
 from samalm.llm.embedded import free_port
 from tests.helpers.llm_servers import fake_llm_server, fake_script, fake_stats
+from tests.llm import conftest
 from tests.llm.conftest import llm_cfg
 
 MSGS = [
@@ -32,6 +33,15 @@ MSGS = [
     {"role": "user", "content": "self: position (0.00, 0.00), goal (3.00, 4.00)\n"
                                 "preferred speed 1.00 m/s\nsafer velocity: (0.30, -0.40)"},
 ]
+
+
+@pytest.fixture(autouse=True, params=["aiohttp", "httpcore"])
+def http_stack(request, monkeypatch):
+    """Every test here runs on both HTTP stacks under httpx (``llm.http``)."""
+    monkeypatch.setattr(sys.modules[__name__], "llm_cfg",
+                        lambda url="", **kw: conftest.llm_cfg(url, **{"http": request.param,
+                                                                     **kw}))
+    return request.param
 
 
 @pytest.fixture(autouse=True)
@@ -302,3 +312,12 @@ def test_api_key_never_in_logs():
     assert r.returncode == 0, r.stderr[-2000:]
     assert "llm_call_failed" in r.stderr and "llm_retry" in r.stderr
     assert SECRET not in r.stderr and SECRET not in r.stdout
+
+
+async def test_the_configured_http_stack_carries_the_calls(fresh_fake, http_stack):
+    async with LLMClient(llm_cfg(fresh_fake), name="r0") as c:
+        done = await c.complete(MSGS, ActorAnswer, Deadline.after(5))
+        transport = type(c._http._transport).__name__
+    assert done.value is not None
+    assert transport == {"aiohttp": "AiohttpTransport", "httpcore": "AsyncHTTPTransport"}[
+        http_stack]
