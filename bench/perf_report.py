@@ -2,11 +2,13 @@
 
     python bench/perf_report.py [--repeat 3] [--out runs/perf] [--only step,overhead,latency]
                                 [--robots 3,5,10,20,50] [--rounds 1,2,3] [--latency 0.1]
-                                [--sweep-cases 2] [--llm]
+                                [--sweep-cases 2] [--llm] [--set KEY=VALUE ...]
 
 Each benchmark runs as its own ``samalm bench KIND ... --json`` subprocess (exactly the command
 quoted in the table); every JSON line is appended to ``OUT/results.jsonl`` as it arrives, so an
 interrupted report keeps what it measured, and ``--tables-only`` rebuilds the tables from it.
+``--set`` goes to every step, overhead and latency command (compare settings in separate
+``--out`` folders).
 These VMs are shared and noisy: the tables quote medians over the repeats and the load seen.
 """
 
@@ -68,7 +70,9 @@ def plan(a: argparse.Namespace) -> list[tuple[str, list[str], float]]:
         jobs.append(("sweep", ["sweep", "--cases", str(a.sweep_cases)], 3600.0))
     if "llm" in only:
         jobs.append(("llm", ["llm"], 1800.0))
-    return jobs
+    extra = [x for kv in a.set for x in ("--set", kv)]
+    return [(name, args + extra if name in ("step", "overhead", "latency") else args, t)
+            for name, args, t in jobs]
 
 
 def tables(results: list[dict[str, Any]]) -> str:
@@ -144,6 +148,8 @@ def main() -> int:
                     help="bigger teams time one sequential step only (default 20)")
     ap.add_argument("--sweep-cases", type=int, default=2)
     ap.add_argument("--tables-only", action="store_true")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="configuration override for every step/overhead/latency run")
     a = ap.parse_args()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -33,7 +33,7 @@ COPY .build/project /project
 RUN /opt/samalm/bin/pip install --disable-pip-version-check --no-cache-dir -q \
       --no-index --no-deps --target /opt/samalm-app /project/samalm-*.whl
 # Fail the build, not the first run, if something is missing.
-RUN /opt/samalm/bin/python -c "import samalm.cli, zenoh, msgspec, httpx, numpy, pyrvo, llama_cpp" && \
+RUN /opt/samalm/bin/python -c "import samalm.cli, zenoh, msgspec, httpx, httpx_aiohttp, numpy, pyrvo, llama_cpp" && \
     PATH=/opt/samalm-app/bin:$PATH samalm --help >/dev/null
 
 FROM ${BASE}
