@@ -3,7 +3,8 @@
 A benchmark opens one extra client on the router and subscribes to ``samalm/<run>/**``; every
 publication of the run is delivered to it once, so the counts are the run's messages by kind
 (obs, cmd, chain, state, trace, result). The counter adds one subscriber per message to the
-router's fan-out, a cost the overhead benchmark carries too (stated in its output).
+router's fan-out and its own process's work, so the overhead benchmark counts in an episode
+of its own, outside the timed ones.
 
 :func:`classify` is pure:
 

@@ -4,7 +4,9 @@ The step benchmark's setup with the fake LLM answering at once (latency 0): ever
 of a step is then framework (observation fan-out, world model, prompt building, the HTTP
 round trip to the fake server, critics, fusion, chain messages up and down, commands, the
 physics step). A :class:`~samalm.benchmarks.counter.MessageCounter` on the run's namespace
-counts the Zenoh messages (and bytes) per step by kind.
+counts the Zenoh messages (and bytes) per step by kind, in one more episode (the first seed)
+after the timed ones: the counter is one more subscriber on the router and one more process
+on the same cores, which no deployment has, so it must not sit inside the timed steps.
 """
 
 from __future__ import annotations
@@ -45,16 +47,18 @@ async def run_overhead(*, robots: int, rounds: int = 1, steps: int = 12, episode
         raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
     cfg = bench_config(robots=robots, rounds=rounds, steps=steps, method=method,
                        preset=preset, extra=extra)
-    runs, fake = await run_runtime(cfg, pick_seeds(cfg, episodes, steps), latency=0.0,
-                                   count_messages=True,
-                                   llm="fake" if method in LLM_METHODS else "none")
+    seeds = pick_seeds(cfg, episodes, steps)
+    llm = "fake" if method in LLM_METHODS else "none"
+    runs, fake = await run_runtime(cfg, seeds, latency=0.0, llm=llm)
+    counted, _ = await run_runtime(cfg, seeds[:1], latency=0.0, count_messages=True,
+                                   cpu=False, llm=llm)
     walls = [s.wall_s for r in runs for s in r.steps if s.step != 0]
     rounds_seen = sorted({s.rounds for r in runs for s in r.steps if s.step != 0})
     from samalm.benchmarks.cpu import merge_costs
 
     cpu = merge_costs([r.cpu for r in runs])
-    msgs = merge_messages([r.messages for r in runs if r.messages],
-                          [len(r.steps) for r in runs if r.messages])
+    msgs = merge_messages([r.messages for r in counted if r.messages],
+                          [len(r.steps) for r in counted if r.messages])
     return {
         "bench": "overhead", "robots": robots, "rounds": rounds, **describe(cfg),
         "ms_per_step": round(1000 * median(walls), 2) if walls else None,
@@ -71,8 +75,9 @@ async def run_overhead(*, robots: int, rounds: int = 1, steps: int = 12, episode
         "steps_measured": len(walls),
         "degraded_steps": sum(s.degraded for r in runs for s in r.steps if s.step != 0),
         "fake_requests": fake.get("chat_requests"),
-        "note": ("the message counter is one more subscriber on the router; cpu: "
-                 "/proc schedstat of every process, on a CPU and waiting for one"),
+        "note": ("messages: counted in one more, untimed episode of the first seed (the "
+                 "counter is one more subscriber on the router); cpu: /proc schedstat of "
+                 "every process, on a CPU and waiting for one"),
         "episodes": [{"seed": r.seed, "status": r.status, "steps": len(r.steps),
                       "wall_s": round(r.wall_s, 2)} for r in runs],
         "machine": machine(),
