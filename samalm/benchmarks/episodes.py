@@ -73,12 +73,13 @@ def fake_server_stats(url: str) -> dict[str, Any]:
 
 async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
                       count_messages: bool = False, out_dir: Path | None = None,
-                      llm: str = "fake", cpu: bool = True
+                      llm: str = "fake", cpu: bool = True, count_after: list[int] | None = None
                       ) -> tuple[list[EpisodeRun], dict[str, Any]]:
     """Run ``seeds`` one after another through the runtime; returns the runs and fake stats.
 
     ``llm``: "fake" (the TEST DOUBLE with ``latency`` seconds per answer) or "none" (for the
-    non-LLM methods).
+    non-LLM methods). ``count_after``: seeds run once more on the same stack afterwards, with
+    the message counter and without CPU sampling; their runs follow those of ``seeds``.
     """
     from samalm.runtime.launcher import LocalStack
 
@@ -95,8 +96,10 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
         try:
             for seed in seeds:
                 runs.append(await _one(cfg, seed, stack, out_dir, count_messages, cpu))
-            if stack.llm_url:
+            if stack.llm_url:  # before count_after: the counts are of the timed runs
                 stats = await asyncio.to_thread(fake_server_stats, stack.llm_url)
+            for seed in count_after or []:
+                runs.append(await _one(cfg, seed, stack, out_dir, True, False))
         finally:
             await asyncio.shield(asyncio.to_thread(stack.stop))
     finally:

@@ -49,9 +49,8 @@ async def run_overhead(*, robots: int, rounds: int = 1, steps: int = 12, episode
                        preset=preset, extra=extra)
     seeds = pick_seeds(cfg, episodes, steps)
     llm = "fake" if method in LLM_METHODS else "none"
-    runs, fake = await run_runtime(cfg, seeds, latency=0.0, llm=llm)
-    counted, _ = await run_runtime(cfg, seeds[:1], latency=0.0, count_messages=True,
-                                   cpu=False, llm=llm)
+    runs, fake = await run_runtime(cfg, seeds, latency=0.0, llm=llm, count_after=seeds[:1])
+    runs, counted = runs[:len(seeds)], runs[len(seeds):]
     walls = [s.wall_s for r in runs for s in r.steps if s.step != 0]
     rounds_seen = sorted({s.rounds for r in runs for s in r.steps if s.step != 0})
     from samalm.benchmarks.cpu import merge_costs

@@ -164,8 +164,8 @@ def comparable_config(cfg: Config | dict[str, Any]) -> dict[str, Any]:
     data.pop("zenoh", None)
     runtime = data.get("runtime")
     if isinstance(runtime, dict):
-        # How re-queries and decisions travel costs time, not outcomes (and folders written
-        # before the option existed must still resume).
+        # How proposals, re-queries and decisions travel costs time, not outcomes (and
+        # folders written before the options existed must still resume).
         runtime.pop("downlink", None)
         runtime.pop("uplink", None)
     if data.get("method") in LLM_FREE:

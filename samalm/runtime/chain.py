@@ -43,25 +43,35 @@ def chain_order(positions: Mapping[int, tuple[float, float]], alive: Iterable[in
     return order
 
 
-def parent(order: list[int], robot: int) -> int | None:
-    """The next robot up (towards the leader); None for the leader or a robot not in the chain."""
+def parent(order: list[int], robot: int, *, direct: bool = False) -> int | None:
+    """Where ``robot``'s bundle goes: the next robot up (towards the leader), or the leader
+    itself with a ``direct`` uplink; None for the leader or a robot not in the chain.
+
+    >>> parent([0, 2, 1], 1), parent([0, 2, 1], 1, direct=True), parent([0, 2, 1], 0, direct=True)
+    (2, 0, None)
+    """
     if robot not in order:
         return None
     i = order.index(robot)
-    return order[i - 1] if i > 0 else None
+    if i == 0:
+        return None
+    return order[0] if direct else order[i - 1]
 
 
-def child(order: list[int], robot: int) -> int | None:
-    """The next robot down; None for the tail or a robot not in the chain."""
-    if robot not in order:
+def child(order: list[int], robot: int, *, direct: bool = False) -> int | None:
+    """Whose bundle ``robot`` waits for: the next robot down; None for the tail, a robot not
+    in the chain, or anyone with a ``direct`` uplink (nobody forwards through another)."""
+    if direct or robot not in order:
         return None
     i = order.index(robot)
     return order[i + 1] if i + 1 < len(order) else None
 
 
-def depth(order: list[int], robot: int) -> int:
-    """Hops from the leader (0 for the leader); len(order) for a robot not in the chain."""
-    return order.index(robot) if robot in order else len(order)
+def depth(order: list[int], robot: int, *, direct: bool = False) -> int:
+    """Hops from the leader (0 for the leader); len(order) for a robot not in the chain. With
+    a ``direct`` uplink everyone else is one hop away."""
+    d = order.index(robot) if robot in order else len(order)
+    return min(d, 1) if direct else d
 
 
 def below(order: list[int], robot: int) -> list[int]:

@@ -303,9 +303,7 @@ class RobotNode:
         return rs
 
     def _set_hop_deadline(self, st: StepState, rs: RoundState) -> None:
-        d = chainlib.depth(st.chain, self.id)
-        if self.direct_uplink:
-            d = min(d, 1)  # everyone is one hop from the leader
+        d = chainlib.depth(st.chain, self.id, direct=self.direct_uplink)
         hop, commit = chainlib.margins(st.budget_s, len(st.chain))
         rs.hop_deadline = Deadline(min(rs.deadline.at, st.deadline.at - commit) - hop * d)
         st.timers.append(asyncio.get_running_loop().call_at(
@@ -341,13 +339,13 @@ class RobotNode:
         if st.leading:
             st.changed.set()
             return
-        par = self.up_target(st.chain)
+        par = chainlib.parent(st.chain, self.id, direct=self.direct_uplink)
         if par is None:
             return
         if rs.forwarded_to is not None and par != rs.forwarded_to:
             rs.forwarded_to, rs.sent = None, set()  # the parent changed: re-send everything
         if rs.forwarded_to is None:
-            kid = None if self.direct_uplink else chainlib.child(st.chain, self.id)
+            kid = chainlib.child(st.chain, self.id, direct=self.direct_uplink)
             ready = rs.own_done and (kid is None or kid in rs.senders)
             if not ready and not rs.hop_deadline.expired():
                 return
@@ -474,13 +472,6 @@ class RobotNode:
     def direct_uplink(self) -> bool:
         """Does this robot send its entries straight to the leader (``runtime.uplink``)?"""
         return self.cfg.runtime.uplink == "direct"
-
-    def up_target(self, chain: list[int]) -> int | None:
-        """Where this robot's bundle goes: its parent in the chain, or (direct uplink) the
-        leader; None for the leader itself or a robot not in the chain."""
-        if self.direct_uplink:
-            return chain[0] if self.id in chain and chain[0] != self.id else None
-        return chainlib.parent(chain, self.id)
 
     @property
     def fanout(self) -> bool:
