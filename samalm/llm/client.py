@@ -29,6 +29,7 @@ put in an exception message.
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import os
 import time
@@ -153,6 +154,43 @@ def response_format(dialect: ConcreteDialect, answer_type: type) -> dict[str, An
     }
 
 
+@functools.lru_cache(maxsize=64)
+def _encoded_response_format(dialect: ConcreteDialect, answer_type: type) -> msgspec.Raw | None:
+    # The schema is the same in every call; building and encoding it each time was ~10 % of
+    # the client's CPU per call (copying the schema dict, then encoding it).
+    rf = response_format(dialect, answer_type)
+    return None if rf is None else msgspec.Raw(msgspec.json.encode(rf))
+
+
+class _SetCookieOnly(httpx.Cookies):
+    """httpx's cookie jar, consulted only when a response sets a cookie.
+
+    httpx wraps every response and request in urllib's cookie adapters to look for
+    ``Set-Cookie``; that was ~15 % of the client's CPU per call. An LLM endpoint almost never
+    sets one, but a load balancer's sticky-session cookie (which keeps a robot's prompt
+    prefix cached on one replica) still works.
+    """
+
+    def extract_cookies(self, response: httpx.Response) -> None:
+        if "set-cookie" in response.headers:
+            super().extract_cookies(response)
+
+
+class _AsyncClient(httpx.AsyncClient):
+    def __init__(self, **kwargs: Any) -> None:
+        cookies = kwargs.pop("cookies", None)
+        super().__init__(**kwargs)
+        self.cookies = cookies  # through our setter: the base class sets its own attribute
+
+    @property  # type: ignore[override]
+    def cookies(self) -> httpx.Cookies:
+        return self._samalm_cookies
+
+    @cookies.setter
+    def cookies(self, cookies: Any) -> None:
+        self._samalm_cookies = _SetCookieOnly(cookies)
+
+
 class LLMClient:
     """One robot's connection to its chat endpoint.
 
@@ -179,6 +217,7 @@ class LLMClient:
         self.cfg = cfg
         self.name = name
         self.url = chat_url(url)
+        self._chat_url = httpx.URL(self.url)  # parsed once: httpx re-parses a str per call
         self.stats = LLMStats()
         self._dialect: ConcreteDialect = (
             _DETECTED.get(self.url, "json_schema") if cfg.dialect == "auto" else cfg.dialect
@@ -193,7 +232,7 @@ class LLMClient:
         verify = not url.startswith("http://")
         if transport is None and cfg.http == "aiohttp":
             transport = _aiohttp_transport(verify, limits)
-        self._http = httpx.AsyncClient(
+        self._http = _AsyncClient(
             headers=headers,
             transport=transport,
             timeout=httpx.Timeout(cfg.timeout_s),
@@ -329,13 +368,13 @@ class LLMClient:
             "seed": self.cfg.seed,
             "stream": False,
         }
-        rf = response_format(self._dialect, answer_type)
+        rf = _encoded_response_format(self._dialect, answer_type)
         if rf is not None:
             body["response_format"] = rf
         timeout = max(0.01, budget.remaining())
         try:
             async with self._http.stream(
-                "POST", self.url, content=msgspec.json.encode(body),
+                "POST", self._chat_url, content=msgspec.json.encode(body),
                 headers={"Content-Type": "application/json"}, timeout=timeout,
             ) as resp:
                 raw = await _read_limited(resp)

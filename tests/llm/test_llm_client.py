@@ -9,6 +9,7 @@ import sys
 import textwrap
 import time
 
+import httpx
 import msgspec
 import pytest
 
@@ -321,3 +322,17 @@ async def test_the_configured_http_stack_carries_the_calls(fresh_fake, http_stac
     assert done.value is not None
     assert transport == {"aiohttp": "AiohttpTransport", "httpcore": "AsyncHTTPTransport"}[
         http_stack]
+
+
+async def test_cookies_are_read_only_from_responses_that_set_one():
+    """The client skips httpx's per-response cookie work unless a Set-Cookie arrives; a
+    load balancer's sticky-session cookie must still go back on the next request."""
+    async with LLMClient(llm_cfg("http://127.0.0.1:9"), name="r0") as c:
+        jar = c._http.cookies
+        req = c._http.build_request("POST", c.url)
+        jar.extract_cookies(httpx.Response(200, request=req, content=b"{}"))
+        assert len(jar.jar) == 0
+        jar.extract_cookies(httpx.Response(200, request=req, content=b"{}",
+                                           headers={"Set-Cookie": "replica=b; Path=/"}))
+        assert dict(jar) == {"replica": "b"}
+        assert c._http.build_request("POST", c.url).headers["cookie"] == "replica=b"
