@@ -25,13 +25,13 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import msgspec
 
-from samalm.config import Config
+from samalm.config import Config, ZenohConfig
 from samalm.errors import ConfigError, SamalmError
 from samalm.logs import get_logger
 from samalm.runtime.agent import LLM_METHODS
@@ -194,6 +194,23 @@ async def run_episode(cfg: Config, seed: int, *, run: str, llm_url: str | None,
     return records[0]
 
 
+def process_zenoh(zcfg: ZenohConfig, connect: Sequence[str]) -> ZenohConfig:
+    """The Zenoh settings of the simulator and robot processes the launcher starts.
+
+    They connect to the stack's router. ``zenoh.mode = "peer"`` is kept: the processes then
+    also open direct links to each other (found through the router's gossip), so a message
+    skips the router's hop and its process wake-up, and a router that dies after start-up
+    costs nothing. Anything else (the default "client", or "router") runs as a client.
+
+    >>> process_zenoh(ZenohConfig(mode="peer"), ["tcp/127.0.0.1:7447"]).mode
+    'peer'
+    >>> process_zenoh(ZenohConfig(mode="router"), []).mode
+    'client'
+    """
+    mode = "peer" if zcfg.mode == "peer" else "client"
+    return msgspec.structs.replace(zcfg, mode=mode, connect=list(connect))
+
+
 async def run_episodes(cfg: Config, seeds: list[int], *, run: str, llm_url: str | None,
                        connect: list[str], out_dir: Path, timeout_s: float | None = None,
                        record_paths: list[Path] | None = None,
@@ -220,8 +237,7 @@ async def run_episodes(cfg: Config, seeds: list[int], *, run: str, llm_url: str 
     if cfg.method in LLM_METHODS and not any(
             cfg.llm_for(r).base_url for r in range(cfg.sim.robots)):
         raise ConfigError(f"method {cfg.method!r} needs an LLM endpoint (llm_url)")
-    cfg = msgspec.structs.replace(
-        cfg, zenoh=msgspec.structs.replace(cfg.zenoh, mode="client", connect=list(connect)))
+    cfg = msgspec.structs.replace(cfg, zenoh=process_zenoh(cfg.zenoh, connect))
     conf = write_config_json(cfg, out_dir / f"{run}.config.json")
     paths = [Path(p) for p in record_paths] if record_paths else [
         out_dir / f"episode_{s}.msgpack" for s in seeds]

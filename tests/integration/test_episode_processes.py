@@ -316,3 +316,53 @@ async def test_a_batch_of_episodes_with_one_set_of_processes(router, tmp_path):
     # One simulator and one process per robot served all three episodes.
     assert sorted(p.name for p in (tmp_path / "logs").iterdir()) == [
         "it-batch-robot0.log", "it-batch-robot1.log", "it-batch-robot2.log", "it-batch-sim.log"]
+
+
+async def test_peers_link_directly_so_a_router_killed_mid_episode_costs_nothing(tmp_path):
+    """``zenoh.mode = "peer"``: the processes find each other through the router, then talk
+    over their own links. In client mode the same outage costs steps (the test above)."""
+    import doctest
+
+    from samalm.runtime import launcher
+    from samalm.runtime.procs import free_port, wait_port
+
+    assert doctest.testmod(launcher).failed == 0  # process_zenoh keeps "peer"
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    router = start_child("router", samalm_argv("router", "--listen", ep),
+                         log_path=tmp_path / "router.log")
+    assert wait_port("127.0.0.1", port, 20.0)
+    cfg = load_config("fov360_h5_r3", overrides=["method=samalm", "sim.time_limit=3.0",
+                                                 "runtime.step_deadline_s=3.0"])
+    fake = fake_llm_server(latency=0.15)  # ~0.2 s per step: the kill lands mid-episode
+    url = fake.__enter__()
+    cfg = msgspec.structs.replace(cfg, llm=msgspec.structs.replace(cfg.llm, base_url=url),
+                                  zenoh=launcher.process_zenoh(
+                                      msgspec.structs.replace(cfg.zenoh, mode="peer"), [ep]))
+    conf = write_config_json(cfg, tmp_path / "cfg.json")
+    common = ["--config-json", str(conf), "--run", "it-peer"]
+    path = tmp_path / "ep.msgpack"
+    sim = start_child("sim", samalm_argv("sim", *common, "--seed", "4", "--record", str(path)),
+                      log_path=tmp_path / "sim.log")
+    robots = [start_child(f"r{i}", samalm_argv("robot", *common, "--id", str(i)),
+                          log_path=tmp_path / f"r{i}.log") for i in range(3)]
+    try:
+        await wait_state_step([ep], "it-peer", 2)
+        router.signal(signal.SIGKILL)
+        assert await router.wait(5.0) is not None
+        killed_at = time.time()
+        assert await sim.wait(90.0) == 0, sim.log_tail()
+        for r in robots:
+            assert await r.wait(10.0) == 0, r.log_tail()
+    finally:
+        await stop_children([sim, *robots, router])
+        fake.__exit__(None, None, None)
+    rec = read_record(path)
+    assert rec.status == "completed"
+    assert [e for e in rec.events if e.kind == "robot_failed"] == []
+    assert rec.metrics.missing_commands == 0
+    walls = [h[4] for d in rec.decisions for c in d["commands"].values() for h in c["hops"]]
+    assert sum(w > killed_at for w in walls) >= 5 * 2, "too few decisions after the kill"
+    for d in rec.decisions:
+        assert sorted(d["commands"]) == ["0", "1", "2"] and d["sim_fallback"] == []
+        assert all(c["source"] == "decision" for c in d["commands"].values())
