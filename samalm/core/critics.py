@@ -302,25 +302,31 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
     d_now = _pairwise(pos)
     d_fut = np.stack([_pairwise(p) for p in traj])  # (S, B, B)
     first = np.argmax(d_fut < limit[None], axis=0)  # first step inside the limit (or 0)
-    for i, j in zip(*np.triu_indices(len(pos), 1), strict=True):
-        if i >= n_nav:  # two parked robots: nobody's action
-            continue
+    # Every pair at once; the Python loop below visits only the pairs that break a clause,
+    # in the same (row-major) order as before (1 225 pairs at 50 robots).
+    iu, ju = np.triu_indices(len(pos), 1)
+    lim_p = limit[iu, ju]
+    now_p = d_now[iu, ju]
+    st_p = first[iu, ju]
+    fut_p = d_fut[st_p, iu, ju]
+    hit = (iu < n_nav) & ((now_p < lim_p) | (fut_p < lim_p))  # two parked robots: nobody's
+    for q in np.flatnonzero(hit):
+        i, j = int(iu[q]), int(ju[q])
         a, b = names[i], names[j]
-        if d_now[i, j] < limit[i, j]:
+        if now_p[q] < lim_p[q]:
             penalties.append(Penalty(clause="robot_collision_now", amount=10.0, count=1,
-                                     robots=[a, b], distance=float(d_now[i, j]),
-                                     limit=float(limit[i, j])))
-            sentences.append(f"robot-{a} and robot-{b} are {d_now[i, j]:.2f} m apart now; "
-                             f"collision limit is {limit[i, j]:.2f} m (-10)")
-        st = int(first[i, j])
-        if d_fut[st, i, j] < limit[i, j]:
+                                     robots=[a, b], distance=float(now_p[q]),
+                                     limit=float(lim_p[q])))
+            sentences.append(f"robot-{a} and robot-{b} are {now_p[q]:.2f} m apart now; "
+                             f"collision limit is {lim_p[q]:.2f} m (-10)")
+        if fut_p[q] < lim_p[q]:
             penalties.append(Penalty(clause="robot_collision_next", amount=10.0, count=1,
-                                     robots=[a, b], distance=float(d_fut[st, i, j]),
-                                     limit=float(limit[i, j])))
+                                     robots=[a, b], distance=float(fut_p[q]),
+                                     limit=float(lim_p[q])))
             sentences.append(f"joint action brings robot-{a} and robot-{b} within "
-                             f"{d_fut[st, i, j]:.2f} m at t+{st + 1}; collision limit is "
-                             f"{limit[i, j]:.2f} m (-10)")
-            conflicted.update(k for k in (int(i), int(j)) if k < n_nav)
+                             f"{fut_p[q]:.2f} m at t+{int(st_p[q]) + 1}; collision limit is "
+                             f"{lim_p[q]:.2f} m (-10)")
+            conflicted.update(k for k in (i, j) if k < n_nav)
 
     if time > params.time_penalty_after:
         t_m = float(np.mean([params.t_m.get(o.me.type, params.default_t_m) for o, _ in nav]))
@@ -332,10 +338,8 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
                              f"the robots' mean navigation time {t_m:.2f} s "
                              f"(-{_amt(amount)})")
 
-    risky = [o.me.id for o, a in nav
-             if int(local_check(o, np.array([[a.vx, a.vy]]), k=params.k,
-                                margin=params.collision_margin).social_k[0].sum())
-             > params.n_th]
+    inside_k = _humans_inside_at_k(nav, params.k)
+    risky = [o.me.id for (o, _), n in zip(nav, inside_k, strict=True) if n > params.n_th]
     if len(risky) > len(nav) / 2:
         amount = 15.0 * len(risky)
         penalties.append(Penalty(clause="team_high_risk", amount=amount, count=len(risky),
@@ -357,6 +361,25 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
         f"ok: {len(nav)} robots keep apart and fewer than half are in high-risk areas")
     return CriticResult(score=100.0 - total, reason=reason, penalties=penalties,
                         suggestions=suggestions)
+
+
+def _humans_inside_at_k(nav: Sequence[tuple[Observation, Velocity]], k: int) -> np.ndarray:
+    """(R,) for each robot, the humans it sees inside its social distance at t+k under its
+    action: ``local_check(o, [a], k=k).social_k[0].sum()`` for all robots in one pass (the
+    same arithmetic in the same order, so a borderline distance counts the same). One
+    ``local_check`` per robot was most of the global critic's time: ~40 us each."""
+    rows = [(i, h.px - o.me.px, h.py - o.me.py, h.vx - a.vx, h.vy - a.vy,
+             o.me.rho_pref + o.me.radius, h.radius, o.dt)
+            for i, (o, a) in enumerate(nav) for h in o.humans]
+    if not rows:
+        return np.zeros(len(nav), dtype=np.int64)
+    m = np.array(rows, dtype=np.float64)
+    t = np.float64(k) * m[:, 7]
+    rx = m[:, 1] + t * m[:, 3]
+    ry = m[:, 2] + t * m[:, 4]
+    inside = np.sqrt(rx * rx + ry * ry) < m[:, 5] + m[:, 6]
+    return np.bincount(m[:, 0].astype(np.int64), weights=inside,
+                       minlength=len(nav)).astype(np.int64)
 
 
 def _parked(entries: Sequence[tuple[Observation, Velocity]], navigating: set[int]

@@ -174,3 +174,30 @@ def msgspec_replace(x, **kw):
     import msgspec
 
     return msgspec.structs.replace(x, **kw)
+
+
+def test_team_high_risk_counts_match_one_local_check_per_robot():
+    """The global critic counts every robot's humans inside dis_s at t+k in one pass; it must
+    agree with Eq. 5's own check (``local_check``) robot by robot, borderline cases too."""
+    import random
+
+    import numpy as np
+
+    from samalm.core.checks import local_check
+    from samalm.core.critics import _humans_inside_at_k
+
+    from .scenes import human
+
+    rng = random.Random(7)
+    for _ in range(300):
+        nav = []
+        for rid in range(rng.randint(1, 6)):
+            hs = [human(10 * rid + j, rng.uniform(-3, 3), rng.uniform(-3, 3),
+                        rng.uniform(-1, 1), rng.uniform(-1, 1)) for j in range(rng.randint(0, 8))]
+            o, a = entry(rid, rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-1, 1),
+                         rng.uniform(-1, 1), humans=hs)
+            nav.append((o, a))
+        k = rng.randint(1, 6)
+        want = [int(local_check(o, np.array([[a.vx, a.vy]]), k=k).social_k[0].sum())
+                for o, a in nav]
+        assert _humans_inside_at_k(nav, k).tolist() == want
