@@ -32,14 +32,19 @@ def chain_order(positions: Mapping[int, tuple[float, float]], alive: Iterable[in
     ids = sorted(i for i in set(alive) if i in positions)
     if not ids:
         return []
+    # Every robot runs this on every observation, before its LLM call: a plain loop over
+    # the remaining ids (sorted, so the first strict minimum is the lower id on a tie) is
+    # twice as cheap as min() with a key (0.33 -> 0.18 ms at 50 robots).
     order = [ids[0]]
-    remaining = set(ids[1:])
+    remaining = [(j, *positions[j]) for j in ids[1:]]
     while remaining:
         cx, cy = positions[order[-1]]
-        nxt = min(remaining, key=lambda j: (math.hypot(positions[j][0] - cx,
-                                                       positions[j][1] - cy), j))
-        order.append(nxt)
-        remaining.discard(nxt)
+        best, best_d = 0, math.inf
+        for k, (_, x, y) in enumerate(remaining):
+            d = math.hypot(x - cx, y - cy)
+            if d < best_d:
+                best, best_d = k, d
+        order.append(remaining.pop(best)[0])
     return order
 
 
