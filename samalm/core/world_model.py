@@ -261,7 +261,10 @@ def _hints(obs: Observation, k: int, n_th: int, samples: int) -> Hints:
 
 
 def _f(x: float, nd: int = 2) -> str:
-    return f"{round(x, nd) + 0.0:.{nd}f}"  # "+ 0.0": no "-0.00"
+    # ~100 numbers per text, rendered by every robot before its LLM call: formatting once
+    # and dropping the sign of a negative zero ("-0.00") is half the cost of round() first.
+    s = f"{x:.2f}" if nd == 2 else f"{x:.{nd}f}"
+    return s[1:] if s[0] == "-" and not s.strip("-0.") else s
 
 
 def _s(x: float) -> str:
