@@ -6,7 +6,9 @@
 Each quoted benchmark runs as ``samalm bench ... --set A --json``, then with ``--set B``, and
 that pair ``--repeat`` times (A, B, A, B, ...), so that the machine's load drifts over both
 settings alike: on these shared VMs only figures measured in one sitting are comparable.
-``--a``/``--b`` take several ``KEY=VALUE`` separated by commas, or ``-`` for the defaults.
+``--a``/``--b`` take several ``KEY=VALUE`` separated by commas, or ``-`` for the defaults;
+``--a-dir``/``--b-dir`` run that side from another checkout (old code against new:
+``git worktree add /tmp/old COMMIT``, then ``--a - --a-dir /tmp/old --b -``).
 Every JSON line goes to ``--out`` as it arrives. The figure compared is the benchmark's
 headline: ``ratio`` (step), ``ms_per_step`` (overhead), ``p50_ms``/``p90_ms`` (latency),
 ``wall_s`` (sweep); plus the whole-system CPU per step where the benchmark reports it.
@@ -47,6 +49,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--a", required=True)
     ap.add_argument("--b", required=True)
+    ap.add_argument("--a-dir", type=Path, default=None)
+    ap.add_argument("--b-dir", type=Path, default=None)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--timeout", type=float, default=900.0)
     ap.add_argument("--out", type=Path, default=Path("runs/pair.jsonl"))
@@ -56,16 +60,19 @@ def main() -> int:
     rows: dict[tuple[str, str], list[dict[str, float]]] = {}
     for i in range(a.repeat):
         for b in a.benchmarks:
-            for side, spec in (("a", a.a), ("b", a.b)):
-                out = bench([*shlex.split(b), *sets(spec)], a.timeout)
+            for side, spec, cwd in (("a", a.a, a.a_dir), ("b", a.b, a.b_dir)):
+                out = bench([*shlex.split(b), *sets(spec)], a.timeout, cwd)
                 if out is None:
                     continue
-                out.update(pair_side=side, pair_setting=spec, pair_run=i)
+                out.update(pair_side=side, pair_setting=spec, pair_run=i,
+                           pair_dir=str(cwd or Path.cwd()))
                 with a.out.open("a") as f:
                     f.write(json.dumps(out) + "\n")
                 rows.setdefault((b, side), []).append(figures(out))
                 print(f"{b} [{spec}] run {i}: {figures(out)}", flush=True)
-    print(f"\n| benchmark | figure | {a.a} | {a.b} |\n|---|---|---:|---:|")
+    name = {s: f"{spec}{f' ({d})' if d else ''}" for s, spec, d in
+            (("a", a.a, a.a_dir), ("b", a.b, a.b_dir))}
+    print(f"\n| benchmark | figure | {name['a']} | {name['b']} |\n|---|---|---:|---:|")
     for b in a.benchmarks:
         keys = sorted({k for side in "ab" for r in rows.get((b, side), []) for k in r})
         for k in keys:

@@ -25,10 +25,13 @@ from pathlib import Path
 from typing import Any
 
 
-def bench(args: list[str], timeout: float) -> dict[str, Any] | None:
+def bench(args: list[str], timeout: float, cwd: Path | None = None) -> dict[str, Any] | None:
+    """``samalm bench ARGS --json`` run from ``cwd`` (another checkout's code: ``-m`` puts
+    the working directory first on the import path, for every process the bench starts)."""
     cmd = [sys.executable, "-m", "samalm.cli", "bench", *args, "--json"]
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False,
+                              cwd=cwd)
     except subprocess.TimeoutExpired:
         print(f"  timed out: samalm bench {' '.join(args)}", file=sys.stderr)
         return None
