@@ -69,7 +69,7 @@ def main() -> int:
                 with a.out.open("a") as f:
                     f.write(json.dumps(out) + "\n")
                 rows.setdefault((b, side), []).append(figures(out))
-                print(f"{b} [{spec}] run {i}: {figures(out)}", flush=True)
+                print(f"{b} [{side}: {spec} {cwd or ''}] run {i}: {figures(out)}", flush=True)
     name = {s: f"{spec}{f' ({d})' if d else ''}" for s, spec, d in
             (("a", a.a, a.a_dir), ("b", a.b, a.b_dir))}
     print(f"\n| benchmark | figure | {name['a']} | {name['b']} |\n|---|---|---:|---:|")
