@@ -201,14 +201,18 @@ def process_zenoh(zcfg: ZenohConfig, connect: Sequence[str]) -> ZenohConfig:
     also open direct links to each other (found through the router's gossip), so a message
     skips the router's hop and its process wake-up, and a router that dies after start-up
     costs nothing. Anything else (the default "client", or "router") runs as a client.
+    ``listen`` is cleared: the processes share one host, so each peer listens on a port of
+    its own (``tcp/127.0.0.1:0``) rather than all on one configured endpoint.
 
-    >>> process_zenoh(ZenohConfig(mode="peer"), ["tcp/127.0.0.1:7447"]).mode
-    'peer'
+    >>> z = process_zenoh(ZenohConfig(mode="peer", listen=["tcp/0.0.0.0:7448"]),
+    ...                   ["tcp/127.0.0.1:7447"])
+    >>> z.mode, z.connect, z.listen
+    ('peer', ['tcp/127.0.0.1:7447'], [])
     >>> process_zenoh(ZenohConfig(mode="router"), []).mode
     'client'
     """
     mode = "peer" if zcfg.mode == "peer" else "client"
-    return msgspec.structs.replace(zcfg, mode=mode, connect=list(connect))
+    return msgspec.structs.replace(zcfg, mode=mode, connect=list(connect), listen=[])
 
 
 async def run_episodes(cfg: Config, seeds: list[int], *, run: str, llm_url: str | None,

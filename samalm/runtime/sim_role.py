@@ -120,6 +120,16 @@ class SimNode:
         self.t.subscribe(k.detail_all, self._on_detail)
         self.t.watch_liveliness(k.alive_robots, self._on_alive)
         self.t.declare_token(k.alive("sim", 0))
+        self._watch_link()
+
+    def _watch_link(self) -> None:
+        # Our own router link, 4 times a second. A router restart shorter than
+        # --failed-after-s used to go unseen (the link was checked only then, and was up
+        # again), so robots that reconnect up to one retry period after us were failed.
+        if not self.t.connected():
+            self.link_down_at = time.monotonic()
+        if not self.stop.is_set():
+            asyncio.get_running_loop().call_later(0.25, self._watch_link)
 
     # --- handlers ------------------------------------------------------------------------------
 
@@ -134,6 +144,8 @@ class SimNode:
             self.alive.add(rid)
         else:
             self.alive.discard(rid)
+            if not self.t.connected():  # the token went with our own link, not the robot
+                self.link_down_at = time.monotonic()
             # Not waited for from now on; failed unless the token is back within the grace
             # (a router restart drops every token for ~0.5 s, a SIGKILL for good).
             asyncio.get_running_loop().call_later(self.failed_after_s, self._confirm_lost, rid)

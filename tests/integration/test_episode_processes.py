@@ -32,6 +32,34 @@ def _in_process(cfg, seed):
     return env.record()
 
 
+def _start_router(tmp_path):
+    """A router of the test's own on a free port (so that the test may kill it)."""
+    from samalm.runtime.procs import free_port, wait_port
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+
+    def start():
+        c = start_child("router", samalm_argv("router", "--listen", ep),
+                        log_path=tmp_path / "router.log")
+        assert wait_port("127.0.0.1", port, 20.0)
+        return c
+
+    return ep, start
+
+
+def _start_team(tmp_path, cfg, run, seed):
+    """The simulator (recording to ``ep.msgpack``) and one process per robot, by PID."""
+    conf = write_config_json(cfg, tmp_path / "cfg.json")
+    common = ["--config-json", str(conf), "--run", run]
+    path = tmp_path / "ep.msgpack"
+    sim = start_child("sim", samalm_argv("sim", *common, "--seed", str(seed), "--record",
+                                         str(path)), log_path=tmp_path / "sim.log")
+    robots = [start_child(f"r{i}", samalm_argv("robot", *common, "--id", str(i)),
+                          log_path=tmp_path / f"r{i}.log") for i in range(cfg.sim.robots)]
+    return sim, robots, path
+
+
 async def test_goal_episode_over_processes_equals_in_process_run(router, tmp_path):
     cfg = load_config("fov360_h5_r3", overrides=["method=goal", *SHORT])
     rec = await run_episode(cfg, 3, run="it-goal", llm_url=None, connect=router,
@@ -121,13 +149,7 @@ async def test_a_killed_robot_leaves_the_chain_and_a_dead_leader_is_replaced(rou
     with fake_llm_server(latency=0.15) as url:
         cfg = msgspec.structs.replace(cfg, llm=msgspec.structs.replace(cfg.llm, base_url=url),
                                       zenoh=msgspec.structs.replace(cfg.zenoh, connect=router))
-        conf = write_config_json(cfg, tmp_path / "cfg.json")
-        common = ["--config-json", str(conf), "--run", run]
-        path = tmp_path / "ep.msgpack"
-        sim = start_child("sim", samalm_argv("sim", *common, "--seed", "0", "--record",
-                                             str(path)), log_path=tmp_path / "sim.log")
-        robots = [start_child(f"r{i}", samalm_argv("robot", *common, "--id", str(i)),
-                              log_path=tmp_path / f"r{i}.log") for i in range(3)]
+        sim, robots, path = _start_team(tmp_path, cfg, run, 0)
         try:
             await wait_state_step(router, run, 3)
             robots[victim].signal(signal.SIGKILL)
@@ -259,28 +281,14 @@ async def test_garbage_on_every_key_changes_nothing(router, tmp_path):
 
 
 async def test_router_restart_mid_episode_fails_nobody(tmp_path):
-    from samalm.runtime.procs import free_port, wait_port
-
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-
-    def router():
-        c = start_child("router", samalm_argv("router", "--listen", ep),
-                        log_path=tmp_path / "router.log")
-        assert wait_port("127.0.0.1", port, 20.0)
-        return c
-
+    ep, router = _start_router(tmp_path)
     r1 = router()
-    cfg = load_config("fov360_h5_r3", overrides=["method=goal", "sim.time_limit=6.0",
+    # ORCA robots avoid each other: with the goal policy, which steps the outage hits
+    # changed the paths enough that two robots collided right after it, ending the episode.
+    cfg = load_config("fov360_h5_r3", overrides=["method=orca", "sim.time_limit=6.0",
                                                  "runtime.step_deadline_s=1.0"])
     cfg = msgspec.structs.replace(cfg, zenoh=msgspec.structs.replace(cfg.zenoh, connect=[ep]))
-    conf = write_config_json(cfg, tmp_path / "cfg.json")
-    common = ["--config-json", str(conf), "--run", "it-restart"]
-    path = tmp_path / "ep.msgpack"
-    sim = start_child("sim", samalm_argv("sim", *common, "--seed", "4", "--record", str(path)),
-                      log_path=tmp_path / "sim.log")
-    robots = [start_child(f"r{i}", samalm_argv("robot", *common, "--id", str(i)),
-                          log_path=tmp_path / f"r{i}.log") for i in range(3)]
+    sim, robots, path = _start_team(tmp_path, cfg, "it-restart", 4)
     r2 = None
     try:
         await wait_state_step([ep], "it-restart", 2)
@@ -295,10 +303,12 @@ async def test_router_restart_mid_episode_fails_nobody(tmp_path):
     assert [e for e in rec.events if e.kind == "robot_failed"] == []
     # The outage cost a few steps of missing commands (each bounded by the step deadline),
     # then every robot was back.
-    gaps = [d["step"] for d in rec.decisions if len(d["commands"]) < 3]
+    # A navigating robot without its command: the sim's fallback, or missing.
+    gaps = [d["step"] for d in rec.decisions if d["sim_fallback"] or d["missing"]]
     assert 1 <= len(gaps) <= 4, gaps
-    assert all(len(d["commands"]) == 3 for d in rec.decisions if d["step"] > max(gaps))
-    assert rec.metrics.steps > max(gaps) + 3
+    after = [d for d in rec.decisions if d["step"] > max(gaps)]
+    assert len(after) >= 3, (gaps, len(after))
+    assert all(d["commands"] and not (d["sim_fallback"] or d["missing"]) for d in after)
 
 
 async def test_a_batch_of_episodes_with_one_set_of_processes(router, tmp_path):
@@ -324,39 +334,27 @@ async def test_peers_link_directly_so_a_router_killed_mid_episode_costs_nothing(
     import doctest
 
     from samalm.runtime import launcher
-    from samalm.runtime.procs import free_port, wait_port
 
     assert doctest.testmod(launcher).failed == 0  # process_zenoh keeps "peer"
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    router = start_child("router", samalm_argv("router", "--listen", ep),
-                         log_path=tmp_path / "router.log")
-    assert wait_port("127.0.0.1", port, 20.0)
+    ep, start_router = _start_router(tmp_path)
+    router = start_router()
     cfg = load_config("fov360_h5_r3", overrides=["method=samalm", "sim.time_limit=3.0",
                                                  "runtime.step_deadline_s=3.0"])
-    fake = fake_llm_server(latency=0.15)  # ~0.2 s per step: the kill lands mid-episode
-    url = fake.__enter__()
-    cfg = msgspec.structs.replace(cfg, llm=msgspec.structs.replace(cfg.llm, base_url=url),
-                                  zenoh=launcher.process_zenoh(
-                                      msgspec.structs.replace(cfg.zenoh, mode="peer"), [ep]))
-    conf = write_config_json(cfg, tmp_path / "cfg.json")
-    common = ["--config-json", str(conf), "--run", "it-peer"]
-    path = tmp_path / "ep.msgpack"
-    sim = start_child("sim", samalm_argv("sim", *common, "--seed", "4", "--record", str(path)),
-                      log_path=tmp_path / "sim.log")
-    robots = [start_child(f"r{i}", samalm_argv("robot", *common, "--id", str(i)),
-                          log_path=tmp_path / f"r{i}.log") for i in range(3)]
-    try:
-        await wait_state_step([ep], "it-peer", 2)
-        router.signal(signal.SIGKILL)
-        assert await router.wait(5.0) is not None
-        killed_at = time.time()
-        assert await sim.wait(90.0) == 0, sim.log_tail()
-        for r in robots:
-            assert await r.wait(10.0) == 0, r.log_tail()
-    finally:
-        await stop_children([sim, *robots, router])
-        fake.__exit__(None, None, None)
+    with fake_llm_server(latency=0.15) as url:  # ~0.2 s per step: the kill lands mid-episode
+        cfg = msgspec.structs.replace(
+            cfg, llm=msgspec.structs.replace(cfg.llm, base_url=url),
+            zenoh=launcher.process_zenoh(msgspec.structs.replace(cfg.zenoh, mode="peer"), [ep]))
+        sim, robots, path = _start_team(tmp_path, cfg, "it-peer", 4)
+        try:
+            await wait_state_step([ep], "it-peer", 2)
+            router.signal(signal.SIGKILL)
+            assert await router.wait(5.0) is not None
+            killed_at = time.time()
+            assert await sim.wait(90.0) == 0, sim.log_tail()
+            for r in robots:
+                assert await r.wait(10.0) == 0, r.log_tail()
+        finally:
+            await stop_children([sim, *robots, router])
     rec = read_record(path)
     assert rec.status == "completed"
     assert [e for e in rec.events if e.kind == "robot_failed"] == []
