@@ -331,11 +331,8 @@ async def test_a_batch_of_episodes_with_one_set_of_processes(router, tmp_path):
 async def test_peers_link_directly_so_a_router_killed_mid_episode_costs_nothing(tmp_path):
     """``zenoh.mode = "peer"``: the processes find each other through the router, then talk
     over their own links. In client mode the same outage costs steps (the test above)."""
-    import doctest
-
     from samalm.runtime import launcher
 
-    assert doctest.testmod(launcher).failed == 0  # process_zenoh keeps "peer"
     ep, start_router = _start_router(tmp_path)
     router = start_router()
     cfg = load_config("fov360_h5_r3", overrides=["method=samalm", "sim.time_limit=3.0",

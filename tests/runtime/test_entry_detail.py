@@ -54,7 +54,7 @@ def _entry(robot: int = 1, rnd: int = 0, *, critic: bool = True) -> Entry:
                  suggested=Velocity(0.4, 0.1), meta=meta)
 
 
-@pytest.mark.parametrize("name", ["detail_merge", "keys", "messages"])
+@pytest.mark.parametrize("name", ["chain", "detail_merge", "keys", "launcher", "messages"])
 def test_docstring_examples(name):
     mod = importlib.import_module(f"samalm.runtime.{name}")
     result = doctest.testmod(mod)
