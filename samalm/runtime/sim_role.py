@@ -122,12 +122,16 @@ class SimNode:
         self.t.declare_token(k.alive("sim", 0))
         self._watch_link()
 
+    def _note_link(self) -> None:
+        """Remember the last moment this session had no router (nobody's death is known)."""
+        if not self.t.connected():
+            self.link_down_at = time.monotonic()
+
     def _watch_link(self) -> None:
         # Our own router link, 4 times a second. A router restart shorter than
         # --failed-after-s used to go unseen (the link was checked only then, and was up
         # again), so robots that reconnect up to one retry period after us were failed.
-        if not self.t.connected():
-            self.link_down_at = time.monotonic()
+        self._note_link()
         if not self.stop.is_set():
             asyncio.get_running_loop().call_later(0.25, self._watch_link)
 
@@ -144,8 +148,7 @@ class SimNode:
             self.alive.add(rid)
         else:
             self.alive.discard(rid)
-            if not self.t.connected():  # the token went with our own link, not the robot
-                self.link_down_at = time.monotonic()
+            self._note_link()  # the token may have gone with our own link, not the robot
             # Not waited for from now on; failed unless the token is back within the grace
             # (a router restart drops every token for ~0.5 s, a SIGKILL for good).
             asyncio.get_running_loop().call_later(self.failed_after_s, self._confirm_lost, rid)
@@ -154,9 +157,8 @@ class SimNode:
     def _confirm_lost(self, rid: int) -> None:
         if rid in self.alive or self.env.done:
             return
+        self._note_link()
         now = time.monotonic()
-        if not self.t.connected():
-            self.link_down_at = now  # our own link is down: nobody's death is known
         back_by = self.failed_after_s + ZENOH_RETRY_MAX_S
         if self.link_down_at is not None and now - self.link_down_at < back_by:
             asyncio.get_running_loop().call_later(0.25, self._confirm_lost, rid)
