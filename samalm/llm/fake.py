@@ -34,13 +34,14 @@ huge            a valid answer with speeds of 1e6 m/s (to be clamped)
 bigbody         a 2 MB answer
 slow            sleeps ``--slow-s`` (default 30 s) before answering
 drop            closes the connection without answering
+cookie          a valid answer that sets a cookie, as a load balancer's sticky session does
 ==============  ===================================================================
 
 ``--dialect json_object`` mimics llama-cpp-python's server: a ``json_schema`` response format
 gets HTTP 500 naming ``response_format``. ``--dialect json_schema`` mimics a server that
 refuses ``json_object`` (HTTP 400). ``any`` (default) takes both. ``--api-key-env VAR``
 answers 401 unless the request carries ``Authorization: Bearer $VAR``.
-``GET /fake/stats`` returns counters and the last chat request body.
+``GET /fake/stats`` returns counters, the last chat request body and its ``Cookie`` header.
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ __all__ = ["FAULTS", "FakeLLMServer", "answer_for", "main_async"]
 
 FAULTS = (
     "none", "http500", "http429", "http401", "badbody", "garbage", "prose", "truncated",
-    "cutoff", "nan", "inf", "wrongtype", "huge", "bigbody", "slow", "drop",
+    "cutoff", "nan", "inf", "wrongtype", "huge", "bigbody", "slow", "drop", "cookie",
 )
 FAKE_DIALECTS = ("any", "json_schema", "json_object")
 MODEL_ID = "samalm-fake"
@@ -210,6 +211,7 @@ class FakeStats(msgspec.Struct):
     faults: dict[str, int] = msgspec.field(default_factory=dict)
     response_formats: list[str] = msgspec.field(default_factory=list)
     last_request: dict[str, Any] | None = None
+    last_cookie: str | None = None  # the Cookie header of the last chat request
 
 
 class FakeLLMServer:
@@ -295,6 +297,7 @@ class FakeLLMServer:
         except (msgspec.MsgspecError, ValueError):
             return await _respond(writer, 400, {"error": {"message": "body is not a chat request"}})
         self.stats.last_request = req
+        self.stats.last_cookie = headers.get("cookie")
         rf = req.get("response_format")
         rf_type = rf.get("type", "?") if isinstance(rf, dict) else "none"
         self.stats.response_formats.append(rf_type)
@@ -329,6 +332,7 @@ class FakeLLMServer:
             return await _respond_raw(writer, 200, b"<html>fake bad gateway</html>", "text/html")
         answer = answer_for(answer_kind(req), req["messages"])
         content, finish = faulty_content(fault, answer)
+        extra = "Set-Cookie: samalm-fake-replica=r1; Path=/\r\n" if fault == "cookie" else ""
         prompt_chars = sum(len(str(m.get("content", ""))) for m in req["messages"]
                            if isinstance(m, dict))
         return await _respond(writer, 200, {
@@ -339,7 +343,7 @@ class FakeLLMServer:
             "usage": {"prompt_tokens": max(1, prompt_chars // 4),
                       "completion_tokens": max(1, len(content) // 4),
                       "total_tokens": max(1, prompt_chars // 4) + max(1, len(content) // 4)},
-        })
+        }, extra)
 
 
 async def _read_request(reader: asyncio.StreamReader
@@ -379,8 +383,8 @@ async def _sleep_unless_gone(reader: asyncio.StreamReader, seconds: float) -> bo
                 await gone
 
 
-async def _respond(writer: asyncio.StreamWriter, status: int, obj: Any) -> bool:
-    return await _respond_raw(writer, status, msgspec.json.encode(obj), "application/json")
+async def _respond(writer: asyncio.StreamWriter, status: int, obj: Any, extra: str = "") -> bool:
+    return await _respond_raw(writer, status, msgspec.json.encode(obj), "application/json", extra)
 
 
 _REASONS = {200: "OK", 400: "Bad Request", 401: "Unauthorized", 404: "Not Found",
@@ -388,9 +392,9 @@ _REASONS = {200: "OK", 400: "Bad Request", 401: "Unauthorized", 404: "Not Found"
 
 
 async def _respond_raw(writer: asyncio.StreamWriter, status: int, payload: bytes,
-                       ctype: str) -> bool:
+                       ctype: str, extra: str = "") -> bool:
     head = (f"HTTP/1.1 {status} {_REASONS.get(status, 'Status')}\r\n"
-            f"Content-Type: {ctype}\r\nContent-Length: {len(payload)}\r\n"
+            f"Content-Type: {ctype}\r\nContent-Length: {len(payload)}\r\n{extra}"
             "Server: samalm-fake-llm\r\nConnection: keep-alive\r\n\r\n").encode()
     writer.write(head + payload)
     await writer.drain()
