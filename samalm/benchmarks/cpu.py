@@ -38,35 +38,6 @@ def role_of(argv: list[str]) -> str:
     return "other"
 
 
-def _children(pid: int) -> list[int]:
-    out: list[int] = []
-    try:
-        for tid in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{tid}/children") as f:
-                out += [int(x) for x in f.read().split()]
-    except OSError:
-        pass
-    return out
-
-
-def _schedstat(pid: int) -> tuple[int, int] | None:
-    """Summed over the process's threads (zenoh's work runs on its own threads)."""
-    on_cpu = waiting = 0
-    try:
-        tids = os.listdir(f"/proc/{pid}/task")
-    except OSError:
-        return None
-    for tid in tids:
-        try:
-            with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
-                c, w, _ = f.read().split()
-            on_cpu += int(c)
-            waiting += int(w)
-        except (OSError, ValueError):
-            continue  # a thread that just ended
-    return on_cpu, waiting
-
-
 def _rss_kib(pid: int) -> int:
     try:
         with open(f"/proc/{pid}/statm") as f:
@@ -83,15 +54,90 @@ def _argv(pid: int) -> list[str]:
         return []
 
 
-class CpuSampler:
-    """Samples every descendant's schedstat every ``period_s`` on a daemon thread."""
+class _ThreadStats:
+    """Open ``schedstat`` and ``children`` files of every thread of one process, re-read with
+    ``pread``.
 
-    def __init__(self, period_s: float = 0.02) -> None:
+    Opening each file, and listing the process's threads, on every sample made the sampler
+    itself cost 61 ms of CPU a second with 5 robots and 154 ms with 20 (12 threads per
+    process), on the same two cores as the processes it measures; ``pread`` on an open
+    procfs file reads the current figures without either.
+    """
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.fds: dict[str, tuple[int, int]] = {}  # tid -> (schedstat, children)
+        self.refresh()
+
+    def refresh(self) -> bool:
+        """Open the threads started since the last call; False once the process is gone."""
+        try:
+            tids = os.listdir(f"/proc/{self.pid}/task")
+        except OSError:
+            return False
+        for tid in tids:
+            if tid not in self.fds:
+                try:
+                    stat = os.open(f"/proc/{self.pid}/task/{tid}/schedstat", os.O_RDONLY)
+                except OSError:
+                    continue  # a thread that just ended
+                try:
+                    kids = os.open(f"/proc/{self.pid}/task/{tid}/children", os.O_RDONLY)
+                except OSError:
+                    os.close(stat)
+                    continue
+                self.fds[tid] = (stat, kids)
+        return True
+
+    def read(self) -> tuple[int, int] | None:
+        """Summed over the process's threads (zenoh's work runs on its own threads)."""
+        on_cpu = waiting = 0
+        alive = False
+        for tid, (fd, _) in list(self.fds.items()):
+            try:
+                c, w, _ = os.pread(fd, 128, 0).split()
+            except (OSError, ValueError):
+                self._drop(tid)  # a thread that ended (its time leaves the sum, as before)
+                continue
+            alive = True
+            on_cpu += int(c)
+            waiting += int(w)
+        return (on_cpu, waiting) if alive else None
+
+    def children(self) -> list[int]:
+        out: list[int] = []
+        for tid, (_, fd) in list(self.fds.items()):
+            try:
+                out += [int(x) for x in os.pread(fd, 65536, 0).split()]
+            except (OSError, ValueError):
+                self._drop(tid)
+        return out
+
+    def _drop(self, tid: str) -> None:
+        for fd in self.fds.pop(tid):
+            os.close(fd)
+
+    def close(self) -> None:
+        for tid in list(self.fds):
+            self._drop(tid)
+
+
+class CpuSampler:
+    """Samples every descendant's schedstat every ``period_s`` on a daemon thread.
+
+    The process tree and each process's threads are re-listed every ``refresh_s`` (and the
+    resident sets read then); between, a sample only re-reads open files.
+    """
+
+    def __init__(self, period_s: float = 0.02, refresh_s: float = 0.25) -> None:
         self.period_s = period_s
+        self.refresh_s = refresh_s
         self.roles: dict[int, str] = {}
         self.rss_kib: dict[int, int] = {}  # the largest resident set seen, per pid
         # (wall time, {pid: (cpu_ns, wait_ns)}); a pid missing from a sample has exited.
         self.samples: list[tuple[float, dict[int, tuple[int, int]]]] = []
+        self._procs: dict[int, _ThreadStats] = {}
+        self._me: _ThreadStats | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="cpu-sampler", daemon=True)
         self.available = os.path.exists("/proc/self/schedstat")
@@ -105,25 +151,47 @@ class CpuSampler:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        for stats in [*self._procs.values(), *([self._me] if self._me else [])]:
+            stats.close()
+        self._procs.clear()
+        self._me = None
+
+    def _refresh(self) -> None:
+        if self._me is None:
+            self._me = _ThreadStats(os.getpid())
+        self._me.refresh()
+        todo = self._me.children()
+        seen: set[int] = set()
+        while todo:
+            pid = todo.pop()
+            seen.add(pid)
+            stats = self._procs.get(pid)
+            if stats is None:
+                stats = self._procs[pid] = _ThreadStats(pid)
+            elif not stats.refresh():
+                continue
+            rss = _rss_kib(pid)
+            if rss > self.rss_kib.get(pid, 0):
+                self.rss_kib[pid] = rss
+            if self.roles.get(pid, "other") == "other":
+                # Seen between fork and exec, a child still shows the parent's argv.
+                self.roles[pid] = role_of(_argv(pid))
+            todo += stats.children()
+        for pid in set(self._procs) - seen:  # exited (a pid is not reused that fast)
+            self._procs.pop(pid).close()
 
     def _loop(self) -> None:
-        me = os.getpid()
+        next_refresh = 0.0
         while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_refresh:
+                self._refresh()
+                next_refresh = now + self.refresh_s
             snap: dict[int, tuple[int, int]] = {}
-            todo = _children(me)
-            while todo:
-                pid = todo.pop()
-                st = _schedstat(pid)
-                if st is None:
-                    continue
-                snap[pid] = st
-                rss = _rss_kib(pid)
-                if rss > self.rss_kib.get(pid, 0):
-                    self.rss_kib[pid] = rss
-                if self.roles.get(pid, "other") == "other":
-                    # Seen between fork and exec, a child still shows the parent's argv.
-                    self.roles[pid] = role_of(_argv(pid))
-                todo += _children(pid)
+            for pid, stats in self._procs.items():
+                st = stats.read()
+                if st is not None:
+                    snap[pid] = st
             self.samples.append((time.time(), snap))
             self._stop.wait(self.period_s)
 

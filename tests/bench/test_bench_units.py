@@ -174,6 +174,51 @@ def test_cpu_window_cost_per_role():
     assert merge_costs([c, c])["cpu_ms_per_step"]["total"] == 2.75
 
 
+_SPINNER = """
+import sys, threading, time
+def spin():
+    t0 = time.thread_time()
+    while time.thread_time() - t0 < 0.4:
+        pass
+    time.sleep(3)
+time.sleep(0.3)  # the sampler has opened this process's files by now
+threading.Thread(target=spin, daemon=True).start()
+while time.process_time() < 0.4:
+    time.sleep(0.01)
+print(time.process_time(), flush=True)
+time.sleep(3)
+"""
+
+
+def test_cpu_sampler_reads_a_real_child_and_a_thread_it_started_late():
+    """The sampler keeps each thread's procfs files open between samples; a thread born after
+    the first sample must still be found, its CPU must match what the child measured, and
+    no file may stay open after the sampler."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from samalm.benchmarks.cpu import CpuSampler
+
+    fds_before = len(os.listdir("/proc/self/fd"))
+    child = subprocess.Popen([sys.executable, "-c", _SPINNER], stdout=subprocess.PIPE, text=True)
+    try:
+        with CpuSampler(period_s=0.02, refresh_s=0.1) as sampler:
+            own_cpu_s = float(child.stdout.readline())
+            time.sleep(0.2)
+            first = next(snap[child.pid] for _, snap in sampler.samples if child.pid in snap)
+            last = sampler.samples[-1][1][child.pid]
+    finally:
+        child.kill()
+        child.wait()
+        child.stdout.close()
+    assert first[0] < 0.2e9  # before the spinner started
+    assert 0.9 * own_cpu_s <= last[0] / 1e9 <= own_cpu_s + 0.2
+    assert sampler.roles[child.pid] == "other"
+    assert len(os.listdir("/proc/self/fd")) == fds_before
+
+
 def test_decision_walls_from_command_hops():
     from samalm.benchmarks.cpu import decision_walls
 
