@@ -59,6 +59,7 @@ class Child:
         self.name = name
         self.proc = proc
         self.log_path = log_path
+        self._pidfd: int | None = None
 
     @property
     def pid(self) -> int:
@@ -73,7 +74,44 @@ class Child:
                 os.killpg(self.proc.pid, sig)
 
     async def wait(self, timeout_s: float | None = None) -> int | None:
-        """The exit status, or None if still running after ``timeout_s``."""
+        """The exit status, or None if still running after ``timeout_s``.
+
+        Woken by the kernel (a pidfd in the event loop) rather than polling: the launcher
+        waits on its simulator for a whole run, and a 50 Hz poll cost 7 ms of CPU a second
+        on the cores the run itself needs. Without pidfds (Linux < 5.3) it polls.
+        """
+        if self.proc.poll() is not None:
+            self._close_pidfd()
+            return self.proc.returncode
+        fd = self._pidfd_or_none()
+        if fd is None:
+            return await self._poll(timeout_s)
+        loop = asyncio.get_running_loop()
+        exited = loop.create_future()
+        loop.add_reader(fd, lambda: exited.done() or exited.set_result(None))
+        try:
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(timeout_s):
+                    await exited
+        finally:
+            loop.remove_reader(fd)
+        if self.proc.poll() is None:
+            return None
+        self._close_pidfd()
+        return self.proc.returncode
+
+    def _close_pidfd(self) -> None:
+        if self._pidfd is not None:
+            os.close(self._pidfd)
+            self._pidfd = None
+
+    def _pidfd_or_none(self) -> int | None:
+        if self._pidfd is None and hasattr(os, "pidfd_open"):
+            with contextlib.suppress(OSError):
+                self._pidfd = os.pidfd_open(self.proc.pid)
+        return self._pidfd
+
+    async def _poll(self, timeout_s: float | None) -> int | None:
         end = None if timeout_s is None else time.monotonic() + timeout_s
         while self.proc.poll() is None:
             if end is not None and time.monotonic() >= end:
