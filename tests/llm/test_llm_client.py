@@ -9,7 +9,6 @@ import sys
 import textwrap
 import time
 
-import httpx
 import msgspec
 import pytest
 
