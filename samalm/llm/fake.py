@@ -67,6 +67,7 @@ FAULTS = (
 FAKE_DIALECTS = ("any", "json_schema", "json_object")
 MODEL_ID = "samalm-fake"
 _MAX_BODY = 4_000_000
+_KEEP_FORMATS = 256
 
 _NUM = r"(-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?)"
 _PAIR = rf"[\(\[]\s*{_NUM}\s*,\s*{_NUM}\s*[\)\]]"
@@ -209,6 +210,9 @@ class FakeStats(msgspec.Struct):
     in_flight: int = 0
     max_in_flight: int = 0
     faults: dict[str, int] = msgspec.field(default_factory=dict)
+    # The response_format types of at least the last _KEEP_FORMATS chat requests, oldest
+    # first; bounded, since a benchmark sends ~10^5 requests to one server and every
+    # /fake/stats answer carries the list.
     response_formats: list[str] = msgspec.field(default_factory=list)
     last_request: dict[str, Any] | None = None
     last_cookie: str | None = None  # the Cookie header of the last chat request
@@ -301,6 +305,8 @@ class FakeLLMServer:
         rf = req.get("response_format")
         rf_type = rf.get("type", "?") if isinstance(rf, dict) else "none"
         self.stats.response_formats.append(rf_type)
+        if len(self.stats.response_formats) > 2 * _KEEP_FORMATS:
+            del self.stats.response_formats[:-_KEEP_FORMATS]
         if self.dialect == "json_object" and rf_type == "json_schema":
             # llama-cpp-python's pydantic error, abridged.
             return await _respond(writer, 500, {"error": {"message": (

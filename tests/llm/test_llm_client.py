@@ -336,3 +336,16 @@ async def test_a_sticky_session_cookie_goes_back_on_the_next_call(fresh_fake):
         assert dict(c._http.cookies) == {"samalm-fake-replica": "r1"}
         await c.complete(MSGS, ActorAnswer, Deadline.after(5))
     assert fake_stats(fresh_fake)["last_cookie"] == "samalm-fake-replica=r1"
+
+
+async def test_the_fake_servers_stats_stay_bounded_over_many_requests(fresh_fake):
+    """TEST DOUBLE upkeep: a benchmark sends ~10^5 requests to one fake server, and each
+    /fake/stats answer carries the response formats seen; only the recent ones are kept."""
+    before = fake_stats(fresh_fake)
+    async with LLMClient(llm_cfg(fresh_fake), name="r0") as c:
+        for _ in range(600):
+            await c.complete(MSGS, ActorAnswer, Deadline.after(5))
+    after = fake_stats(fresh_fake)
+    assert after["chat_requests"] - before["chat_requests"] == 600
+    assert 256 <= len(after["response_formats"]) <= 512
+    assert set(after["response_formats"]) == {"json_schema"}
