@@ -60,6 +60,7 @@ class Child:
         self.proc = proc
         self.log_path = log_path
         self._pidfd: int | None = None
+        self._pidfd_watched = False
 
     @property
     def pid(self) -> int:
@@ -84,17 +85,19 @@ class Child:
             self._close_pidfd()
             return self.proc.returncode
         fd = self._pidfd_or_none()
-        if fd is None:
-            return await self._poll(timeout_s)
+        if fd is None or self._pidfd_watched:
+            return await self._poll(timeout_s)  # (one reader per fd: a second waiter polls)
         loop = asyncio.get_running_loop()
         exited = loop.create_future()
         loop.add_reader(fd, lambda: exited.done() or exited.set_result(None))
+        self._pidfd_watched = True
         try:
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(timeout_s):
                     await exited
         finally:
             loop.remove_reader(fd)
+            self._pidfd_watched = False
         if self.proc.poll() is None:
             return None
         self._close_pidfd()

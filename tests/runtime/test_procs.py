@@ -3,6 +3,7 @@ no file descriptor (the wait holds a pidfd while the child runs)."""
 
 from __future__ import annotations
 
+import asyncio
 import os
 import signal
 import sys
@@ -49,3 +50,14 @@ async def test_wait_sees_a_kill_and_an_already_reaped_child(tmp_path):
     finally:
         await stop_children([child])
     assert _fds() == before
+
+
+async def test_two_waiters_on_one_child_both_see_its_exit(tmp_path):
+    child = start_child("sleeper", [sys.executable, "-c", SLEEPER, "0.5", "4"],
+                        log_path=tmp_path / "s.log")
+    try:
+        first, second = await asyncio.wait_for(
+            asyncio.gather(child.wait(30.0), child.wait(30.0)), 20.0)
+        assert first == second == 4
+    finally:
+        await stop_children([child])
