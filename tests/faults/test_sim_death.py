@@ -40,7 +40,7 @@ async def test_robots_exit_after_sim_wait_when_the_simulator_is_killed(router, t
             await ep.stop()
     assert alive(c.pid for c in ep.children) == []
     assert all(SIM_WAIT - 0.2 < t < SIM_WAIT + 2.0 for t in exits), exits
-    # Waiting is a 10 Hz check of a flag, not a busy loop: well under 10% of one core.
+    # Waiting is one timer (set when the token went), not a poll: well under 10% of one core.
     assert all(c < 0.1 * (SIM_WAIT + 2.0) for c in cpu), cpu
     for r in ep.robots:
         assert "sim_gone" in r.log_tail(50)
