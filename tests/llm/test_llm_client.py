@@ -324,13 +324,13 @@ async def test_the_configured_http_stack_carries_the_calls(fresh_fake, http_stac
 
 
 async def test_a_sticky_session_cookie_goes_back_on_the_next_call(fresh_fake):
-    """The client skips httpx's per-response cookie work unless a Set-Cookie arrives, and
-    builds its own requests; a load balancer's sticky-session cookie (it keeps a robot's
-    prompt prefix cached on one replica) must still go back on the next request."""
+    """The client skips httpx's per-response cookie work unless a Set-Cookie arrives; a load
+    balancer's sticky-session cookie (it keeps a robot's prompt prefix cached on one
+    replica) must still go back on the next request."""
     fake_script(fresh_fake, ["none", "cookie"])
     async with LLMClient(llm_cfg(fresh_fake), name="r0") as c:
         await c.complete(MSGS, ActorAnswer, Deadline.after(5))
-        assert len(c._http.cookies.jar) == 0  # no Set-Cookie: the jar was not consulted
+        assert len(c._http.cookies.jar) == 0  # no Set-Cookie yet: nothing kept
         await c.complete(MSGS, ActorAnswer, Deadline.after(5))
         assert fake_stats(fresh_fake)["last_cookie"] is None  # sent before it was set
         assert dict(c._http.cookies) == {"samalm-fake-replica": "r1"}
