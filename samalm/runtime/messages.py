@@ -37,6 +37,7 @@ __all__ = [
     "DecisionMsg",
     "DetailMsg",
     "Entry",
+    "EntryDetail",
     "FeedbackWire",
     "Hop",
     "Message",
@@ -84,8 +85,21 @@ class Hop(msgspec.Struct, frozen=True, forbid_unknown_fields=True, array_like=Tr
     wall: float  # time.time() at the sender, for per-hop latency in traces
 
 
+class EntryDetail(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The heavy parts of one of the sender's own entries of the step (see DetailMsg)."""
+
+    round: int
+    seq: int
+    detail: dict[str, Any]
+
+
 class CmdMsg(_Base, tag="cmd"):
-    """robot -> sim: the velocity robot ``robot`` executes at ``step``."""
+    """robot -> sim: the velocity robot ``robot`` executes at ``step``.
+
+    ``details``: the step's proposal details that were ready when the robot executed,
+    riding along instead of one DetailMsg each (one message less per robot and step, and
+    none in the moments when the chain's bundles need the cores).
+    """
 
     episode: int  # the sim's episode (its seed): late messages of an earlier one are dropped
     step: int
@@ -94,6 +108,7 @@ class CmdMsg(_Base, tag="cmd"):
     source: str = "decision"  # decision | hold | own_proposal | fallback:<kind> (+"+shield")
     leader: int = -1  # the leader whose decision this executes (-1: none reached this robot)
     hops: tuple[Hop, ...] = ()  # the path the decision took down the chain to this robot
+    details: tuple[EntryDetail, ...] = ()
 
 
 class Entry(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):

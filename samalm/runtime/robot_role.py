@@ -72,6 +72,7 @@ from samalm.runtime.messages import (
     DecisionMsg,
     DetailMsg,
     Entry,
+    EntryDetail,
     FeedbackWire,
     Hop,
     ObsMsg,
@@ -132,6 +133,7 @@ class StepState:
         self.changed = asyncio.Event()
         self.tasks: set[asyncio.Task[Any]] = set()
         self.timers: list[asyncio.TimerHandle] = []
+        self.details: list[EntryDetail] = []  # to ride with the command
         self.t0 = time.monotonic()
 
 
@@ -328,12 +330,19 @@ class RobotNode:
         light, detail = split_entry(entry, keep_text=central, seq=seq, trim_obs=not central)
         rs.entries[self.id] = light
         rs.own_done = True
-        self._pump(st, rs)  # first: the bundle is on the critical path, the detail is not
+        self._pump(st, rs)
         if detail is not None:
+            st.details.append(EntryDetail(round=rs.index, seq=seq, detail=detail))
+            if st.decided:  # a proposal that finished after the command left
+                self._flush_details(st)
+
+    def _flush_details(self, st: StepState) -> None:
+        for d in st.details:
             self.t.publish(self.keys.detail(self.id), self.codec.encode(DetailMsg(
-                episode=self._ep(), step=st.step, round=rs.index, robot=self.id, seq=seq,
-                detail=detail)))
-            self.stats["details_sent"] += 1
+                episode=self._ep(), step=st.step, round=d.round, robot=self.id, seq=d.seq,
+                detail=d.detail)))
+        self.stats["details_sent"] += len(st.details)
+        st.details.clear()
 
     def _pump(self, st: StepState, rs: RoundState) -> None:
         """Forward what this robot holds for round ``rs`` to its parent, when it is time."""
@@ -576,8 +585,9 @@ class RobotNode:
         self.agent.last_command = action
         self.t.publish(self.keys.cmd(self.id), self.codec.encode(
             CmdMsg(episode=self._ep(), step=st.step, robot=self.id, action=action,
-                   source=source, leader=leader,
-                   hops=hops)))
+                   source=source, leader=leader, hops=hops, details=tuple(st.details))))
+        self.stats["details_sent"] += len(st.details)
+        st.details.clear()
         self._end_step(st, keep_tasks=True)
 
     def best_own(self, st: StepState) -> Velocity | None:
@@ -593,6 +603,7 @@ class RobotNode:
         return best.action if best is not None else None
 
     def _end_step(self, st: StepState, keep_tasks: bool = False) -> None:
+        self._flush_details(st)  # a step left without a command still reports its prompts
         for h in st.timers:
             h.cancel()
         st.timers.clear()

@@ -181,6 +181,9 @@ class SimNode:
         if msg.episode != self.seed:
             self.codec.drop("episode")  # a late command of an earlier episode of the batch
             return
+        for d in msg.details:
+            self._accept_detail(DetailMsg(episode=msg.episode, step=msg.step, round=d.round,
+                                          robot=msg.robot, seq=d.seq, detail=d.detail))
         if self.cfg.runtime.mode == "realtime":
             old = self.latest.get(msg.robot)
             if old is None or msg.step >= old.step:
@@ -228,6 +231,10 @@ class SimNode:
         if msg.episode != self.seed:
             self.codec.drop("episode")
             return
+        self._accept_detail(msg)
+
+    def _accept_detail(self, msg: DetailMsg) -> None:
+        """A detail from its own robot (the key was checked) of this episode."""
         if not self._recent(msg.step):
             self.codec.drop("stale")
             return

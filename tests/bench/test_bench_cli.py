@@ -45,12 +45,12 @@ def test_overhead_smoke():
     assert rc == 0, err
     assert out["robots"] == 2 and out["ms_per_step"] > 0 and out["steps_measured"] == 3
     m = out["messages"]["by_kind"]
-    # Per step: one observation, one command and one proposal detail (prompt and answer,
-    # straight to the sim) per robot, one state, one trace; the chain carries one bundle up
-    # and one decision down between the two robots.
+    # Per step: one observation and one command per robot (the command carries the robot's
+    # proposal details, prompt and answer, to the sim), one state, one trace; the chain
+    # carries one bundle up and one decision down between the two robots.
     assert m["obs"] == 2.0 and m["cmd"] == 2.0 and m["state"] == 1.0 and m["trace"] == 1.0
-    assert m["chain"] == 2.0 and m["detail"] == 2.0 and "other" not in m
-    assert out["messages_per_step"] == 10.0
+    assert m["chain"] == 2.0 and "detail" not in m and "other" not in m
+    assert out["messages_per_step"] == 8.0
 
 
 def test_latency_smoke():

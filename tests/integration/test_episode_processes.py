@@ -112,8 +112,9 @@ async def test_proposals_travel_up_the_chain_and_decisions_down(router, tmp_path
         r0 = d["rounds_trace"]["rounds"][0]
         assert sorted(p["robot"] for p in r0["proposals"]) == [0, 1, 2]
         assert r0["z"] is not None and r0["omega"] is not None
-        entry = d["rounds"][0]["entries"][1]
-        assert entry["actor"]["messages"] and entry["actor"]["answer_text"]
+        # Every robot's prompt and answer reached the record (they ride with its command).
+        for entry in d["rounds"][0]["entries"]:
+            assert entry["actor"]["messages"] and entry["actor"]["answer_text"], entry
 
 
 async def test_round_past_its_deadline_still_commands_every_robot(router, tmp_path):
