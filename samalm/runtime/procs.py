@@ -14,7 +14,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 __all__ = [
@@ -191,9 +191,12 @@ async def stop_children(children: Sequence[Child], grace_s: float = 3.0) -> None
         await c.wait(2.0)
 
 
-def install_stop_signals(loop: asyncio.AbstractEventLoop, stop: asyncio.Event) -> None:
-    """SIGTERM and SIGINT set ``stop`` (a role then finishes its ``finally`` blocks)."""
+def install_stop_signals(loop: asyncio.AbstractEventLoop,
+                         stop: asyncio.Event | Callable[[], object]) -> None:
+    """SIGTERM and SIGINT set ``stop``, or call it (a role then finishes its ``finally``
+    blocks)."""
+    handler = stop.set if isinstance(stop, asyncio.Event) else stop
     for sig in (signal.SIGTERM, signal.SIGINT):
         # Not possible outside the main thread; the role then relies on its own checks.
         with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(sig, stop.set)
+            loop.add_signal_handler(sig, handler)

@@ -127,6 +127,14 @@ class SimNode:
         if not self.t.connected():
             self.link_down_at = time.monotonic()
 
+    def request_stop(self) -> None:
+        """SIGTERM/SIGINT: stop, and wake every wait. A wait for robots or commands sleeps on
+        `changed`, which nothing sets once the robots are gone: a simulator stopped before its
+        robots had joined slept out the whole --wait-robots-s (60 s)."""
+        self.stop.set()
+        self.changed.set()
+        self.detail_came.set()
+
     def _watch_link(self) -> None:
         # Our own router link, 4 times a second. A router restart shorter than
         # --failed-after-s used to go unseen (the link was checked only then, and was up
@@ -431,7 +439,7 @@ async def run_batch_process(cfg: Config, run_ns: str, seeds: list[int], paths: l
     all_ok = True
     try:
         node = SimNode(cfg, run_ns, transport, seeds[0], failed_after_s=failed_after_s)
-        install_stop_signals(asyncio.get_running_loop(), node.stop)
+        install_stop_signals(asyncio.get_running_loop(), node.request_stop)
         node.begin(seeds[0])
         node.start()
         for i, (seed, path) in enumerate(zip(seeds, paths, strict=True)):

@@ -108,3 +108,27 @@ async def test_router_from_a_zenoh_config_file_routes_an_episode(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_a_simulator_stopped_while_it_waits_for_its_robots_exits_at_once(router_endpoint,
+                                                                          tmp_path):
+    """No robot ever joins, so nothing but the signal can wake its wait (60 s here)."""
+    endpoint, _ = router_endpoint
+    proc = subprocess.Popen(samalm_argv(
+        "sim", "--connect", endpoint, "--run", "sim-sigterm", "--set", "method=goal",
+        "--wait-robots-s", "60", "--record", str(tmp_path / "ep.msgpack")),
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(3.0)  # imported, connected and waiting
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if proc.stderr is not None:
+            proc.stderr.close()
+    assert took < 5.0, took
