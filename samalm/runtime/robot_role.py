@@ -336,13 +336,18 @@ class RobotNode:
             if st.decided:  # a proposal that finished after the command left
                 self._flush_details(st)
 
+    def _take_details(self, st: StepState) -> tuple[EntryDetail, ...]:
+        """The step's details not sent yet, counted as sent: the caller sends them now."""
+        out = tuple(st.details)
+        st.details.clear()
+        self.stats["details_sent"] += len(out)
+        return out
+
     def _flush_details(self, st: StepState) -> None:
-        for d in st.details:
+        for d in self._take_details(st):
             self.t.publish(self.keys.detail(self.id), self.codec.encode(DetailMsg(
                 episode=self._ep(), step=st.step, round=d.round, robot=self.id, seq=d.seq,
                 detail=d.detail)))
-        self.stats["details_sent"] += len(st.details)
-        st.details.clear()
 
     def _pump(self, st: StepState, rs: RoundState) -> None:
         """Forward what this robot holds for round ``rs`` to its parent, when it is time."""
@@ -585,9 +590,8 @@ class RobotNode:
         self.agent.last_command = action
         self.t.publish(self.keys.cmd(self.id), self.codec.encode(
             CmdMsg(episode=self._ep(), step=st.step, robot=self.id, action=action,
-                   source=source, leader=leader, hops=hops, details=tuple(st.details))))
-        self.stats["details_sent"] += len(st.details)
-        st.details.clear()
+                   source=source, leader=leader, hops=hops,
+                   details=self._take_details(st))))
         self._end_step(st, keep_tasks=True)
 
     def best_own(self, st: StepState) -> Velocity | None:
