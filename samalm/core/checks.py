@@ -8,13 +8,15 @@ world model calls "safer" is judged by the same numbers the critic uses.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from samalm.core.velocity_set import velocity_set
 from samalm.state import Observation
 
-__all__ = ["COLLISION_MARGIN", "LocalCheck", "human_arrays", "local_check"]
+__all__ = ["COLLISION_MARGIN", "LocalCheck", "human_arrays", "local_check", "velocity_set_check"]
 
 COLLISION_MARGIN = 0.1  # the "+ 0.1" of Eq. 5 and Eq. 6
 
@@ -27,6 +29,43 @@ def human_arrays(obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     vel = np.array([(h.vx, h.vy) for h in hs], dtype=np.float64).reshape(-1, 2)
     rad = np.fromiter((h.radius for h in hs), dtype=np.float64, count=len(hs))
     return ids, pos, vel, rad
+
+
+@dataclass(frozen=True, slots=True)
+class _Geometry:
+    """What every check of one observation shares: the action-independent arrays."""
+
+    ids: np.ndarray
+    rx: np.ndarray  # (H,) human position relative to the robot
+    ry: np.ndarray
+    hvx: np.ndarray  # (H,) human velocity
+    hvy: np.ndarray
+    dis_s: np.ndarray
+    dis_c: np.ndarray
+    d_now: np.ndarray
+
+
+# One observation is checked 2-4 times per decision (the world model's goal velocity and
+# velocity set, the critic's action and its suggestion search), and each check rebuilt these
+# arrays: a third of its time. Keyed by the observation object (frozen, and held here, so its
+# id is not reused while cached); one entry, since a robot works on one observation at a time.
+_GEOMETRY: list[tuple[Observation, float, _Geometry]] = []
+
+
+def _geometry(obs: Observation, margin: float) -> _Geometry:
+    cached = _GEOMETRY[0] if _GEOMETRY else None
+    if cached is not None and cached[0] is obs and cached[1] == margin:
+        return cached[2]
+    me = obs.me
+    # One array for all columns (human_arrays builds four): ids stay exact below 2**53.
+    m = np.array([(h.id, h.px, h.py, h.vx, h.vy, h.radius) for h in obs.humans],
+                 dtype=np.float64).reshape(-1, 6).T
+    rx, ry, hr = m[1] - me.px, m[2] - me.py, m[5]
+    geom = _Geometry(ids=m[0].astype(np.int64), rx=rx, ry=ry, hvx=m[3], hvy=m[4],
+                     dis_s=me.rho_pref + me.radius + hr, dis_c=me.radius + hr + margin,
+                     d_now=np.hypot(rx, ry))
+    _GEOMETRY[:] = [(obs, margin, geom)]
+    return geom
 
 
 @dataclass(frozen=True)
@@ -80,20 +119,38 @@ class LocalCheck:
 def local_check(obs: Observation, actions: np.ndarray, *, k: int,
                 margin: float = COLLISION_MARGIN) -> LocalCheck:
     """Evaluate ``actions`` (``(M, 2)``) of robot ``obs.me`` against its observed humans."""
-    me = obs.me
+    g = _geometry(obs, margin)
     actions = np.asarray(actions, dtype=np.float64).reshape(-1, 2)
-    ids, hp, hv, hr = human_arrays(obs)
-    p = np.array([me.px, me.py])
-    dis_s = me.rho_pref + me.radius + hr
-    dis_c = me.radius + hr + margin
-    d_now = np.hypot(*(hp - p).T) if len(ids) else np.zeros(0)
-    # steps 1..k: robot p + a*s*dt, humans hp + hv*s*dt  ->  (k, M, H)
+    # steps 1..k: robot p + a*s*dt, humans hp + hv*s*dt  ->  (k, M, H); x and y apart, which
+    # is the arithmetic of the global critic's t+k count (_humans_inside_at_k), term by term.
     steps = np.arange(1, k + 1, dtype=np.float64)[:, None, None] * obs.dt
-    rel0 = hp[None, :, :] - p[None, None, :]  # (1, H, 2)
-    relv = hv[None, :, :] - actions[:, None, :]  # (M, H, 2)
-    rel = rel0[None] + steps[..., None] * relv[None]  # (k, M, H, 2)
-    dist = np.sqrt((rel * rel).sum(axis=-1))  # (k, M, H)
-    human_clearance = (dist - dis_s[None, None, :]).min(axis=0)  # (M, H)
-    clearance = human_clearance.min(axis=1) if len(ids) else np.full(len(actions), np.inf)
-    return LocalCheck(ids=ids, dis_s=dis_s, dis_c=dis_c, d_now=d_now, d_next=dist[0],
+    relx = g.rx + steps * (g.hvx[None, :] - actions[:, :1])
+    rely = g.ry + steps * (g.hvy[None, :] - actions[:, 1:])
+    dist = np.sqrt(relx * relx + rely * rely)  # (k, M, H)
+    # min over steps of (d - dis_s) = (min over steps of d) - dis_s exactly: subtracting one
+    # number is monotonic in floating point too.
+    human_clearance = dist.min(axis=0) - g.dis_s  # (M, H)
+    clearance = (human_clearance.min(axis=1) if len(g.ids)
+                 else np.full(len(actions), np.inf))
+    return LocalCheck(ids=g.ids, dis_s=g.dis_s, dis_c=g.dis_c, d_now=g.d_now, d_next=dist[0],
                       d_k=dist[k - 1], human_clearance=human_clearance, clearance=clearance)
+
+
+# The robot's velocity set and its check, for the same memo reason as _GEOMETRY: the world
+# model's safer-velocity hint and the local critic's suggestion search the same set.
+_CANDIDATES: list[tuple[Observation, tuple[int, int, float], np.ndarray, LocalCheck]] = []
+
+
+def velocity_set_check(obs: Observation, samples: int, *, k: int,
+                       margin: float = COLLISION_MARGIN) -> tuple[np.ndarray, LocalCheck]:
+    """Robot ``obs.me``'s velocity set (headings from its goal direction) and its check."""
+    key = (samples, k, margin)
+    cached = _CANDIDATES[0] if _CANDIDATES else None
+    if cached is not None and cached[0] is obs and cached[1] == key:
+        return cached[2], cached[3]
+    me = obs.me
+    cand = velocity_set(me.v_pref, samples, heading0=math.atan2(me.gy - me.py, me.gx - me.px))
+    cand.flags.writeable = False  # shared by every caller of this observation
+    chk = local_check(obs, cand, k=k, margin=margin)
+    _CANDIDATES[:] = [(obs, key, cand, chk)]
+    return cand, chk

@@ -39,7 +39,7 @@ import msgspec
 import numpy as np
 
 from samalm.config import CriticConfig, SimConfig
-from samalm.core.checks import COLLISION_MARGIN, LocalCheck, local_check
+from samalm.core.checks import COLLISION_MARGIN, LocalCheck, local_check, velocity_set_check
 from samalm.core.velocity_set import clamp_speed, velocity_set
 from samalm.deadline import Deadline
 from samalm.state import Observation, Velocity
@@ -144,7 +144,7 @@ def local_critic(obs: Observation, action: Velocity, params: CriticParams, *,
     suggested: Velocity | None = None
     action_part = sum(p.amount for p in penalties if not p.clause.endswith("_now"))
     if suggest and action_part > 0:
-        suggested, least_bad = suggest_velocity(obs, action, params)
+        suggested, least_bad = suggest_velocity(obs, action, params, own_check=chk)
         sentences.append(f"try [{suggested.vx:.2f}, {suggested.vy:.2f}]"
                          + (" (least bad)" if least_bad else ""))
     if not penalties:
@@ -159,19 +159,35 @@ def local_critic(obs: Observation, action: Velocity, params: CriticParams, *,
 
 def suggest_velocity(obs: Observation, action: Velocity, params: CriticParams,
                      extra_penalty: np.ndarray | None = None,
-                     candidates: np.ndarray | None = None) -> tuple[Velocity, bool]:
+                     candidates: np.ndarray | None = None, *,
+                     own_check: LocalCheck | None = None) -> tuple[Velocity, bool]:
     """Nearest passing velocity from the robot's velocity set; ``(velocity, least_bad)``.
 
     ``extra_penalty`` (one value per candidate) lets the global critic add its own clauses.
+    ``own_check``: the check of ``action``, when the caller has it (used when clamping
+    ``action`` to v_pref leaves it as it is).
     """
     if candidates is None:
-        candidates = _candidates(obs, params, action)
-    chk = local_check(obs, candidates, k=params.k, margin=params.collision_margin)
-    pen = chk.action_penalty(params.n_th)
+        # The velocity set's check is shared with the world model's hint (velocity_set_check);
+        # only the proposal's own row is new. Rows are independent, so this is the check of
+        # _candidates() row for row.
+        vs, chk_vs = velocity_set_check(obs, params.velocity_samples, k=params.k,
+                                        margin=params.collision_margin)
+        own = clamp_speed(action.vx, action.vy, obs.me.v_pref)[0]
+        own_row = np.array([[own.vx, own.vy]])
+        chk_own = own_check if own_check is not None and own == action else local_check(
+            obs, own_row, k=params.k, margin=params.collision_margin)
+        candidates = np.vstack([vs, own_row])
+        pen = np.concatenate([chk_vs.action_penalty(params.n_th),
+                              chk_own.action_penalty(params.n_th)])
+        clearance = np.concatenate([chk_vs.clearance, chk_own.clearance])
+    else:
+        chk = local_check(obs, candidates, k=params.k, margin=params.collision_margin)
+        pen, clearance = chk.action_penalty(params.n_th), chk.clearance
     if extra_penalty is not None:
         pen = pen + extra_penalty
     # How far inside some human's dis_s the velocity gets within k steps (0: never).
-    intrusion = np.maximum(0.0, -chk.clearance)
+    intrusion = np.maximum(0.0, -clearance)
     blind = _outside_fov(candidates, obs.me.heading, params.fov_deg)
     dist = np.hypot(candidates[:, 0] - action.vx, candidates[:, 1] - action.vy)
     best = int(np.lexsort((dist, blind, intrusion, pen))[0])

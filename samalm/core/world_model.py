@@ -27,8 +27,8 @@ from typing import Literal
 import msgspec
 import numpy as np
 
-from samalm.core.checks import local_check
-from samalm.core.velocity_set import goal_velocity, velocity_set
+from samalm.core.checks import COLLISION_MARGIN, local_check, velocity_set_check
+from samalm.core.velocity_set import goal_velocity
 from samalm.state import Observation
 
 __all__ = [
@@ -154,10 +154,12 @@ def task_description(hints: bool) -> str:
 
 
 def build_world_model(obs: Observation, prev: Observation | None, *, hints: bool,
-                      k: int = 4, n_th: int = 3, velocity_samples: int = 48) -> WorldModel:
+                      k: int = 4, n_th: int = 3, velocity_samples: int = 48,
+                      margin: float = COLLISION_MARGIN) -> WorldModel:
     """G_i from ``obs`` (and ``prev``, the same robot's previous observation, if any).
 
-    ``k``, ``n_th`` and ``velocity_samples`` only shape the hints (the critic's parameters).
+    ``k``, ``n_th``, ``velocity_samples`` and ``margin`` only shape the hints: pass the local
+    critic's (``CriticParams``), so that the "safer velocity" is one the critic passes.
     """
     me = obs.me
     here = (me.px, me.py)
@@ -199,15 +201,22 @@ def build_world_model(obs: Observation, prev: Observation | None, *, hints: bool
                     me.v_pref, me.rho_pref),
         goal_distance=math.hypot(me.gx - me.px, me.gy - me.py),
         humans=humans, robots=robots, spatial=spatial, temporal=temporal,
-        hints=_hints(obs, k, n_th, velocity_samples) if hints else None,
+        hints=_hints(obs, k, n_th, velocity_samples, margin) if hints else None,
     )
 
 
 def render_text(wm: WorldModel) -> str:
-    """T_i: one line for the robot, one per human, one per teammate, then the hints."""
+    """T_i: one line for the robot, one per human, one per teammate, then the hints.
+
+    Numbers are centimetres (``.2f``) with the sign of a negative zero dropped ("-0.00" is
+    "0.00"). ~100 numbers per text, rendered by every robot before its LLM call: they are
+    formatted in place and the negative zeros fixed once over the whole text, which is what
+    a per-number helper did (``_f``), at half the cost.
+    """
     me = wm.me
-    lines = [f"t={_f(wm.time)}s me robot-{me.id} {me.type} p{_v(me.p)} v{_v(me.v)} "
-             f"g{_v(me.g)} {_f(wm.goal_distance)}m to goal"]
+    lines = [f"t={wm.time:.2f}s me robot-{me.id} {me.type} p({me.p[0]:.2f},{me.p[1]:.2f}) "
+             f"v({me.v[0]:.2f},{me.v[1]:.2f}) g({me.g[0]:.2f},{me.g[1]:.2f}) "
+             f"{wm.goal_distance:.2f}m to goal"]
     edges = {(e.kind, e.id): e for e in wm.spatial}
     temps = {(e.kind, e.id): e for e in wm.temporal}
     cpa = {h.id: h for h in wm.hints.humans} if wm.hints else {}
@@ -215,25 +224,28 @@ def render_text(wm: WorldModel) -> str:
         e, t = edges[n.kind, n.id], temps[n.kind, n.id]
         name = (f"human-{n.id}" if n.kind == "human" else
                 f"robot-{n.id} {n.type}{' arrived' if n.arrived else ''}")
-        trend = e.trend if e.trend == "stable" else f"{e.trend} {_f(abs(e.rate))}"
+        trend = e.trend if e.trend == "stable" else f"{e.trend} {abs(e.rate):.2f}"
         dv = "" if t.speed_change is None else f" dv{_s(t.speed_change)}"
-        line = f"{name} p{_v(n.p)} v{_v(n.v)} d{_f(e.distance)} {trend}{dv} next{_v(t.next_p)}"
+        line = (f"{name} p({n.p[0]:.2f},{n.p[1]:.2f}) v({n.v[0]:.2f},{n.v[1]:.2f}) "
+                f"d{e.distance:.2f} {trend}{dv} next({t.next_p[0]:.2f},{t.next_p[1]:.2f})")
         if n.kind == "human" and n.id in cpa:
-            line += f" cpa {_f(cpa[n.id].closest)}@{_f(cpa[n.id].time, 1)}s"
+            line += f" cpa {cpa[n.id].closest:.2f}@{cpa[n.id].time:.1f}s"
         lines.append(line)
     if wm.hints is not None:
         lines.append(f"goal velocity {_a(wm.hints.goal_velocity)}")
         if wm.hints.safer_velocity is not None:
             who = ", ".join(f"human-{h}" for h in wm.hints.safer_from)
             lines.append(f"safer velocity {_a(wm.hints.safer_velocity)} (avoids {who})")
-    return "\n".join(lines)
+    # "-0.00" can only be a whole number here: .2f numbers end two digits after the point,
+    # names and words hold no "-0.", and times (.1f) are never negative.
+    return "\n".join(lines).replace("-0.00", "0.00")
 
 
 # ---------------------------------------------------------------------------------------------
 # private helpers
 
 
-def _hints(obs: Observation, k: int, n_th: int, samples: int) -> Hints:
+def _hints(obs: Observation, k: int, n_th: int, samples: int, margin: float) -> Hints:
     me = obs.me
     gv = goal_velocity(me.px, me.py, me.gx, me.gy, me.v_pref, obs.dt)
     humans: list[HumanHint] = []
@@ -243,13 +255,11 @@ def _hints(obs: Observation, k: int, n_th: int, samples: int) -> Hints:
         w2 = wx * wx + wy * wy
         tca = max(0.0, -(rx * wx + ry * wy) / w2) if w2 > 1e-12 else 0.0
         humans.append(HumanHint(h.id, math.hypot(rx + wx * tca, ry + wy * tca), tca))
-    chk = local_check(obs, np.array([gv]), k=k)
+    chk = local_check(obs, np.array([gv]), k=k, margin=margin)
     safer: Vec | None = None
     safer_from: list[int] = []
     if len(chk.ids) and (chk.clearance[0] < 0.0 or chk.action_penalty(n_th)[0] > 0):
-        heading0 = math.atan2(me.gy - me.py, me.gx - me.px)
-        cand = velocity_set(me.v_pref, samples, heading0=heading0)
-        cc = local_check(obs, cand, k=k)
+        cand, cc = velocity_set_check(obs, samples, k=k, margin=margin)
         pen = cc.action_penalty(n_th)
         dist = np.hypot(cand[:, 0] - gv[0], cand[:, 1] - gv[1])
         # Least intrusion into any dis_s up to t+k first (0 = safe), then unpenalised, then
@@ -260,20 +270,15 @@ def _hints(obs: Observation, k: int, n_th: int, samples: int) -> Hints:
     return Hints(goal_velocity=gv, humans=humans, safer_velocity=safer, safer_from=safer_from)
 
 
-def _f(x: float, nd: int = 2) -> str:
-    # ~100 numbers per text, rendered by every robot before its LLM call: formatting once
-    # and dropping the sign of a negative zero ("-0.00") is half the cost of round() first.
-    s = f"{x:.2f}" if nd == 2 else f"{x:.{nd}f}"
+def _f(x: float) -> str:
+    # Dropping the sign of a negative zero ("-0.00"), as render_text does for a whole text.
+    s = f"{x:.2f}"
     return s[1:] if s[0] == "-" and not s.strip("-0.") else s
 
 
 def _s(x: float) -> str:
     r = round(x, 2) + 0.0
     return f"+{r:.2f}" if r > 0 else f"{r:.2f}"
-
-
-def _v(p: Vec) -> str:
-    return f"({_f(p[0])},{_f(p[1])})"
 
 
 def _a(p: Vec) -> str:

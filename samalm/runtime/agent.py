@@ -62,6 +62,9 @@ class RobotAgent:
         self.prev_obs: Observation | None = None
         self.last_command: Velocity | None = None
         self._text_cache: tuple[int, str] | None = None
+        from samalm.core.critics import CriticParams
+
+        self.critic_params = CriticParams.from_config(cfg.critic, cfg.sim)
         if self.method == "orca":
             from samalm.sim.policies import OrcaRobotPolicy
 
@@ -82,7 +85,10 @@ class RobotAgent:
             return self._text_cache[1]
         from samalm.core.world_model import build_world_model, render_text
 
-        text = render_text(build_world_model(obs, prev, hints=self.cfg.hints))
+        p = self.critic_params  # the hints judge by the critic's numbers (and share its work)
+        text = render_text(build_world_model(
+            obs, prev, hints=self.cfg.hints, k=p.k, n_th=p.n_th,
+            velocity_samples=p.velocity_samples, margin=p.collision_margin))
         self._text_cache = (obs.step, text)
         return text
 

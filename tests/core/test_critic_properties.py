@@ -4,12 +4,19 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from samalm.core.checks import local_check
-from samalm.core.critics import CriticParams, global_critic, local_critic
+from samalm.core.checks import local_check, velocity_set_check
+from samalm.core.critics import (
+    CriticParams,
+    _candidates,
+    global_critic,
+    local_critic,
+    suggest_velocity,
+)
 from samalm.core.velocity_set import goal_velocity, velocity_set
 from samalm.state import Velocity
 
@@ -100,3 +107,33 @@ def test_goal_velocity_does_not_overshoot():
     vx, vy = goal_velocity(0, 0, 0.1, 0, 1.25, 0.25)  # 0.1 m left: 0.4 m/s for one step
     assert math.isclose(vx, 0.4) and vy == 0.0
     assert goal_velocity(1, 1, 1, 1, 1.0, 0.25) == (0.0, 0.0)
+
+
+@settings(max_examples=80, deadline=None, derandomize=True)
+@given(humans, action, rtype)
+def test_the_shared_velocity_set_check_gives_the_full_checks_suggestion(hs, a, t):
+    # suggest_velocity reuses the world model's check of the velocity set and checks only the
+    # proposal's own row; checking the whole candidate set at once must pick the same.
+    o = scene(hs, t)
+    act = Velocity(*a)
+    whole = _candidates(o, P, act)
+    assert suggest_velocity(o, act, P) == suggest_velocity(o, act, P, candidates=whole)
+    v, cc = velocity_set_check(o, P.velocity_samples, k=P.k)
+    np.testing.assert_array_equal(v, whole[:-1])
+    np.testing.assert_array_equal(cc.clearance, local_check(o, whole, k=P.k).clearance[:-1])
+
+
+def test_checks_are_memoised_per_observation_object_not_per_content():
+    # Two observations of one step that differ in one human: the second must not be judged
+    # with the first's cached arrays (the memo is keyed by the object, which it holds).
+    a = scene([(1.0, 0.0, 0.0, 0.0)], "mobile")
+    b = msgspec.structs.replace(a, humans=(human(0, 3.0, 0.0),))
+    assert local_check(a, np.array([[0.0, 0.0]]), k=P.k).d_now.tolist() == [1.0]
+    assert local_check(b, np.array([[0.0, 0.0]]), k=P.k).d_now.tolist() == [3.0]
+    _, ca = velocity_set_check(a, P.velocity_samples, k=P.k)
+    vb, cb = velocity_set_check(b, P.velocity_samples, k=P.k)
+    assert not np.array_equal(ca.clearance, cb.clearance)
+    assert velocity_set_check(b, P.velocity_samples, k=P.k + 1)[1].d_k.shape == cb.d_k.shape
+    assert not np.array_equal(velocity_set_check(b, P.velocity_samples, k=P.k + 1)[1].d_k,
+                              cb.d_k)
+    assert not vb.flags.writeable  # shared between callers: nobody may change it in place

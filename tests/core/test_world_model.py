@@ -138,3 +138,14 @@ def test_arrived_teammates_are_marked():
     mate = msgspec.structs.replace(robot(1, 0.0, 2.0), arrived=True)
     text = render_text(build_world_model(obs(me(), robots=[mate]), None, hints=False))
     assert "robot-1 dog arrived p(0.00,2.00)" in text
+
+
+def test_small_negatives_read_as_zero_and_real_negatives_keep_their_sign():
+    # -0.001 formats as "-0.00"; the text drops that sign, and only that one.
+    o = obs(me(-0.001, -0.004, vx=-0.002, gx=-0.003, gy=4.0),
+            [human(1, -10.0, -0.001, vx=-0.6, vy=-0.0049), human(2, 0.5, -20.004)])
+    text = render_text(build_world_model(o, None, hints=True))
+    assert "-0.00" not in text
+    assert "p(0.00,0.00) v(0.00,0.00) g(0.00,4.00)" in text
+    assert "human-1 p(-10.00,0.00) v(-0.60,0.00)" in text
+    assert "human-2 p(0.50,-20.00)" in text
