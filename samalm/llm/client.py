@@ -230,15 +230,18 @@ class LLMClient:
         # A plain-HTTP endpoint never uses TLS; building the default SSL context costs
         # ~85 ms of CPU at every robot process start (perf benchmark).
         verify = not url.startswith("http://")
-        if transport is None and cfg.http == "aiohttp":
-            transport = _aiohttp_transport(verify, limits)
-        self._http = _AsyncClient(
+        if transport is None:
+            transport = (_aiohttp_transport(verify, limits) if cfg.http == "aiohttp"
+                         else httpx.AsyncHTTPTransport(verify=verify, limits=limits))
+        self._transport = transport
+        self._http = _AsyncClient(  # owns the transport; the chat call goes to it directly
             headers=headers,
             transport=transport,
             timeout=httpx.Timeout(cfg.timeout_s),
             limits=limits,
             verify=verify,
         )
+        self._chat_headers = [*self._http.headers.raw, (b"Content-Type", b"application/json")]
 
     def __repr__(self) -> str:  # no headers, hence no key
         return f"LLMClient(name={self.name!r}, url={self.url!r}, model={self.cfg.model!r})"
@@ -373,23 +376,19 @@ class LLMClient:
             body["response_format"] = rf
         timeout = max(0.01, budget.remaining())
         try:
-            async with self._http.stream(
-                "POST", self._chat_url, content=msgspec.json.encode(body),
-                headers={"Content-Type": "application/json"}, timeout=timeout,
-            ) as resp:
-                raw = await _read_limited(resp)
+            status, raw = await self._send_chat(msgspec.json.encode(body), timeout)
         except httpx.HTTPError as exc:
             raise _transport_error(exc) from None
-        if resp.status_code != 200:
+        if status != 200:
             detail = raw[:400].decode("utf-8", "replace")
             if (
                 self.cfg.dialect == "auto"
                 and self._dialect != "none"
-                and resp.status_code in (400, 422, 500)
+                and status in (400, 422, 500)
                 and ("response_format" in detail or "json_schema" in detail)
             ):
                 raise _DialectRejected(detail)
-            raise _http_error(resp.status_code, detail)
+            raise _http_error(status, detail)
         try:
             data = msgspec.json.decode(raw, type=_ChatResponse)
         except msgspec.MsgspecError:
@@ -401,6 +400,29 @@ class LLMClient:
             raise LLMParseError("response has no message content")
         choice = data.choices[0]
         return choice.message.content or "", choice.finish_reason or "", usage
+
+    async def _send_chat(self, content: bytes, timeout: float) -> tuple[int, bytes]:
+        """POST ``content`` to the chat URL through the client's transport: (status, body).
+
+        httpx's client layers around a transport (the request built from the client's
+        defaults, the auth and redirect flows, cookie adapters, event hooks) were ~0.13 of
+        the ~0.43 ms of CPU per call (both stacks; bench/robot_cpu_parts.py), and a chat call
+        uses none of them but the static headers, set once here, and the sticky cookie.
+        """
+        req = httpx.Request("POST", self._chat_url, headers=self._chat_headers, content=content,
+                            extensions={"timeout": {"connect": timeout, "read": timeout,
+                                                    "write": timeout, "pool": timeout}})
+        jar = self._http.cookies
+        if jar:  # a load balancer's sticky-session cookie (rare): httpx's own jar decides
+            jar.set_cookie_header(req)
+        resp = await self._transport.handle_async_request(req)
+        resp.request = req  # (the client sets it; the cookie jar reads it)
+        try:
+            jar.extract_cookies(resp)
+            raw = await _read_limited(resp)
+        finally:
+            await resp.aclose()
+        return resp.status_code, raw
 
     def _next_dialect(self, detail: str) -> None:
         i = DIALECTS.index(self._dialect)
