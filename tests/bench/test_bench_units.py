@@ -246,3 +246,40 @@ def test_pick_seeds_skips_episodes_cut_short():
         for k in range(12):
             assert not env.done, (seed, k)
             obs, _, _ = env.step({r: goal_policy(o) for r, o in obs.items()})
+
+
+def test_prof_diff_leaves_the_per_step_cost_of_each_function(tmp_path):
+    # bench/prof_diff.py: a "long" profile of 1 start-up + 11 steps minus a "short" one of
+    # 1 start-up + 1 step leaves 10 steps, each one call of step(), start-up cancelled.
+    import cProfile
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "prof_diff", Path(__file__).resolve().parents[2] / "bench" / "prof_diff.py")
+    assert spec is not None and spec.loader is not None
+    prof_diff = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(prof_diff)
+
+    def startup() -> int:
+        return sum(range(200_000))
+
+    def step() -> int:
+        return sum(range(20_000))
+
+    paths = []
+    for n in (11, 1):
+        prof = cProfile.Profile()
+        prof.enable()
+        startup()
+        for _ in range(n):
+            step()
+        prof.disable()
+        paths.append(tmp_path / f"{n}.prof")
+        prof.dump_stats(paths[-1])
+    rows = {name.rsplit("(", 1)[1].rstrip(")"): (tot, cum, calls)
+            for tot, cum, calls, name in prof_diff.per_step(str(paths[0]), str(paths[1]), 10)}
+    assert rows["step"][2] == pytest.approx(1.0)  # one call per step
+    assert rows["startup"][2] == pytest.approx(0.0)
+    assert rows["step"][1] > 0
+    assert abs(rows["startup"][1]) < rows["step"][1]  # start-up mostly cancels out
