@@ -16,19 +16,9 @@ import numpy as np
 from samalm.core.velocity_set import velocity_set
 from samalm.state import Observation
 
-__all__ = ["COLLISION_MARGIN", "LocalCheck", "human_arrays", "local_check", "velocity_set_check"]
+__all__ = ["COLLISION_MARGIN", "LocalCheck", "local_check", "velocity_set_check"]
 
 COLLISION_MARGIN = 0.1  # the "+ 0.1" of Eq. 5 and Eq. 6
-
-
-def human_arrays(obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Observed humans as arrays: ids ``(H,)``, positions ``(H, 2)``, velocities, radii."""
-    hs = obs.humans
-    ids = np.fromiter((h.id for h in hs), dtype=np.int64, count=len(hs))
-    pos = np.array([(h.px, h.py) for h in hs], dtype=np.float64).reshape(-1, 2)
-    vel = np.array([(h.vx, h.vy) for h in hs], dtype=np.float64).reshape(-1, 2)
-    rad = np.fromiter((h.radius for h in hs), dtype=np.float64, count=len(hs))
-    return ids, pos, vel, rad
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,13 +47,16 @@ def _geometry(obs: Observation, margin: float) -> _Geometry:
     if cached is not None and cached[0] is obs and cached[1] == margin:
         return cached[2]
     me = obs.me
-    # One array for all columns (human_arrays builds four): ids stay exact below 2**53.
+    # One array for all columns (ids stay exact below 2**53).
     m = np.array([(h.id, h.px, h.py, h.vx, h.vy, h.radius) for h in obs.humans],
                  dtype=np.float64).reshape(-1, 6).T
     rx, ry, hr = m[1] - me.px, m[2] - me.py, m[5]
     geom = _Geometry(ids=m[0].astype(np.int64), rx=rx, ry=ry, hvx=m[3], hvy=m[4],
                      dis_s=me.rho_pref + me.radius + hr, dis_c=me.radius + hr + margin,
                      d_now=np.hypot(rx, ry))
+    for a in (geom.ids, geom.rx, geom.ry, geom.hvx, geom.hvy, geom.dis_s, geom.dis_c,
+              geom.d_now):
+        a.flags.writeable = False  # every LocalCheck of this observation shares them
     _GEOMETRY[:] = [(obs, margin, geom)]
     return geom
 
