@@ -405,9 +405,10 @@ class LLMClient:
         """POST ``content`` to the chat URL through the client's transport: (status, body).
 
         httpx's client layers around a transport (the request built from the client's
-        defaults, the auth and redirect flows, cookie adapters, event hooks) were ~0.13 of
-        the ~0.43 ms of CPU per call (both stacks; bench/robot_cpu_parts.py), and a chat call
-        uses none of them but the static headers, set once here, and the sticky cookie.
+        defaults, the auth and redirect flows, cookie adapters, event hooks) cost ~0.06 ms
+        of CPU per call on either stack (an actor call 0.47 -> 0.41 ms on aiohttp;
+        bench/robot_cpu_parts.py), and a chat call uses none of them but the static headers,
+        set once here, and the sticky cookie.
         """
         req = httpx.Request("POST", self._chat_url, headers=self._chat_headers, content=content,
                             extensions={"timeout": {"connect": timeout, "read": timeout,

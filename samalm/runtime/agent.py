@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 
@@ -26,6 +26,9 @@ from samalm.config import Config
 from samalm.deadline import Deadline
 from samalm.runtime.messages import Entry
 from samalm.state import Observation, Velocity
+
+if TYPE_CHECKING:
+    from samalm.core.critics import CriticParams
 
 __all__ = ["LLM_METHODS", "LeaderPlanner", "RobotAgent", "entry_to_critic", "penalties_wire"]
 
@@ -74,7 +77,7 @@ class RobotAgent:
 
             self.actor = LLMActor(client, few_shot=cfg.few_shot, fallback=cfg.runtime.fallback)
         if self.method == "samalm":
-            self.critic = _local_critic(cfg, client)
+            self.critic = _local_critic(cfg, client, self.critic_params)
 
     def fresh(self) -> RobotAgent:
         """The same robot with no memory of an earlier episode (same LLM client)."""
@@ -167,10 +170,9 @@ class LeaderPlanner:
         return await self.central.propose_all(observations, texts, deadline)
 
 
-def _local_critic(cfg: Config, client: Any | None) -> Any:
-    from samalm.core.critics import CriticParams, RuleLocalCritic
+def _local_critic(cfg: Config, client: Any | None, params: CriticParams) -> Any:
+    from samalm.core.critics import RuleLocalCritic
 
-    params = CriticParams.from_config(cfg.critic, cfg.sim)
     if cfg.critic.mode == "rule":
         return RuleLocalCritic(params, cfg.suggest_velocity)
     from samalm.llm.critic import LLMLocalCritic
