@@ -173,8 +173,7 @@ def suggest_velocity(obs: Observation, action: Velocity, params: CriticParams,
         # _candidates() row for row.
         vs, chk_vs = velocity_set_check(obs, params.velocity_samples, k=params.k,
                                         margin=params.collision_margin)
-        own = clamp_speed(action.vx, action.vy, obs.me.v_pref)[0]
-        own_row = np.array([[own.vx, own.vy]])
+        own, own_row = _own_row(obs, action)
         chk_own = own_check if own_check is not None and own == action else local_check(
             obs, own_row, k=params.k, margin=params.collision_margin)
         candidates = np.vstack([vs, own_row])
@@ -210,10 +209,14 @@ def _candidates(obs: Observation, params: CriticParams, action: Velocity) -> np.
     suggestion is never worse than the proposal."""
     me = obs.me
     heading0 = math.atan2(me.gy - me.py, me.gx - me.px)
-    own_v = clamp_speed(action.vx, action.vy, me.v_pref)[0]
-    own = np.array([own_v.vx, own_v.vy])
     vs = velocity_set(me.v_pref, params.velocity_samples, heading0=heading0)
-    return np.vstack([vs, own[None, :]])
+    return np.vstack([vs, _own_row(obs, action)[1]])
+
+
+def _own_row(obs: Observation, action: Velocity) -> tuple[Velocity, np.ndarray]:
+    """The proposal as the simulator executes it (clipped to v_pref), and as a ``(1, 2)`` row."""
+    own = clamp_speed(action.vx, action.vy, obs.me.v_pref)[0]
+    return own, np.array([[own.vx, own.vy]])
 
 
 def _local_penalties(chk: LocalCheck, n_th: int) -> list[Penalty]:

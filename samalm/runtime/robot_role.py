@@ -9,8 +9,9 @@ One control step, as this robot sees it (DESIGN.md, "One control step"):
 3. Bundles travel *up*: a robot sends its parent one bundle holding its own entry and all
    entries it got from its child, once both are there (or its hop deadline passed; anything
    late is forwarded on its own). Each hop is recorded. The entries are light: a robot sends
-   the prompt and answer of its own proposal once, straight to the simulator
-   (``robot/<me>/detail``, :mod:`samalm.runtime.detail_merge`).
+   the prompt and answer of its own proposal once, straight to the simulator, inside its
+   command (``CmdMsg.details``), or on ``robot/<me>/detail`` for a proposal that finished
+   after the command or a step left without one (:mod:`samalm.runtime.detail_merge`).
 4. The leader collects the round, runs the global critic, fusion and the round controller
    (``samalm.core.rounds.run_rounds``); a re-query travels *down* carrying each re-queried
    robot's feedback D_i, and the bundles of that round come back up the chain.

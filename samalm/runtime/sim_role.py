@@ -19,9 +19,9 @@ Real-time mode: the sim steps at a fixed wall-clock rate (``sim.dt * runtime.rea
 seconds per step) with the latest command of each robot (or its fallback when it has none).
 
 At the end it writes the episode record atomically (with the decision traces the leader sent
-on ``sim/trace/<leader>``, the prompts and answers each robot sent on ``robot/<id>/detail``
-merged back into them, and the commands as they arrived, including the hops the decision
-took), and publishes ``episode/<seed>/result``; robots exit when they see it.
+on ``sim/trace/<leader>``, the prompts and answers each robot sent with its command or on
+``robot/<id>/detail`` merged back into them, and the commands as they arrived, including
+the hops the decision took), and publishes ``episode/<seed>/result``; robots exit when they see it.
 
 Flags (and environment): ``--seed`` (0), ``--record PATH`` (default
 ``./episode_<seed>.msgpack``), ``--wait-robots-s`` (60: how long to wait for every robot's
