@@ -63,12 +63,12 @@ async def run_inprocess(cfg: Config, seed: int, url: str, *, steps: int,
                 return {r: ScoredProposal(action=e.action, local=entry_to_critic(e))
                         for r, e in entries if e.action is not None}
 
-            async def score_global(actions: dict[int, Any], now: dict[int, Any] = now) -> Any:
-                return planner.score_global(now, actions, env.time)
-
+            score_global, suggest_global = planner.round_scorers(now, env.time)
             decision = await run_rounds(sorted(now), propose_round, score_global,
                                         z_th=cfg.critic.z_th, round_limit=cfg.critic.round_limit,
-                                        deadline=deadline, kappa=cfg.critic.kappa)
+                                        deadline=deadline, kappa=cfg.critic.kappa,
+                                        global_floor=cfg.critic.global_floor,
+                                        suggest_global=suggest_global)
             actions = {r: decision.actions.get(r) or agents[r].fallback(now[r]) for r in now}
             for r, a in actions.items():
                 agents[r].last_command = a

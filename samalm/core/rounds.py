@@ -13,7 +13,11 @@ paper's rule would select nobody and loop), the robots named by the global criti
 penalties are re-queried, else those with the lowest local score. The loop ends after
 ``round_limit`` re-query rounds ("round_limit") or when the step deadline passes
 ("deadline"); then each robot executes its best-scored proposal so far (ties go to the
-latest). A ``propose_round`` or ``score_global`` that overruns the deadline is cancelled; the
+latest). ``suggest_global`` (optional) is ``score_global`` with the global critic's velocity
+suggestions: a caller whose ``score_global`` skips them (they cost the leader ~0.3 ms per
+conflicted robot, on the critical path of every round) gets them only for a round that
+re-queries, the one place they are handed to anyone; a committed or last round then records
+R̄ without them. A ``propose_round`` or ``score_global`` that overruns the deadline is cancelled; the
 robots keep what they had. Robots that never answered get no action (the caller applies its
 fallback) and are listed in ``RoundTrace.no_action``; if nobody ever answered, the stop
 reason is "no_proposals".
@@ -114,7 +118,8 @@ ScoreGlobal = Callable[[dict[int, Velocity]], Awaitable[CriticResult]]
 async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
                      score_global: ScoreGlobal, *, z_th: float, round_limit: int,
                      deadline: Deadline, kappa: float = 1.0,
-                     global_floor: float | None = None) -> Decision:
+                     global_floor: float | None = None,
+                     suggest_global: ScoreGlobal | None = None) -> Decision:
     """Run Algorithm 1 for one control step; see the module docstring for the rules.
 
     ``global_floor`` (not in the paper; None = faithful) also requires ``Q̄ >= global_floor``
@@ -184,6 +189,16 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
         if r == round_limit:
             stop = "round_limit"
             break
+        if suggest_global is not None:
+            # The same verdict with the suggestions that the re-queried robots will get.
+            g_full, g_timed_out = await _bounded(suggest_global(joint), deadline)
+            if g_full is None:
+                rec.timed_out = rec.timed_out or g_timed_out
+                stop = "deadline"
+                break
+            g = g_full
+            rec.global_reason = g.reason
+            rec.duration_s = time.monotonic() - t0
         requests = _requery(ids, latest, g, fusion.z, z_low=fusion.z < z_th,
                             global_low=not global_ok)
 
@@ -225,7 +240,10 @@ def _requery(ids: list[int], latest: dict[int, tuple[int, ScoredProposal]],
 async def _bounded(aw: Awaitable[Any], deadline: Deadline) -> tuple[Any, bool]:
     """Await ``aw`` until the deadline; ``(None, True)`` if it was cancelled for overrunning."""
     try:
-        return await asyncio.wait_for(aw, timeout=deadline.remaining()), False
+        # asyncio.timeout, not wait_for: wait_for runs ``aw`` in a task of its own, two more
+        # loop iterations (and a task) on the leader's critical path in every round.
+        async with asyncio.timeout(deadline.remaining()):
+            return await aw, False
     except TimeoutError:
         return None, True
 

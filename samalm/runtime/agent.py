@@ -159,11 +159,32 @@ class LeaderPlanner:
                                             fallback=cfg.runtime.fallback)
 
     def score_global(self, observations: Mapping[int, Observation],
-                     actions: Mapping[int, Velocity], time_s: float) -> Any:
+                     actions: Mapping[int, Velocity], time_s: float, *,
+                     suggest: bool | None = None) -> Any:
+        """Q̄ and R̄ of the joint action; ``suggest`` (default: ``suggest_velocity``) adds the
+        velocity suggestions for the robots in a conflict."""
         from samalm.core.critics import global_critic
 
         entries = [(observations[r], actions[r]) for r in sorted(actions) if r in observations]
-        return global_critic(entries, time_s, self.params, suggest=self.cfg.suggest_velocity)
+        if suggest is None:
+            suggest = self.cfg.suggest_velocity
+        return global_critic(entries, time_s, self.params, suggest=suggest)
+
+    def round_scorers(self, observations: Mapping[int, Observation], time_s: float
+                      ) -> tuple[Any, Any]:
+        """``run_rounds``'s ``score_global`` and ``suggest_global`` for one step.
+
+        The first skips the suggestions, the second (None when they are off) adds them and is
+        called only for a round that re-queries: the suggestions cost ~0.3 ms per robot in a
+        conflict (a velocity-set search each) between the last bundle and the decision.
+        """
+        async def score(actions: dict[int, Velocity]) -> Any:
+            return self.score_global(observations, actions, time_s, suggest=False)
+
+        async def with_suggestions(actions: dict[int, Velocity]) -> Any:
+            return self.score_global(observations, actions, time_s, suggest=True)
+
+        return score, (with_suggestions if self.cfg.suggest_velocity else None)
 
     async def propose_all(self, observations: dict[int, Observation], texts: dict[int, str],
                           deadline: Deadline) -> dict[int, Any]:

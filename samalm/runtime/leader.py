@@ -9,13 +9,12 @@ the chain and waits for the bundles to come back up.
 
 from __future__ import annotations
 
-import asyncio
 import time
 from typing import TYPE_CHECKING, Any
 
 import msgspec
 
-from samalm.deadline import Deadline
+from samalm.deadline import Deadline, wait_event
 from samalm.runtime.agent import entry_to_critic
 from samalm.runtime.chain import margins
 from samalm.runtime.messages import Entry, FeedbackWire, Hop, RequeryMsg
@@ -53,9 +52,7 @@ async def collect(node: RobotNode, st: StepState, rs: RoundState, deadline: Dead
         if remaining <= 0:
             break
         st.changed.clear()
-        try:
-            await asyncio.wait_for(st.changed.wait(), remaining)
-        except TimeoutError:
+        if not await wait_event(st.changed, remaining):
             break
     return dict(rs.entries)
 
@@ -147,13 +144,12 @@ async def _samalm(node: RobotNode, st: StepState, commit_by: Deadline, note_roun
                                         meta={"round": index})
         return out
 
-    async def score_global(actions: dict[int, Velocity]) -> Any:
-        return node.planner.score_global(observations, actions, st.obs.time)
-
+    score_global, suggest_global = node.planner.round_scorers(observations, st.obs.time)
     decision = await run_rounds(list(st.chain), propose_round, score_global,
                                 z_th=cfg.critic.z_th, round_limit=cfg.critic.round_limit,
                                 deadline=commit_by, kappa=cfg.critic.kappa,
-                                global_floor=cfg.critic.global_floor)
+                                global_floor=cfg.critic.global_floor,
+                                suggest_global=suggest_global)
     return dict(decision.actions), msgspec.to_builtins(decision.trace)
 
 

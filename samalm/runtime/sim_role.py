@@ -44,6 +44,7 @@ from typing import Any
 import msgspec
 
 from samalm.config import Config
+from samalm.deadline import wait_event
 from samalm.errors import ConfigError
 from samalm.logs import get_logger
 from samalm.runtime import detail_merge
@@ -273,9 +274,7 @@ class SimNode:
         want = set(self.env.robot_types)
         while not want <= self.alive and time.monotonic() < end and not self.stop.is_set():
             self.changed.clear()
-            try:
-                await asyncio.wait_for(self.changed.wait(), max(0.0, end - time.monotonic()))
-            except TimeoutError:
+            if not await wait_event(self.changed, end - time.monotonic()):
                 break
         for rid in sorted(want - self.alive):
             if self.env.mark_failed(rid, f"robot never joined within {timeout_s:g} s"):
@@ -310,9 +309,7 @@ class SimNode:
             if not waiting or remaining <= 0:
                 return
             self.changed.clear()
-            try:
-                await asyncio.wait_for(self.changed.wait(), remaining)
-            except TimeoutError:
+            if not await wait_event(self.changed, remaining):
                 return
 
     def _actions(self, cmds: dict[int, CmdMsg]) -> tuple[dict[int, Velocity], dict[str, Any]]:
@@ -352,11 +349,8 @@ class SimNode:
             step = self.env.step_index
             self._publish_obs()
             next_tick += period
-            try:
-                await asyncio.wait_for(self.stop.wait(), max(0.0, next_tick - time.monotonic()))
+            if await wait_event(self.stop, next_tick - time.monotonic()):
                 break
-            except TimeoutError:
-                pass
             if self.env.done:
                 break
             self._step(step, dict(self.latest), {"period_s": period})
@@ -412,9 +406,7 @@ async def _wait_until(done: Callable[[], bool], event: asyncio.Event, timeout_s:
     end = time.monotonic() + timeout_s
     while not done() and time.monotonic() < end:
         event.clear()
-        try:
-            await asyncio.wait_for(event.wait(), max(0.0, end - time.monotonic()))
-        except TimeoutError:
+        if not await wait_event(event, end - time.monotonic()):
             break
 
 

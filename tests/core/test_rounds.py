@@ -269,3 +269,61 @@ async def test_global_floor_vetoes_a_commit_and_requeries_the_named_robots():
                          global_floor=95.0)
     assert [r.requested for r in d.trace.rounds] == [[0, 1], [0, 1]]
     assert d.trace.stop_reason == "threshold"
+
+
+async def test_suggest_global_is_asked_only_for_a_round_that_requeries():
+    # Round 0 re-queries robot 0 (Z = 74 < 90), round 1 commits: the suggestions are wanted
+    # once, for round 0's joint action, and they reach the feedback and round 0's record.
+    plain, full = [], []
+
+    async def score(actions):
+        plain.append(dict(actions))
+        return CriticResult(score=100.0, reason="pair too close")
+
+    async def with_suggestions(actions):
+        full.append(dict(actions))
+        return CriticResult(score=100.0, reason="pair too close; robot-0 try [0.50, 0.00]",
+                            suggestions={0: Velocity(0.5, 0.0)})
+
+    s = Script({0: improves, 1: always_good})
+    dl = Deadline.after(5.0)
+    d = await run_rounds([0, 1], rounds_from_callables(s.propose, s.score, deadline=dl), score,
+                         z_th=90.0, round_limit=3, deadline=dl, suggest_global=with_suggestions)
+    t = d.trace
+    assert t.stop_reason == "threshold" and len(t.rounds) == 2
+    assert len(plain) == 2 and full == [plain[0]]
+    fb = [f for rid, f in s.feedback if rid == 0][1]
+    assert fb == Feedback(local_reason="scored 40",
+                          global_reason="pair too close; robot-0 try [0.50, 0.00]",
+                          suggestion=Velocity(0.5, 0.0))
+    assert t.rounds[0].global_reason == "pair too close; robot-0 try [0.50, 0.00]"
+    assert t.rounds[1].global_reason == "pair too close"  # committed: nobody was given them
+
+
+async def test_suggest_global_is_not_asked_in_the_last_round():
+    asked = []
+
+    async def with_suggestions(actions):
+        asked.append(dict(actions))
+        return CriticResult(score=100.0, reason="g")
+
+    s = Script({0: never_improves, 1: always_good})
+    dl = Deadline.after(5.0)
+    d = await run_rounds([0, 1], rounds_from_callables(s.propose, s.score, deadline=dl),
+                         global_ok(), z_th=90.0, round_limit=1, deadline=dl,
+                         suggest_global=with_suggestions)
+    assert d.trace.stop_reason == "round_limit" and len(d.trace.rounds) == 2
+    assert len(asked) == 1  # round 0 re-queried; round 1 was the last
+
+
+async def test_a_slow_suggest_global_ends_with_deadline():
+    async def slow(actions):
+        await asyncio.sleep(30)
+
+    s = Script({0: never_improves})
+    dl = Deadline.after(0.3)
+    d = await run_rounds([0], rounds_from_callables(s.propose, s.score, deadline=dl),
+                         global_ok(), z_th=90.0, round_limit=2, deadline=dl,
+                         suggest_global=slow)
+    assert d.trace.stop_reason == "deadline" and d.trace.rounds[0].timed_out
+    assert d.actions == {0: Velocity(0.0, 0.0)}
