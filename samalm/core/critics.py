@@ -47,15 +47,18 @@ from samalm.state import Observation, Velocity
 __all__ = [
     "CriticParams",
     "CriticResult",
+    "GlobalConflicts",
     "GlobalCritic",
     "LocalCritic",
     "Penalty",
     "RuleGlobalCritic",
     "RuleLocalCritic",
     "global_critic",
+    "global_verdict",
     "local_critic",
     "suggest_velocity",
     "validate_score",
+    "with_global_suggestions",
 ]
 
 
@@ -287,19 +290,43 @@ def _local_ok(obs: Observation, chk: LocalCheck, params: CriticParams) -> str:
 # global critic (Eq. 6)
 
 
+class GlobalConflicts(msgspec.Struct, frozen=True):
+    """What the global critic's velocity suggestions need of a verdict (:func:`global_verdict`):
+    the navigating robots, their predicted trajectories, and the ones in a pair conflict."""
+
+    nav: list[tuple[Observation, Velocity]]
+    traj: np.ndarray
+    rad: np.ndarray
+    dt: float
+    conflicted: tuple[int, ...]  # indices into nav, ascending
+    sentences: tuple[str, ...]  # the verdict's reason, sentence by sentence
+
+
 def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
                   params: CriticParams, *, suggest: bool) -> CriticResult:
     """Eq. 6 on the joint action; ``entries`` holds each robot's observation and action.
 
     Robots whose observation says ``arrived`` no longer navigate: they count in no clause
     of their own, but a parked robot (an arrived entry, or an arrived teammate in any entry's
-    observation) is still an obstacle for the pair clauses, standing still.
+    observation) is still an obstacle for the pair clauses, standing still. ``suggest`` adds
+    a passing velocity for each robot in a conflict (:func:`with_global_suggestions`).
     """
+    verdict, conflicts = global_verdict(entries, time, params)
+    if suggest and conflicts is not None:
+        return with_global_suggestions(verdict, conflicts, params)
+    return verdict
+
+
+def global_verdict(entries: Sequence[tuple[Observation, Velocity]], time: float,
+                   params: CriticParams) -> tuple[CriticResult, GlobalConflicts | None]:
+    """:func:`global_critic` without the suggestions, and what they would need (None when no
+    robot is in a conflict): the suggestions are a velocity-set search per conflicted robot,
+    most of the critic's time, and only a re-query hands them to anyone."""
     # Actions as the simulator executes them: clamped to each robot's v_pref.
     nav = [(o, clamp_speed(a.vx, a.vy, o.me.v_pref)[0] if math.isfinite(a.vx + a.vy) else a)
            for o, a in entries if not o.me.arrived]
     if not nav:
-        return CriticResult(score=100.0, reason="ok: no robot is navigating")
+        return CriticResult(score=100.0, reason="ok: no robot is navigating"), None
     ids = [o.me.id for o, _ in nav]
     parked = _parked(entries, set(ids))
     pos = np.array([(o.me.px, o.me.py) for o, _ in nav] + [(p[1], p[2]) for p in parked],
@@ -368,18 +395,33 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
                          f"more than {params.n_th} humans inside social distance "
                          f"(-{_amt(amount)})")
 
-    suggestions: dict[int, Velocity] = {}
-    if suggest and conflicted:
-        for i in sorted(conflicted):
-            v = _pair_suggestion(i, nav, traj, rad, dt, params)
-            if v is not None:
-                suggestions[ids[i]] = v
-                sentences.append(f"robot-{ids[i]} try [{v.vx:.2f}, {v.vy:.2f}]")
     total = sum(p.amount for p in penalties)
     reason = "; ".join(sentences) if sentences else (
         f"ok: {len(nav)} robots keep apart and fewer than half are in high-risk areas")
-    return CriticResult(score=100.0 - total, reason=reason, penalties=penalties,
-                        suggestions=suggestions)
+    verdict = CriticResult(score=100.0 - total, reason=reason, penalties=penalties)
+    if not conflicted:
+        return verdict, None
+    return verdict, GlobalConflicts(nav=nav, traj=traj, rad=rad, dt=dt,
+                                    conflicted=tuple(sorted(conflicted)),
+                                    sentences=tuple(sentences))
+
+
+def with_global_suggestions(verdict: CriticResult, conflicts: GlobalConflicts,
+                            params: CriticParams) -> CriticResult:
+    """``verdict`` with a passing velocity for each conflicted robot, and its sentence."""
+    suggestions: dict[int, Velocity] = {}
+    sentences = list(conflicts.sentences)
+    for i in conflicts.conflicted:
+        v = _pair_suggestion(i, conflicts.nav, conflicts.traj, conflicts.rad, conflicts.dt,
+                             params)
+        if v is not None:
+            rid = conflicts.nav[i][0].me.id
+            suggestions[rid] = v
+            sentences.append(f"robot-{rid} try [{v.vx:.2f}, {v.vy:.2f}]")
+    if not suggestions:
+        return verdict
+    return msgspec.structs.replace(verdict, reason="; ".join(sentences),
+                                   suggestions=suggestions)
 
 
 def _humans_inside_at_k(nav: Sequence[tuple[Observation, Velocity]], k: int) -> np.ndarray:

@@ -174,15 +174,30 @@ class LeaderPlanner:
                       ) -> tuple[Any, Any]:
         """``run_rounds``'s ``score_global`` and ``suggest_global`` for one step.
 
-        The first skips the suggestions, the second (None when they are off) adds them and is
-        called only for a round that re-queries: the suggestions cost ~0.3 ms per robot in a
-        conflict (a velocity-set search each) between the last bundle and the decision.
+        The first skips the suggestions; the second (None when they are off) adds them to
+        the first's verdict on the same joint action (``run_rounds`` asks it right after,
+        only for a round that re-queries). The suggestions are a velocity-set search per
+        robot in a conflict, ~0.3 ms each, between the last bundle and the decision.
         """
+        from samalm.core.critics import global_verdict, with_global_suggestions
+
+        last: list[Any] = []  # [actions, verdict, conflicts] of the latest joint action
+
+        def entries(actions: Mapping[int, Velocity]) -> list[tuple[Observation, Velocity]]:
+            return [(observations[r], actions[r]) for r in sorted(actions) if r in observations]
+
         async def score(actions: dict[int, Velocity]) -> Any:
-            return self.score_global(observations, actions, time_s, suggest=False)
+            verdict, conflicts = global_verdict(entries(actions), time_s, self.params)
+            last[:] = [dict(actions), verdict, conflicts]
+            return verdict
 
         async def with_suggestions(actions: dict[int, Velocity]) -> Any:
-            return self.score_global(observations, actions, time_s, suggest=True)
+            if not last or last[0] != actions:
+                await score(actions)
+            _, verdict, conflicts = last
+            if conflicts is None:
+                return verdict
+            return with_global_suggestions(verdict, conflicts, self.params)
 
         return score, (with_suggestions if self.cfg.suggest_velocity else None)
 
