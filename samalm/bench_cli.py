@@ -205,6 +205,12 @@ def _lines_step(o: dict[str, Any]) -> None:
     _p(f"  sequential design   {_ms(o['sequential_step_s'])}   speed-up {o['speedup']}")
     _p(f"  in-process, concurrent (no Zenoh) {_ms(o.get('inprocess_concurrent_step_s'))}")
     _p(f"  fake server: {o['fake_requests']} requests, up to {o['fake_max_in_flight']} at once")
+    a = o.get("anatomy_ms") or {}
+    if a.get("step_ms") is not None:
+        _p("  where the step goes (ms after the observations): last robot starts "
+           f"{a['last_start_ms']}, LLM {a['llm_ms']}, last proposal {a['last_proposal_ms']}, "
+           f"last bundle {a['last_bundle_ms']}, decision {a['decision_ms']}, last command "
+           f"{a['last_command_ms']}")
     _cpu_lines(o.get("cpu") or {})
 
 

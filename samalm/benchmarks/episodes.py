@@ -42,6 +42,7 @@ class EpisodeRun(msgspec.Struct):
     messages: dict[str, Any] | None = None
     cpu: dict[str, Any] | None = None  # CPU / run-queue ms per step by role (benchmarks.cpu)
     error: str = ""
+    anatomy: list[Any] = []  # benchmarks.anatomy.StepAnatomy, one per step
 
 
 def step_timings(record: Any) -> list[StepTiming]:
@@ -134,6 +135,8 @@ async def _one(cfg: Config, seed: int, stack: Any, out_dir: Path, count: bool,
         marks = sorted(s for s in walls if s >= 1)
         if len(marks) >= 2:
             cost = sampler.cost(walls[marks[0]], walls[marks[-1]], marks[-1] - marks[0])
+    from samalm.benchmarks.anatomy import step_anatomy
+
     return EpisodeRun(seed=seed, status=rec.status, steps=steps, wall_s=time.monotonic() - t0,
                       messages=counter.per_step(len(steps)) if counter is not None else None,
-                      cpu=cost, error=rec.error)
+                      cpu=cost, error=rec.error, anatomy=step_anatomy(rec))

@@ -15,6 +15,9 @@ re-query rounds forced per step (:mod:`samalm.benchmarks.setup`). For each step 
   ``speedup = sequential_step_s / step_s``.
 
 The fake server's ``max_in_flight`` shows it served the robots' calls concurrently.
+``anatomy_ms`` is where the time of a step goes (:mod:`samalm.benchmarks.anatomy`, medians
+over the same steps): when the last robot began its proposal, when the last proposal, the last
+bundle, the decision and the last command were ready.
 """
 
 from __future__ import annotations
@@ -84,8 +87,10 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
     out: dict[str, Any] = {"bench": "step", "robots": robots, "latency_s": latency,
                            "rounds": rounds, "calls_per_round": cpr, **describe(cfg)}
     out.update(aggregate(runs, latency, cpr))
+    from samalm.benchmarks.anatomy import anatomy_medians
     from samalm.benchmarks.cpu import merge_costs
 
+    out["anatomy_ms"] = anatomy_medians([a for r in runs for a in r.anatomy if a.step != 0])
     out["cpu"] = merge_costs([r.cpu for r in runs])
     out["episode_overhead_s"] = startup_overhead(runs)
     out["fake_max_in_flight"] = fake.get("max_in_flight")

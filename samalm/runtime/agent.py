@@ -98,7 +98,7 @@ class RobotAgent:
     async def propose(self, obs: Observation, prev: Observation | None, round_index: int,
                       feedback: Any | None, deadline: Deadline) -> Entry:
         """This robot's entry for one round (never raises for an LLM failure)."""
-        t0 = time.monotonic()
+        t0, started = time.monotonic(), time.time()
         first = round_index == 0
         if self.method == "goal":
             from samalm.sim.policies import goal_policy
@@ -124,6 +124,7 @@ class RobotAgent:
             if extra:
                 meta["critic"] = extra
         meta["wall_s"] = round(time.monotonic() - t0, 4)
+        meta["started_wall"] = started  # wall clock, like the chain's hops
         return Entry(robot=self.id, round=round_index, obs=obs if first else None,
                      text=text if first else "", action=res.action, score=score,
                      reason=reason, penalties=pens, suggested=suggested, meta=meta)

@@ -92,6 +92,7 @@ class SimNode:
         self.alive: set[int] = set()
         self.failed: set[int] = set()
         self.cmds: dict[int, CmdMsg] = {}  # this step's commands
+        self.cmd_at: dict[int, float] = {}  # when each of them came (monotonic)
         self.latest: dict[int, CmdMsg] = {}  # real time: the newest command of each robot
         self.last_action: dict[int, Velocity] = {}
         self.traces: dict[int, dict[str, Any]] = {}
@@ -201,7 +202,9 @@ class SimNode:
         if msg.step != self.env.step_index:
             self.codec.drop("stale")
             return
-        self.cmds.setdefault(msg.robot, msg)
+        if msg.robot not in self.cmds:
+            self.cmds[msg.robot] = msg
+            self.cmd_at[msg.robot] = time.monotonic()
         self.changed.set()
 
     def _on_trace(self, key: str, payload: bytes) -> None:
@@ -333,14 +336,18 @@ class SimNode:
         grace = GRACE_S + 0.05 * self.cfg.runtime.step_deadline_s
         while not self.env.done and not self.stop.is_set():
             step = self.env.step_index
-            self.cmds = {}
-            t0 = time.monotonic()
+            self.cmds, self.cmd_at = {}, {}
+            wall0, t0 = time.time(), time.monotonic()
             self._publish_obs()
             await self._wait_commands(t0 + self.cfg.runtime.step_deadline_s + grace)
             if self.stop.is_set() or self.env.done:  # done: every robot failed meanwhile
                 break
             t_wait = time.monotonic() - t0
-            self._step(step, self.cmds, {"wait_s": round(t_wait, 5)})
+            # published_wall and cmd_s time the step's parts against the robots' own wall
+            # clocks in the trace (samalm.benchmarks.anatomy).
+            self._step(step, self.cmds, {
+                "wait_s": round(t_wait, 5), "published_wall": wall0,
+                "cmd_s": {str(r): round(t - t0, 5) for r, t in sorted(self.cmd_at.items())}})
 
     async def run_realtime(self) -> None:
         period = self.cfg.sim.dt * self.cfg.runtime.realtime_rate

@@ -38,6 +38,14 @@ def test_step_smoke():
     assert out["fake_requests"] == 2 * (1 + 3 * 2)
     assert out["fake_max_in_flight"] >= 1
     assert "runtime step" in err  # the human-readable lines
+    # Where the step went: points in the order they must happen in every step.
+    a = out["anatomy_ms"]
+    assert a["llm_ms"] >= 50.0  # the fake answers after 50 ms, the client waits for it
+    assert a["first_start_ms"] <= a["last_start_ms"] < a["last_proposal_ms"]
+    assert a["last_proposal_ms"] >= a["llm_ms"]
+    assert a["last_bundle_ms"] is not None  # two robots: one bundle into the leader per round
+    assert 2 * 50.0 <= a["decision_ms"] <= a["last_command_ms"] <= a["step_ms"]  # two rounds
+    assert "where the step goes" in err
 
 
 def test_overhead_smoke():
