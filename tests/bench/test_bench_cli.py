@@ -105,3 +105,18 @@ def test_llm_smoke():
     assert out["decision_s"] > 0 and out["decision_s_no_cache"] > 0
     assert out["prompt_tokens"] > 0 and out["completion_tokens"] > 0
     assert out["tokens_per_decision"] == out["prompt_tokens"] + out["completion_tokens"]
+
+
+@pytest.mark.parametrize("echo", ["loop", "thread"])
+def test_zenoh_rtt_times_real_round_trips(echo):
+    # bench/zenoh_rtt.py: a real router and an echo process; every ping comes back.
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "bench" / "zenoh_rtt.py"
+    proc = subprocess.run([sys.executable, str(script), "--count", "40", "--gap-ms", "1",
+                           "--echo", echo], capture_output=True, text=True, timeout=120,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["bench"] == "zenoh_rtt" and out["echo"] == echo and out["n"] == 30
+    assert 0.0 < out["p50_ms"] <= out["p90_ms"] <= out["p99_ms"]
