@@ -167,15 +167,20 @@ async def test_a_round_that_overruns_the_step_deadline_is_cancelled():
     assert d.actions == {0: Velocity(0.5, 0.0), 1: Velocity(0.5, 0.0)}
 
 
-async def test_slow_global_critic_ends_with_deadline():
-    async def slow_global(actions):
+@pytest.mark.parametrize("slow_one", ["score_global", "suggest_global"])
+async def test_a_slow_global_scorer_ends_with_deadline(slow_one):
+    async def slow(actions):
         await asyncio.sleep(30)
 
-    s = Script({0: always_good})
-    dl = Deadline.after(0.2)
+    # Round 0 scores 40 and re-queries, so both scorers are asked in it.
+    scorers = {"score_global": global_ok(), "suggest_global": global_ok(), slow_one: slow}
+    s = Script({0: never_improves})
+    dl = Deadline.after(0.3)
     d = await run_rounds([0], rounds_from_callables(s.propose, s.score, deadline=dl),
-                         slow_global, z_th=90.0, round_limit=2, deadline=dl)
-    assert d.trace.stop_reason == "deadline" and d.actions == {0: GOOD}
+                         scorers["score_global"], z_th=90.0, round_limit=2, deadline=dl,
+                         suggest_global=scorers["suggest_global"])
+    assert d.trace.stop_reason == "deadline" and d.trace.rounds[0].timed_out
+    assert d.actions == {0: Velocity(0.0, 0.0)}  # round 0's proposal, kept
 
 
 async def test_no_proposals():
@@ -314,16 +319,3 @@ async def test_suggest_global_is_not_asked_in_the_last_round():
                          suggest_global=with_suggestions)
     assert d.trace.stop_reason == "round_limit" and len(d.trace.rounds) == 2
     assert len(asked) == 1  # round 0 re-queried; round 1 was the last
-
-
-async def test_a_slow_suggest_global_ends_with_deadline():
-    async def slow(actions):
-        await asyncio.sleep(30)
-
-    s = Script({0: never_improves})
-    dl = Deadline.after(0.3)
-    d = await run_rounds([0], rounds_from_callables(s.propose, s.score, deadline=dl),
-                         global_ok(), z_th=90.0, round_limit=2, deadline=dl,
-                         suggest_global=slow)
-    assert d.trace.stop_reason == "deadline" and d.trace.rounds[0].timed_out
-    assert d.actions == {0: Velocity(0.0, 0.0)}
