@@ -160,16 +160,12 @@ class LeaderPlanner:
                                             fallback=cfg.runtime.fallback)
 
     def score_global(self, observations: Mapping[int, Observation],
-                     actions: Mapping[int, Velocity], time_s: float, *,
-                     suggest: bool | None = None) -> Any:
-        """Q̄ and R̄ of the joint action; ``suggest`` (default: ``suggest_velocity``) adds the
-        velocity suggestions for the robots in a conflict."""
+                     actions: Mapping[int, Velocity], time_s: float) -> Any:
+        """Q̄ and R̄ of the joint action, with the suggestions when ``suggest_velocity``."""
         from samalm.core.critics import global_critic
 
-        entries = [(observations[r], actions[r]) for r in sorted(actions) if r in observations]
-        if suggest is None:
-            suggest = self.cfg.suggest_velocity
-        return global_critic(entries, time_s, self.params, suggest=suggest)
+        return global_critic(_joint(observations, actions), time_s, self.params,
+                             suggest=self.cfg.suggest_velocity)
 
     def round_scorers(self, observations: Mapping[int, Observation], time_s: float
                       ) -> tuple[Any, Any]:
@@ -184,11 +180,9 @@ class LeaderPlanner:
 
         last: list[Any] = []  # [actions, verdict, conflicts] of the latest joint action
 
-        def entries(actions: Mapping[int, Velocity]) -> list[tuple[Observation, Velocity]]:
-            return [(observations[r], actions[r]) for r in sorted(actions) if r in observations]
-
         async def score(actions: dict[int, Velocity]) -> Any:
-            verdict, conflicts = global_verdict(entries(actions), time_s, self.params)
+            verdict, conflicts = global_verdict(_joint(observations, actions), time_s,
+                                                self.params)
             last[:] = [dict(actions), verdict, conflicts]
             return verdict
 
@@ -205,6 +199,12 @@ class LeaderPlanner:
     async def propose_all(self, observations: dict[int, Observation], texts: dict[int, str],
                           deadline: Deadline) -> dict[int, Any]:
         return await self.central.propose_all(observations, texts, deadline)
+
+
+def _joint(observations: Mapping[int, Observation], actions: Mapping[int, Velocity]
+           ) -> list[tuple[Observation, Velocity]]:
+    """The global critic's entries: each acting robot's observation and action, by id."""
+    return [(observations[r], actions[r]) for r in sorted(actions) if r in observations]
 
 
 def _local_critic(cfg: Config, client: Any | None, params: CriticParams) -> Any:

@@ -43,8 +43,8 @@ async def _decide(planner, obs, params, *, split: bool):
     if split:
         score, suggest = planner.round_scorers(obs, t)
     else:
-        async def score(actions):
-            return planner.score_global(obs, actions, t, suggest=True)
+        async def score(actions):  # suggest_velocity is on: the suggestions every round
+            return planner.score_global(obs, actions, t)
         suggest = None
     d = await run_rounds(sorted(obs), propose_round, score, z_th=100.0, round_limit=2,
                          deadline=Deadline.after(30.0), kappa=1e-9, suggest_global=suggest)
@@ -54,6 +54,7 @@ async def _decide(planner, obs, params, *, split: bool):
 async def test_split_scorers_decide_and_feed_back_as_suggesting_every_round():
     # Forced rounds (z_th 100, the time penalty from step 0): every step re-queries twice.
     cfg = bench_config(robots=5, rounds=3, steps=30)
+    assert cfg.suggest_velocity  # (the enhanced profile) so that there is something to defer
     params = CriticParams.from_config(cfg.critic, cfg.sim)
     planner = LeaderPlanner(cfg, None)
     env = CrowdEnv(cfg.sim)
