@@ -309,7 +309,12 @@ class RobotNode:
         return rs
 
     def _set_hop_deadline(self, st: StepState, rs: RoundState) -> None:
-        d = chainlib.depth(st.chain, self.id, direct=self.direct_uplink)
+        # Each hop stops waiting one margin before its parent does. The leader's own proposal
+        # has the leader's collect for its parent, so it is one hop away too: at depth 0 its
+        # LLM call timed out in the very moment the collect did, and on a busy machine the
+        # collect sometimes won and the leader missed its own entry
+        # (tests/faults/test_llm_faults.py, "slow": 2 runs in 10).
+        d = max(1, chainlib.depth(st.chain, self.id, direct=self.direct_uplink))
         hop, commit = chainlib.margins(st.budget_s, len(st.chain))
         rs.hop_deadline = Deadline(min(rs.deadline.at, st.deadline.at - commit) - hop * d)
         st.timers.append(asyncio.get_running_loop().call_at(
