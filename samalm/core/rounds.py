@@ -4,23 +4,22 @@ Transport-free and LLM-free: the caller hands in ``propose_round`` (ask the requ
 return what came back) and ``score_global`` (Q̄ and R̄ on a joint action), and gets a
 :class:`Decision` with a :class:`RoundTrace`.
 
-Round 0 asks every robot. After each round the joint action (every robot's latest proposal)
-is scored globally and fused with the latest local scores (Eq. 7-10). ``Z >= z_th`` commits
-that joint action ("threshold"). Otherwise the robots with ``Q_i < Z`` are re-queried with
-``Feedback(R_i, R̄)``; robots that have not answered yet are asked again without feedback.
-When no robot has ``Q_i < Z`` (equal local scores give ``omega = 1`` and ``Z = Q_i``, so the
-paper's rule would select nobody and loop), the robots named by the global critic's
-penalties are re-queried, else those with the lowest local score. The loop ends after
-``round_limit`` re-query rounds ("round_limit") or when the step deadline passes
-("deadline"); then each robot executes its best-scored proposal so far (ties go to the
-latest). ``suggest_global`` (optional) is ``score_global`` with the global critic's velocity
-suggestions: a caller whose ``score_global`` skips them (they cost the leader ~0.3 ms per
-conflicted robot, on the critical path of every round) gets them only for a round that
-re-queries, the one place they are handed to anyone; a committed or last round then records
-R̄ without them. A ``propose_round`` or ``score_global`` that overruns the deadline is cancelled; the
-robots keep what they had. Robots that never answered get no action (the caller applies its
-fallback) and are listed in ``RoundTrace.no_action``; if nobody ever answered, the stop
-reason is "no_proposals".
+Round 0 asks every robot. After each round the joint action (every robot's latest proposal) is
+scored globally and fused with the latest local scores (Eq. 7-10). ``Z >= z_th`` commits that
+joint action ("threshold"). Otherwise the robots with ``Q_i < Z`` are re-queried with
+``Feedback(R_i, R̄)``; robots that have not answered yet are asked again without feedback. When
+no robot has ``Q_i < Z`` (equal local scores give ``omega = 1`` and ``Z = Q_i``, so the paper's
+rule would select nobody and loop), the robots named by the global critic's penalties are
+re-queried, else those with the lowest local score. The loop ends after ``round_limit``
+re-query rounds ("round_limit") or when the step deadline passes ("deadline"); then each robot
+executes its best-scored proposal so far (ties go to the latest). ``suggest_global`` (optional)
+is ``score_global`` with the global critic's velocity suggestions: a caller whose
+``score_global`` skips them (they cost the leader ~0.3 ms per conflicted robot, on the critical
+path of every round) gets them only for a round that re-queries, the one place they are handed
+to anyone; a committed or last round then records R̄ without them. A ``propose_round`` or
+``score_global`` that overruns the deadline is cancelled; the robots keep what they had. Robots
+that never answered get no action (the caller applies its fallback) and are listed in
+``RoundTrace.no_action``; if nobody ever answered, the stop reason is "no_proposals".
 """
 
 from __future__ import annotations
