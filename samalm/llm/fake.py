@@ -261,6 +261,10 @@ class FakeLLMServer:
                     return
         except (ConnectionError, asyncio.IncompleteReadError, ValueError):
             return
+        except asyncio.CancelledError:
+            # The server is closing with this keep-alive connection idle: end quietly.
+            # (Re-raised, asyncio's stream callback prints a traceback per connection.)
+            return
         finally:
             with contextlib.suppress(Exception):
                 writer.close()
@@ -377,16 +381,18 @@ async def _read_request(reader: asyncio.StreamReader
 
 
 async def _sleep_unless_gone(reader: asyncio.StreamReader, seconds: float) -> bool:
-    """Sleep; False as soon as the client closes its side (a cancelled request)."""
-    gone = asyncio.ensure_future(reader.read(1))
+    """Sleep; False as soon as the client closes its side (a cancelled request).
+
+    The read itself is the sleep, bounded by a timeout: the earlier form (a task for the
+    read, ``asyncio.wait`` on it, then cancelling and awaiting the task) cost 160 us of CPU
+    per request, 40 % of the fake's whole work for a chat call, in every benchmark's figures.
+    """
     try:
-        done, _ = await asyncio.wait({gone}, timeout=seconds)
-        return not (done and gone.result() == b"")
-    finally:
-        if not gone.done():
-            gone.cancel()
-            with contextlib.suppress(BaseException):
-                await gone
+        async with asyncio.timeout(seconds):
+            data = await reader.read(1)
+    except TimeoutError:
+        return True
+    return data != b""
 
 
 async def _respond(writer: asyncio.StreamWriter, status: int, obj: Any, extra: str = "") -> bool:

@@ -120,3 +120,23 @@ def test_zenoh_rtt_times_real_round_trips(echo):
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["bench"] == "zenoh_rtt" and out["echo"] == echo and out["n"] == 30
     assert 0.0 < out["p50_ms"] <= out["p90_ms"] <= out["p99_ms"]
+
+
+def test_fake_server_cpu_reads_the_servers_own_cpu():
+    # bench/fake_server_cpu.py: real actors against a real fake-server process.
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "bench" / "fake_server_cpu.py"
+    proc = subprocess.run([sys.executable, str(script), "--robots", "3", "--rounds", "4",
+                           "--latency", "0", "0.05"], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["bench"] == "fake_server_cpu" and out["robots"] == 3
+    for key in ("latency_0", "latency_0.05"):
+        assert out[key]["server_cpu_us_per_request"] > 0
+    # A round waits for its answers: at 50 ms latency it cannot be shorter.
+    assert out["latency_0.05"]["round_wall_ms"] >= 50.0
+    bad = subprocess.run([sys.executable, str(script), "--rounds", "0"], capture_output=True,
+                         text=True, timeout=60, check=False)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr

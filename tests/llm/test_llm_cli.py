@@ -28,6 +28,28 @@ def test_fake_serves_models_and_stops_on_sigterm():
         assert bad.status_code == 400
 
 
+def test_fake_stopped_with_an_idle_keep_alive_connection_prints_no_traceback():
+    """A client still holding its connection (every robot's LLM client does) when the fake
+    gets SIGTERM: exit 0 and its one line on stderr, nothing else. (asyncio used to print a
+    CancelledError traceback per idle connection.)"""
+    proc = subprocess.Popen([sys.executable, "-m", "samalm.cli", "llm", "fake", "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url = proc.stdout.readline().strip().rsplit(" ", 1)[-1]
+        assert url.startswith("http://127.0.0.1:"), url
+        with httpx.Client(timeout=5) as client:  # keep-alive: the connection stays open
+            for _ in range(3):
+                assert client.get(url + "/v1/models").status_code == 200
+            proc.send_signal(signal.SIGTERM)
+            _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0
+    assert err.strip() == "samalm-fake-llm stopped", err
+
+
 def test_bad_flags_are_one_line_errors():
     r = _samalm("llm", "fake", "--fault", "bogus")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) <= 3
