@@ -327,6 +327,15 @@ def _set_path(tree: dict[str, Any], path: list[str], value: Any) -> None:
     node[path[-1]] = value
 
 
+def _has_path(tree: dict[str, Any], path: list[str]) -> bool:
+    node: Any = tree
+    for part in path:
+        if not isinstance(node, dict) or part not in node:
+            return False
+        node = node[part]
+    return True
+
+
 def config_from_mapping(mapping: dict[str, Any]) -> Config:
     """Validate a mapping into :class:`Config`, raising a one-line :class:`ConfigError`."""
     try:
@@ -339,9 +348,19 @@ def load_config(
     preset: str | None = "default",
     path: str | Path | None = None,
     overrides: list[str] | None = None,
+    *,
+    defaults: list[str] | None = None,
 ) -> Config:
-    """Build a :class:`Config` from a preset, a TOML file and ``key=value`` overrides."""
+    """Build a :class:`Config` from a preset, a TOML file and ``key=value`` overrides.
+
+    ``defaults`` (``key=value``) are a command's own defaults: they fill only keys the
+    preset leaves unset, and the file and the overrides still win over them.
+    """
     mapping: dict[str, Any] = preset_mapping(preset) if preset else {}
+    for item in defaults or []:
+        keys, value = parse_override(item)
+        if not _has_path(mapping, keys):
+            _set_path(mapping, keys, value)
     if path is not None:
         try:
             user = tomllib.loads(Path(path).read_text())

@@ -94,11 +94,16 @@ def build_config(args: argparse.Namespace) -> Config:
         overrides.append(f"critic.mode={json.dumps(args.critic)}")
     if args.model:
         overrides.append(f"llm.model={json.dumps(args.model)}")
+    defaults: list[str] = []
     if args.llm != "embedded":
         if not args.llm.startswith(("http://", "https://")):
             raise ConfigError(f"--llm: expected 'embedded' or an http(s):// URL, got {args.llm!r}")
         overrides.append(f"llm.base_url={json.dumps(args.llm)}")
-    return load_config(args.preset, args.config, overrides)
+    elif args.method not in LLM_FREE:
+        from samalm.llm.embedded import EMBEDDED_BUDGETS
+
+        defaults = list(EMBEDDED_BUDGETS)  # a CPU's seconds per call; unless set
+    return load_config(args.preset, args.config, overrides, defaults=defaults)
 
 
 def _manifest_config(cfg: Config) -> dict:

@@ -16,7 +16,8 @@ Every child is stopped when the job ends, also on Ctrl-C (SIGINT -> SIGTERM to t
 
 Flags: ``--llm URL|embedded|fake`` (env ``SAMALM_LLM_URL``), ``--episodes N`` (1),
 ``--out DIR``, ``--json``, ``--no-gif``, ``--fake-latency S`` (for ``--llm fake``),
-``--preset/--config/--set``.
+``--preset/--config/--set``. On the embedded model the LLM budgets default to
+``samalm.llm.embedded.EMBEDDED_BUDGETS`` (a CPU's seconds per call), unless set.
 """
 
 from __future__ import annotations
@@ -36,9 +37,10 @@ import msgspec
 
 from samalm.config import Config
 from samalm.errors import ConfigError
+from samalm.llm.embedded import EMBEDDED_BUDGETS
 from samalm.runtime.agent import LLM_METHODS
 
-__all__ = ["configure_parser", "run", "summarize"]
+__all__ = ["configure_parser", "resolve", "run", "summarize"]
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -74,14 +76,13 @@ def summarize(records: list[Any], out: Path) -> dict[str, Any]:
     }
 
 
-def run(args: argparse.Namespace) -> int:
+def resolve(args: argparse.Namespace) -> tuple[Config, str | None, list[str]]:
+    """The configuration, the LLM (``"embedded"``, ``"fake"``, a URL, or None for the
+    methods without one) and which of ``EMBEDDED_BUDGETS`` it took (ConfigError on bad
+    input)."""
     from samalm.cliutil import config_from_args
 
     cfg = config_from_args(args)
-    if args.episodes < 1:
-        raise ConfigError(f"--episodes: must be >= 1, got {args.episodes}")
-    if args.fake_latency < 0:
-        raise ConfigError("--fake-latency: must be >= 0")
     llm = args.llm or os.environ.get("SAMALM_LLM_URL") or cfg.llm.base_url or None
     if cfg.method not in LLM_METHODS:
         llm = None
@@ -90,6 +91,31 @@ def run(args: argparse.Namespace) -> int:
     if llm is not None and llm not in ("embedded", "fake") and not llm.startswith(
             ("http://", "https://")):
         raise ConfigError(f"--llm: {llm!r} is not an http(s) URL, 'embedded' or 'fake'")
+    taken: list[str] = []
+    if llm == "embedded":
+        raised = config_from_args(args, defaults=list(EMBEDDED_BUDGETS))
+        taken = [b for b in EMBEDDED_BUDGETS
+                 if _value(raised, b.split("=")[0]) != _value(cfg, b.split("=")[0])]
+        cfg = raised
+    return cfg, llm, taken
+
+
+def _value(cfg: Config, dotted: str) -> Any:
+    node: Any = cfg
+    for part in dotted.split("."):
+        node = getattr(node, part)
+    return node
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg, llm, taken = resolve(args)
+    if args.episodes < 1:
+        raise ConfigError(f"--episodes: must be >= 1, got {args.episodes}")
+    if args.fake_latency < 0:
+        raise ConfigError("--fake-latency: must be >= 0")
+    if taken:
+        print(f"samalm up: budgets for the embedded model on CPU: {', '.join(taken)} "
+              "(--set or --config any of them to choose your own)", file=sys.stderr)
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
     out = Path(args.out or Path("runs") / stamp).resolve()
     out.mkdir(parents=True, exist_ok=True)
