@@ -140,3 +140,27 @@ def test_fake_server_cpu_reads_the_servers_own_cpu():
     bad = subprocess.run([sys.executable, str(script), "--rounds", "0"], capture_output=True,
                          text=True, timeout=60, check=False)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
+
+
+def test_obs_timeline_stamps_every_robot_in_order():
+    # bench/obs_timeline.py: the real runtime with the stamping sitecustomize; 3 robots.
+    import doctest
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "bench" / "obs_timeline.py"
+    spec = importlib.util.spec_from_file_location("obs_timeline", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    result = doctest.testmod(mod)
+    assert result.attempted > 0 and result.failed == 0
+    proc = subprocess.run([sys.executable, str(script), "--robots", "3"], capture_output=True,
+                          text=True, timeout=240, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["bench"] == "obs_timeline" and out["steps"] >= 5
+    p50 = [out[w]["p50"] for w in ("rx", "loop", "world_text", "http_sent", "http_answered")]
+    assert p50 == sorted(p50) and p50[0] >= 0.0
+    # Every robot noted every point in every measured step (3 robots x the steps).
+    assert {out[w]["n"] for w in ("rx", "loop", "http_sent")} == {3 * out["steps"]}
+    assert out["http_answered"]["p50"] >= 100.0  # the fake answers after 100 ms
