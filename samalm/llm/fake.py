@@ -383,9 +383,10 @@ async def _read_request(reader: asyncio.StreamReader
 async def _sleep_unless_gone(reader: asyncio.StreamReader, seconds: float) -> bool:
     """Sleep; False as soon as the client closes its side (a cancelled request).
 
-    The read itself is the sleep, bounded by a timeout: the earlier form (a task for the
-    read, ``asyncio.wait`` on it, then cancelling and awaiting the task) cost 160 us of CPU
-    per request, 40 % of the fake's whole work for a chat call, in every benchmark's figures.
+    The read itself is the sleep, bounded by a timeout. The earlier form (a task for the
+    read, ``asyncio.wait`` on it, then cancelling and awaiting the task) cost 25-50 us more
+    CPU per request, ~15 % of the fake's work for a chat call (``bench/fake_server_cpu.py``),
+    and the fake shares the cores with the framework in every benchmark figure.
     """
     try:
         async with asyncio.timeout(seconds):
