@@ -65,6 +65,7 @@ services:
       SAMALM_CASES: "${SAMALM_CASES:-0:1}"
       SAMALM_PRESET: "${SAMALM_PRESET:-default}"
       SAMALM_SET: "${SAMALM_SET:-}"
+      SAMALM_LLM_SERVER: "${SAMALM_LLM_SERVER:-embedded}"
       SAMALM_CONNECT: tcp/router:7447
       SAMALM_LOG_LEVEL: "${SAMALM_LOG_LEVEL:-warning}"
       SAMALM_WAIT_ROBOTS_S: "${SAMALM_WAIT_ROBOTS_S:-120}"
@@ -87,6 +88,7 @@ services:
       SAMALM_CASES: "${SAMALM_CASES:-0:1}"
       SAMALM_PRESET: "${SAMALM_PRESET:-default}"
       SAMALM_SET: "${SAMALM_SET:-}"
+      SAMALM_LLM_SERVER: "${SAMALM_LLM_SERVER:-embedded}"
       SAMALM_CONNECT: tcp/router:7447
       SAMALM_LOG_LEVEL: "${SAMALM_LOG_LEVEL:-warning}"
       SAMALM_ROBOT_ID: "0"
@@ -108,6 +110,7 @@ services:
       SAMALM_CASES: "${SAMALM_CASES:-0:1}"
       SAMALM_PRESET: "${SAMALM_PRESET:-default}"
       SAMALM_SET: "${SAMALM_SET:-}"
+      SAMALM_LLM_SERVER: "${SAMALM_LLM_SERVER:-embedded}"
       SAMALM_CONNECT: tcp/router:7447
       SAMALM_LOG_LEVEL: "${SAMALM_LOG_LEVEL:-warning}"
       SAMALM_ROBOT_ID: "1"
@@ -129,6 +132,7 @@ services:
       SAMALM_CASES: "${SAMALM_CASES:-0:1}"
       SAMALM_PRESET: "${SAMALM_PRESET:-default}"
       SAMALM_SET: "${SAMALM_SET:-}"
+      SAMALM_LLM_SERVER: "${SAMALM_LLM_SERVER:-embedded}"
       SAMALM_CONNECT: tcp/router:7447
       SAMALM_LOG_LEVEL: "${SAMALM_LOG_LEVEL:-warning}"
       SAMALM_ROBOT_ID: "2"

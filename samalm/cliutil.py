@@ -20,7 +20,6 @@ def add_config_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def config_from_args(args: argparse.Namespace, defaults: list[str] | None = None) -> Config:
-    """Raises ConfigError (one line) on any bad value. ``defaults``: the command's own
-    ``key=value`` defaults, under the preset's keys, the file and ``--set``."""
-    return load_config(args.preset, args.config, args.set, defaults=defaults)
+def config_from_args(args: argparse.Namespace) -> Config:
+    """Raises ConfigError (one line) on any bad value."""
+    return load_config(args.preset, args.config, args.set)

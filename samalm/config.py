@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Iterable
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -35,6 +36,7 @@ __all__ = [
     "ZenohConfig",
     "load_config",
     "parse_override",
+    "unset_defaults",
 ]
 
 PRESETS = ("fov90_h5_r3", "fov360_h5_r3", "fov360_h10_r5")
@@ -348,19 +350,24 @@ def load_config(
     preset: str | None = "default",
     path: str | Path | None = None,
     overrides: list[str] | None = None,
-    *,
-    defaults: list[str] | None = None,
 ) -> Config:
-    """Build a :class:`Config` from a preset, a TOML file and ``key=value`` overrides.
+    """Build a :class:`Config` from a preset, a TOML file and ``key=value`` overrides."""
+    return config_from_mapping(_layers(preset, path, overrides))
 
-    ``defaults`` (``key=value``) are a command's own defaults: they fill only keys the
-    preset leaves unset, and the file and the overrides still win over them.
-    """
+
+def unset_defaults(defaults: Iterable[str], preset: str | None = "default",
+                   path: str | Path | None = None, overrides: list[str] | None = None
+                   ) -> list[str]:
+    """The ``key=value`` items of ``defaults`` whose keys the preset, the file and the
+    overrides all leave unset: a command's own defaults, to append to its overrides (so that
+    whatever the user chose still wins)."""
+    mapping = _layers(preset, path, overrides)
+    return [item for item in defaults if not _has_path(mapping, parse_override(item)[0])]
+
+
+def _layers(preset: str | None, path: str | Path | None, overrides: list[str] | None
+            ) -> dict[str, Any]:
     mapping: dict[str, Any] = preset_mapping(preset) if preset else {}
-    for item in defaults or []:
-        keys, value = parse_override(item)
-        if not _has_path(mapping, keys):
-            _set_path(mapping, keys, value)
     if path is not None:
         try:
             user = tomllib.loads(Path(path).read_text())
@@ -374,7 +381,7 @@ def load_config(
     for item in overrides or []:
         keys, value = parse_override(item)
         _set_path(mapping, keys, value)
-    return config_from_mapping(mapping)
+    return mapping
 
 
 def _one_line(msg: str) -> str:

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from samalm.config import PRESETS, ROBOT_TYPES, load_config
+from samalm.config import PRESETS, ROBOT_TYPES, load_config, unset_defaults
 from samalm.errors import ConfigError
 
 
@@ -73,18 +73,20 @@ def test_toml_file_merges_over_preset(tmp_path) -> None:
     assert (cfg.sim.humans, cfg.sim.robots, cfg.critic.z_th) == (7, 5, 80.0)
 
 
-def test_command_defaults_sit_under_the_file_and_the_overrides(tmp_path) -> None:
-    d = ["llm.timeout_s=120", "runtime.step_deadline_s=600", "sim.fov_deg=45"]
-    cfg = load_config("fov90_h5_r3", defaults=d)
-    # Unset keys take the command's default; a key the preset sets keeps the preset's.
-    assert cfg.llm.timeout_s == 120 and cfg.runtime.step_deadline_s == 600
-    assert cfg.sim.fov_deg == 90.0
+def test_command_defaults_fill_only_what_preset_file_and_overrides_leave_unset(tmp_path) -> None:
+    d = ["llm.timeout_s=120", "runtime.step_deadline_s=600", "sim.fov_deg=45",
+         "critic.kappa=0.5"]
+    # A key the preset sets (the field of view) is not a command's to fill.
+    assert unset_defaults(d, "fov90_h5_r3") == [d[0], d[1], d[3]]
     f = tmp_path / "c.toml"
     f.write_text("[runtime]\nstep_deadline_s = 30.0\n")
-    cfg = load_config("default", f, ["llm.timeout_s=5"], defaults=d)
-    assert cfg.runtime.step_deadline_s == 30.0 and cfg.llm.timeout_s == 5
-    with pytest.raises(ConfigError, match=r"llm\.timeout_s"):
-        load_config("default", defaults=["llm.timeout_s=-1"])
+    assert unset_defaults(d, "default", f, ["llm.timeout_s=5"]) == ["critic.kappa=0.5"]
+    sets = ["llm.timeout_s=5"]
+    cfg = load_config("default", f, [*sets, *unset_defaults(d, "default", f, sets)])
+    assert (cfg.llm.timeout_s, cfg.runtime.step_deadline_s, cfg.critic.kappa) == (5, 30.0, 0.5)
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        f.write_text("[runtime\n")
+        unset_defaults(d, "default", f)
 
 
 def test_bad_toml_file_is_one_line(tmp_path) -> None:

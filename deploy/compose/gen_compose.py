@@ -56,6 +56,8 @@ def _shared_env() -> list[tuple[str, str]]:
         ("SAMALM_CASES", '"${SAMALM_CASES:-0:1}"'),
         ("SAMALM_PRESET", '"${SAMALM_PRESET:-default}"'),
         ("SAMALM_SET", '"${SAMALM_SET:-}"'),
+        # On the embedded model every role takes a CPU's budgets (deploy/docker/episodes.py).
+        ("SAMALM_LLM_SERVER", '"${SAMALM_LLM_SERVER:-embedded}"'),
         ("SAMALM_CONNECT", "tcp/router:7447"),
         ("SAMALM_LOG_LEVEL", '"${SAMALM_LOG_LEVEL:-warning}"'),
     ]

@@ -62,14 +62,34 @@ def config_args(env: dict[str, str]) -> list[str]:
     ``SAMALM_PRESET`` (default "default"), ``SAMALM_CONFIG`` (a TOML file inside the
     container), ``SAMALM_SET`` (whitespace-separated ``key=value`` overrides).
     """
-    argv = ["--preset", env.get("SAMALM_PRESET") or "default"]
+    preset = env.get("SAMALM_PRESET") or "default"
+    argv = ["--preset", preset]
     if env.get("SAMALM_CONFIG"):
         argv += ["--config", env["SAMALM_CONFIG"]]
-    for item in env.get("SAMALM_SET", "").split():
+    sets = env.get("SAMALM_SET", "").split()
+    for item in sets:
         if "=" not in item:
             raise ValueError(f"SAMALM_SET: {item!r} must be key=value")
+    for item in [*sets, *embedded_budgets(env, preset, env.get("SAMALM_CONFIG"), sets)]:
         argv += ["--set", item]
     return argv
+
+
+def embedded_budgets(env: dict[str, str], preset: str, config: str | None, sets: list[str]
+                     ) -> list[str]:
+    """With the embedded model (``SAMALM_LLM_SERVER=embedded``, compose's default) and an LLM
+    method, the budgets a CPU needs for the keys the configuration leaves unset, as
+    ``samalm up`` and ``samalm eval`` take them (``samalm.llm.embedded.EMBEDDED_BUDGETS``).
+    Raises ``samalm.errors.ConfigError`` for a configuration samalm refuses."""
+    if env.get("SAMALM_LLM_SERVER") != "embedded":
+        return []
+    from samalm.config import load_config, unset_defaults
+    from samalm.llm.embedded import EMBEDDED_BUDGETS
+    from samalm.runtime.agent import LLM_METHODS
+
+    if load_config(preset, config, sets).method not in LLM_METHODS:
+        return []
+    return unset_defaults(EMBEDDED_BUDGETS, preset, config, sets)
 
 
 def episode_argv(role: str, run: str, case: int, out: Path, extra: list[str],
@@ -104,10 +124,12 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     env = dict(os.environ)
+    from samalm.errors import ConfigError
+
     try:
         cases = parse_cases(env.get("SAMALM_CASES", "0:1"))
         config_args(env)
-    except ValueError as exc:
+    except (ValueError, ConfigError) as exc:
         print(f"samalm-episodes: error: {exc}", file=sys.stderr)
         return 2
     out = Path(os.environ.get("SAMALM_OUT") or f"/runs/{run}")

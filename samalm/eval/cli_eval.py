@@ -26,7 +26,7 @@ from pathlib import Path
 import msgspec
 
 from samalm.cliutil import add_config_args
-from samalm.config import Config, load_config
+from samalm.config import Config, load_config, unset_defaults
 from samalm.errors import ConfigError
 from samalm.eval.store import (
     LLM_FREE,
@@ -94,7 +94,6 @@ def build_config(args: argparse.Namespace) -> Config:
         overrides.append(f"critic.mode={json.dumps(args.critic)}")
     if args.model:
         overrides.append(f"llm.model={json.dumps(args.model)}")
-    defaults: list[str] = []
     if args.llm != "embedded":
         if not args.llm.startswith(("http://", "https://")):
             raise ConfigError(f"--llm: expected 'embedded' or an http(s):// URL, got {args.llm!r}")
@@ -102,8 +101,9 @@ def build_config(args: argparse.Namespace) -> Config:
     elif args.method not in LLM_FREE:
         from samalm.llm.embedded import EMBEDDED_BUDGETS
 
-        defaults = list(EMBEDDED_BUDGETS)  # a CPU's seconds per call; unless set
-    return load_config(args.preset, args.config, overrides, defaults=defaults)
+        # A CPU's seconds per call, for the budgets the user left unset.
+        overrides += unset_defaults(EMBEDDED_BUDGETS, args.preset, args.config, overrides)
+    return load_config(args.preset, args.config, overrides)
 
 
 def _manifest_config(cfg: Config) -> dict:

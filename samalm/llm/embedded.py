@@ -49,7 +49,7 @@ __all__ = [
 # (a 20 s call) timed out one robot's call in most decisions, which then took its fallback.
 # These are the Table I runs' budgets (README), under which no step missed its deadline.
 # `samalm up` and `samalm eval` use them on the embedded model for what the user left unset
-# (``load_config(defaults=...)``: the preset, --config and --set win).
+# (``samalm.config.unset_defaults``: the preset, --config and --set win).
 EMBEDDED_BUDGETS = ("llm.timeout_s=120", "runtime.round_deadline_s=240",
                     "runtime.step_deadline_s=600")
 

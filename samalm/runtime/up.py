@@ -35,7 +35,7 @@ from typing import Any
 
 import msgspec
 
-from samalm.config import Config
+from samalm.config import Config, load_config, unset_defaults
 from samalm.errors import ConfigError
 from samalm.llm.embedded import EMBEDDED_BUDGETS
 from samalm.runtime.agent import LLM_METHODS
@@ -93,18 +93,9 @@ def resolve(args: argparse.Namespace) -> tuple[Config, str | None, list[str]]:
         raise ConfigError(f"--llm: {llm!r} is not an http(s) URL, 'embedded' or 'fake'")
     taken: list[str] = []
     if llm == "embedded":
-        raised = config_from_args(args, defaults=list(EMBEDDED_BUDGETS))
-        taken = [b for b in EMBEDDED_BUDGETS
-                 if _value(raised, b.split("=")[0]) != _value(cfg, b.split("=")[0])]
-        cfg = raised
+        taken = unset_defaults(EMBEDDED_BUDGETS, args.preset, args.config, args.set)
+        cfg = load_config(args.preset, args.config, [*args.set, *taken])
     return cfg, llm, taken
-
-
-def _value(cfg: Config, dotted: str) -> Any:
-    node: Any = cfg
-    for part in dotted.split("."):
-        node = getattr(node, part)
-    return node
 
 
 def run(args: argparse.Namespace) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import socket
 import subprocess
@@ -76,6 +77,31 @@ def test_episode_argv_shares_config_and_namespaces_per_case() -> None:
                      "--set", "sim.humans=2", "--set", "sim.time_limit=3"]
     with pytest.raises(ValueError, match="SAMALM_SET"):
         episodes.config_args({"SAMALM_SET": "sim.humans"})
+
+
+@pytest.mark.parametrize(("env", "budgets"), [
+    ({"SAMALM_LLM_SERVER": "embedded"},
+     ["llm.timeout_s=120", "runtime.round_deadline_s=240", "runtime.step_deadline_s=600"]),
+    ({"SAMALM_LLM_SERVER": "embedded", "SAMALM_SET": "llm.timeout_s=30"},
+     ["runtime.round_deadline_s=240", "runtime.step_deadline_s=600"]),
+    ({"SAMALM_LLM_SERVER": "fake"}, []),
+    ({"SAMALM_LLM_SERVER": "none"}, []),
+    ({"SAMALM_LLM_SERVER": "embedded", "SAMALM_SET": "method=orca"}, []),
+])
+def test_every_role_takes_the_embedded_models_budgets(env, budgets) -> None:
+    # The sim and every robot compute the same argv from the same environment.
+    for role in ("sim", "robot"):
+        argv = episodes.episode_argv(role, "demo", 0, Path("/runs/demo"), [], env)
+        sets = [argv[i + 1] for i, a in enumerate(argv) if a == "--set"]
+        assert sets == [*env.get("SAMALM_SET", "").split(), *budgets]
+
+
+def test_compose_gives_every_role_the_llm_server_kind() -> None:
+    text = (ROOT / "docker-compose.yml").read_text()
+    services = re.split(r"\n  (?=\S)", text)  # one block per service
+    for name in ("sim:", "robot0:", "robot1:", "robot2:"):
+        block = next(b for b in services if b.startswith(name))
+        assert 'SAMALM_LLM_SERVER: "${SAMALM_LLM_SERVER:-embedded}"' in block
 
 
 def test_episode_loop_bad_settings_exit_2() -> None:
