@@ -48,8 +48,8 @@ __all__ = [
 # (6-8 s each for 3 robots on 2 cores, 2026-12-15), so the defaults sized for a GPU server
 # (a 20 s call) timed out one robot's call in most decisions, which then took its fallback.
 # These are the Table I runs' budgets (README), under which no step missed its deadline.
-# `samalm up` and `samalm eval` use them on the embedded model for what the user left unset
-# (``samalm.config.unset_defaults``: the preset, --config and --set win).
+# `samalm up`, `samalm eval` and the compose episode loop use them on the embedded model for
+# what the user left unset (``samalm.config.unset_defaults``: preset, --config and --set win).
 EMBEDDED_BUDGETS = ("llm.timeout_s=120", "runtime.round_deadline_s=240",
                     "runtime.step_deadline_s=600")
 
