@@ -83,13 +83,9 @@ def embedded_budgets(env: dict[str, str], preset: str, config: str | None, sets:
     Raises ``samalm.errors.ConfigError`` for a configuration samalm refuses."""
     if env.get("SAMALM_LLM_SERVER") != "embedded":
         return []
-    from samalm.config import load_config, unset_defaults
-    from samalm.llm.embedded import EMBEDDED_BUDGETS
-    from samalm.runtime.agent import LLM_METHODS
+    from samalm.llm.embedded import embedded_budgets as take
 
-    if load_config(preset, config, sets).method not in LLM_METHODS:
-        return []
-    return unset_defaults(EMBEDDED_BUDGETS, preset, config, sets)
+    return take(preset, config, sets)
 
 
 def episode_argv(role: str, run: str, case: int, out: Path, extra: list[str],

@@ -26,7 +26,7 @@ from pathlib import Path
 import msgspec
 
 from samalm.cliutil import add_config_args
-from samalm.config import Config, load_config, unset_defaults
+from samalm.config import Config, load_config
 from samalm.errors import ConfigError
 from samalm.eval.store import (
     LLM_FREE,
@@ -98,11 +98,11 @@ def build_config(args: argparse.Namespace) -> Config:
         if not args.llm.startswith(("http://", "https://")):
             raise ConfigError(f"--llm: expected 'embedded' or an http(s):// URL, got {args.llm!r}")
         overrides.append(f"llm.base_url={json.dumps(args.llm)}")
-    elif args.method not in LLM_FREE:
-        from samalm.llm.embedded import EMBEDDED_BUDGETS
+    else:
+        from samalm.llm.embedded import embedded_budgets
 
         # A CPU's seconds per call, for the budgets the user left unset.
-        overrides += unset_defaults(EMBEDDED_BUDGETS, args.preset, args.config, overrides)
+        overrides += embedded_budgets(args.preset, args.config, overrides)
     return load_config(args.preset, args.config, overrides)
 
 

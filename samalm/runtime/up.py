@@ -35,9 +35,9 @@ from typing import Any
 
 import msgspec
 
-from samalm.config import Config, load_config, unset_defaults
+from samalm.config import Config, load_config
 from samalm.errors import ConfigError
-from samalm.llm.embedded import EMBEDDED_BUDGETS
+from samalm.llm.embedded import embedded_budgets
 from samalm.runtime.agent import LLM_METHODS
 
 __all__ = ["configure_parser", "resolve", "run", "summarize"]
@@ -93,7 +93,7 @@ def resolve(args: argparse.Namespace) -> tuple[Config, str | None, list[str]]:
         raise ConfigError(f"--llm: {llm!r} is not an http(s) URL, 'embedded' or 'fake'")
     taken: list[str] = []
     if llm == "embedded":
-        taken = unset_defaults(EMBEDDED_BUDGETS, args.preset, args.config, args.set)
+        taken = embedded_budgets(args.preset, args.config, args.set)
         cfg = load_config(args.preset, args.config, [*args.set, *taken])
     return cfg, llm, taken
 
