@@ -164,3 +164,100 @@ def test_obs_timeline_stamps_every_robot_in_order():
     # Every robot noted every point in every measured step (3 robots x the steps).
     assert {out[w]["n"] for w in ("rx", "loop", "http_sent")} == {3 * out["steps"]}
     assert out["http_answered"]["p50"] >= 100.0  # the fake answers after 100 ms
+
+
+def _bench_script(name: str):
+    """bench/<name>.py imported as a module (its doctests run through ``doctest``)."""
+    import doctest
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    result = doctest.testmod(mod)
+    assert result.attempted > 0 and result.failed == 0
+    return path
+
+
+def test_delay_proxy_holds_every_chunk_in_order():
+    # bench/delay_proxy.py as a real process between this client and a real echo server.
+    import asyncio
+    import time
+
+    from samalm.runtime.procs import free_port, wait_port
+
+    script = _bench_script("delay_proxy")
+
+    async def scenario() -> tuple[list[float], bytes, dict]:
+        async def echo(r: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
+            while data := await r.read(65536):
+                w.write(data)
+                await w.drain()
+            w.close()
+
+        server = await asyncio.start_server(echo, "127.0.0.1", 0)
+        target = server.sockets[0].getsockname()[1]
+        port = free_port()
+        proxy = subprocess.Popen([sys.executable, str(script), "--listen", f"127.0.0.1:{port}",
+                                  "--to", f"127.0.0.1:{target}", "--delay-ms", "20"],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            assert await asyncio.to_thread(wait_port, "127.0.0.1", port, 20.0)
+            r, w = await asyncio.open_connection("127.0.0.1", port)
+            rtts = []
+            for i in range(5):
+                t0 = time.perf_counter()
+                w.write(b"%04d" % i)
+                await w.drain()
+                assert await r.readexactly(4) == b"%04d" % i
+                rtts.append(time.perf_counter() - t0)
+            burst = b"".join(b"%04d" % i for i in range(300))
+            for i in range(300):  # many small writes: chunks falling due together
+                w.write(b"%04d" % i)
+            await w.drain()
+            got = await r.readexactly(len(burst))
+            w.close()
+        finally:
+            proxy.terminate()
+            out, err = await asyncio.to_thread(proxy.communicate, timeout=20)
+            server.close()
+        assert proxy.returncode == 0 and "Traceback" not in err, err
+        return rtts, got, json.loads(out.strip().splitlines()[-1])
+
+    rtts, got, stats = asyncio.run(scenario())
+    assert min(rtts) >= 0.040  # 20 ms to the echo and 20 ms back, never less
+    assert got == b"".join(b"%04d" % i for i in range(300))
+    assert stats["bench"] == "delay_proxy" and stats["delay_ms"] == 20.0
+    assert stats["bytes"] == 2 * (5 * 4 + 1200)  # every byte, both ways
+    assert stats["hold_p50_ms"] >= 20.0
+    bad = subprocess.run([sys.executable, str(script), "--listen", "7447", "--to",
+                          "127.0.0.1:1", "--delay-ms", "1"], capture_output=True, text=True,
+                         timeout=60, check=False)
+    assert bad.returncode == 2 and "HOST:PORT" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_link_delay_adds_at_least_the_links_hops():
+    # bench/link_delay.py: the real runtime, every process connected through a 5 ms proxy.
+    script = _bench_script("link_delay")
+    proc = subprocess.run([sys.executable, str(script), "--robots", "3", "--delays", "0,5",
+                           "--steps", "5"], capture_output=True, text=True, timeout=300,
+                          check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["bench"] == "link_delay"
+    slow = {r["uplink"]: r for r in out["results"] if r["delay_ms"] == 5}
+    assert set(slow) == {"chain", "direct"}
+    for uplink, r in slow.items():
+        assert r["hold_p50_ms"] >= 5.0 and r["steps_measured"] == 4, r
+        # A step cannot be shorter than its LLM call and the links its messages cross one
+        # after another, each held 5 ms at least: the model's hops are a floor.
+        assert r["model_excess_ms"] == (50.0 if uplink == "chain" else 40.0)
+        assert r["step_ms"] >= 100.0 + r["model_excess_ms"], r
+        assert "excess_ms" in r and "model_at_held_ms" in r
+    for args, needle in ((["--uplinks", "ring"], "--uplinks"), (["--delays", "-1"], "--delays"),
+                         (["--set", "zenoh.mode=peer"], "bypass")):
+        bad = subprocess.run([sys.executable, str(script), *args], capture_output=True,
+                             text=True, timeout=60, check=False)
+        assert bad.returncode == 2 and needle in bad.stderr and "Traceback" not in bad.stderr
