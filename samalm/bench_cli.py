@@ -55,6 +55,16 @@ def _nonneg_float(name: str):
     return conv
 
 
+def _latency_list(text: str) -> list[float]:
+    """``--latencies 0.3,0.1``: robot i's fake-LLM seconds (checked against the team later)."""
+    conv = _nonneg_float("--latencies")
+    parts = [p.strip() for p in text.split(",")]
+    if not all(parts):
+        raise argparse.ArgumentTypeError(f"--latencies: expected numbers separated by commas, "
+                                         f"got {text!r}")
+    return [conv(p) for p in parts]
+
+
 def _team_args(p: argparse.ArgumentParser, robots: int) -> None:
     p.add_argument("--robots", type=_positive_int("--robots"), default=robots,
                    help=f"robots in the team (default {robots})")
@@ -75,6 +85,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     _team_args(p, 5)
     p.add_argument("--latency", type=_nonneg_float("--latency"), default=0.1,
                    help="fake LLM seconds per answer (default 0.1)")
+    p.add_argument("--latencies", type=_latency_list, default=None, metavar="S0,S1,...",
+                   help="robot i's LLM answers after the i-th value instead, the last repeating "
+                   "(LLMs of different speeds; the critical path takes the slowest)")
     p.add_argument("--rounds", type=_positive_int("--rounds"), default=1,
                    help="rounds forced per step (default 1)")
     p.add_argument("--critic", default="rule", choices=["rule", "llm", "hybrid"])
@@ -146,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         out = _run_async(run_step(
             robots=args.robots, latency=args.latency, rounds=args.rounds, steps=args.steps,
             episodes=args.episodes, seq_steps=args.seq_steps, critic=args.critic,
-            method=args.method, preset=args.preset, extra=args.set))
+            method=args.method, preset=args.preset, extra=args.set, latencies=args.latencies))
         _lines_step(out)
     elif kind == "overhead":
         from samalm.benchmarks.overhead import run_overhead
@@ -197,7 +210,9 @@ def _ms(x: Any) -> str:
 
 
 def _lines_step(o: dict[str, Any]) -> None:
-    _p(f"step: {o['robots']} robots, latency {o['latency_s']} s, {o['rounds']} round(s) forced "
+    lat = (f"latencies {o['latencies_s']} s (slowest {o['latency_s']})" if o.get("latencies_s")
+           else f"latency {o['latency_s']} s")
+    _p(f"step: {o['robots']} robots, {lat}, {o['rounds']} round(s) forced "
        f"(seen {o['rounds_seen']}), {o['calls_per_round']} LLM call(s) per round on the chain")
     _p(f"  runtime step        {_ms(o['step_s'])}  (median of {o['steps_measured']} steps, "
        f"{o['degraded_steps']} degraded)")

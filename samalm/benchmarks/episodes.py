@@ -74,13 +74,16 @@ def fake_server_stats(url: str) -> dict[str, Any]:
 
 async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
                       count_messages: bool = False, out_dir: Path | None = None,
-                      llm: str = "fake", cpu: bool = True, count_after: list[int] | None = None
+                      llm: str = "fake", cpu: bool = True, count_after: list[int] | None = None,
+                      latencies: list[float] | None = None
                       ) -> tuple[list[EpisodeRun], dict[str, Any]]:
     """Run ``seeds`` one after another through the runtime; returns the runs and fake stats.
 
     ``llm``: "fake" (the TEST DOUBLE with ``latency`` seconds per answer) or "none" (for the
-    non-LLM methods). ``count_after``: seeds run once more on the same stack afterwards, with
-    the message counter and without CPU sampling; their runs follow those of ``seeds``.
+    non-LLM methods). ``latencies``: robot i's LLM answers after ``latencies[i]`` instead
+    (the last value repeats; ``benchmarks.setup.with_robot_latencies``). ``count_after``: seeds
+    run once more on the same stack afterwards, with the message counter and without CPU
+    sampling; their runs follow those of ``seeds``.
     """
     from samalm.runtime.launcher import LocalStack
 
@@ -95,6 +98,10 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
     try:
         await asyncio.to_thread(stack.start)
         try:
+            if latencies and stack.llm_url:
+                from samalm.benchmarks.setup import with_robot_latencies
+
+                cfg = with_robot_latencies(cfg, stack.llm_url, latencies)
             for seed in seeds:
                 runs.append(await _one(cfg, seed, stack, out_dir, count_messages, cpu))
             if stack.llm_url:  # before count_after: the counts are of the timed runs

@@ -30,7 +30,7 @@ from samalm.config import ROBOT_TYPES, Config, load_config
 from samalm.errors import ConfigError
 
 __all__ = ["arena_radius", "bench_config", "calls_per_round", "forced_rounds_overrides",
-           "pick_seeds"]
+           "pick_seeds", "robot_latencies", "with_robot_latencies"]
 
 
 def forced_rounds_overrides(rounds: int) -> list[str]:
@@ -121,3 +121,34 @@ def describe(cfg: Config) -> dict[str, Any]:
     """The configuration facts a benchmark JSON line carries."""
     return {"method": cfg.method, "critic": cfg.critic.mode, "profile": cfg.profile,
             "humans": cfg.sim.humans, "robots": cfg.sim.robots}
+
+
+def robot_latencies(latencies: list[float], robots: int) -> list[float]:
+    """Each robot's LLM latency: robot i takes ``latencies[i]``, the last value repeats (pure).
+
+    >>> robot_latencies([0.3, 0.1], 4)
+    [0.3, 0.1, 0.1, 0.1]
+    >>> robot_latencies([0.1, 0.1, 0.5], 2)
+    Traceback (most recent call last):
+    ...
+    samalm.errors.ConfigError: --latencies: 3 values for 2 robots
+    """
+    if not latencies:
+        raise ConfigError("--latencies: give at least one value")
+    if len(latencies) > robots:
+        raise ConfigError(f"--latencies: {len(latencies)} values for {robots} robots")
+    bad = [x for x in latencies if not 0.0 <= x <= 600.0]  # NaN fails too
+    if bad:
+        raise ConfigError(f"--latencies: each must be in [0, 600] s, got {bad[0]}")
+    return [latencies[min(i, len(latencies) - 1)] for i in range(robots)]
+
+
+def with_robot_latencies(cfg: Config, url: str, latencies: list[float]) -> Config:
+    """``cfg`` with robot i's LLM at the fake server's ``/lat/<latencies[i]>`` route (pure):
+    one fake server (TEST DOUBLE) plays a team of LLMs of different speeds."""
+    import msgspec
+
+    per = robot_latencies(latencies, cfg.sim.robots)
+    llms = {r: msgspec.structs.replace(cfg.llm_for(r), base_url=f"{url.rstrip('/')}/lat/{x:g}")
+            for r, x in enumerate(per)}
+    return msgspec.structs.replace(cfg, robot_llm=llms)

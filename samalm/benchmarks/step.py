@@ -14,6 +14,10 @@ re-query rounds forced per step (:mod:`samalm.benchmarks.setup`). For each step 
   after another in one process (:mod:`samalm.benchmarks.sequential`), same server and config;
   ``speedup = sequential_step_s / step_s``.
 
+``latencies`` (``--latencies 0.3,0.1``): robot i's LLM answers after ``latencies[i]``, the last
+value repeating (a team of LLMs of different speeds); the critical path then takes the slowest
+robot's latency, so ``ratio`` says whether the team is slower than its slowest robot.
+
 The fake server's ``max_in_flight`` shows it served the robots' calls concurrently.
 ``anatomy_ms`` is where the time of a step goes (:mod:`samalm.benchmarks.anatomy`, medians
 over the same steps): when the last robot began its proposal, when the last proposal, the last
@@ -25,7 +29,14 @@ from __future__ import annotations
 from typing import Any
 
 from samalm.benchmarks.episodes import EpisodeRun, run_runtime
-from samalm.benchmarks.setup import bench_config, calls_per_round, describe, pick_seeds
+from samalm.benchmarks.setup import (
+    bench_config,
+    calls_per_round,
+    describe,
+    pick_seeds,
+    robot_latencies,
+    with_robot_latencies,
+)
 from samalm.benchmarks.stats import machine, median, summary
 from samalm.config import Config
 from samalm.errors import ConfigError
@@ -74,18 +85,28 @@ def aggregate(runs: list[EpisodeRun], latency: float, cpr: int) -> dict[str, Any
 async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
                    episodes: int = 1, seq_steps: int = 3, critic: str = "rule",
                    method: str = "samalm", preset: str = "default", inprocess: bool = True,
-                   extra: list[str] | None = None) -> dict[str, Any]:
+                   extra: list[str] | None = None, latencies: list[float] | None = None
+                   ) -> dict[str, Any]:
     if latency < 0:
         raise ConfigError(f"--latency: must be >= 0, got {latency}")
+    per = None
+    if latencies:
+        if method not in ("samalm", "ablation"):
+            raise ConfigError(f"--latencies: for the methods whose robots call their own LLM "
+                              f"(samalm, ablation), not {method!r}")
+        per = robot_latencies(latencies, robots)
+        latency = max(per)  # the critical path is the slowest robot's
     if episodes < 1:
         raise ConfigError(f"--episodes: must be >= 1, got {episodes}")
     cfg = bench_config(robots=robots, rounds=rounds, steps=steps, method=method, critic=critic,
                        preset=preset, extra=extra)
     cpr = calls_per_round(cfg)
     seeds = pick_seeds(cfg, episodes, steps)  # episodes that are not cut short by a collision
-    runs, fake = await run_runtime(cfg, seeds, latency=latency)
+    runs, fake = await run_runtime(cfg, seeds, latency=latency, latencies=per)
     out: dict[str, Any] = {"bench": "step", "robots": robots, "latency_s": latency,
                            "rounds": rounds, "calls_per_round": cpr, **describe(cfg)}
+    if per is not None:
+        out["latencies_s"] = per
     out.update(aggregate(runs, latency, cpr))
     from samalm.benchmarks.anatomy import anatomy_medians
     from samalm.benchmarks.cpu import merge_costs
@@ -99,7 +120,7 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
                         "wall_s": round(r.wall_s, 2), **({"error": r.error} if r.error else {})}
                        for r in runs]
     if seq_steps > 0 and out["step_s"]:
-        seq, conc = await _inprocess(cfg, seeds[0], latency, seq_steps + 1, inprocess)
+        seq, conc = await _inprocess(cfg, seeds[0], latency, seq_steps + 1, inprocess, per)
         out["sequential_step_s"] = seq
         out["speedup"] = round(seq / out["step_s"], 2) if seq else None
         out["inprocess_concurrent_step_s"] = conc
@@ -110,8 +131,8 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
     return out
 
 
-async def _inprocess(cfg: Config, seed: int, latency: float, steps: int, concurrent_too: bool
-                     ) -> tuple[float | None, float | None]:
+async def _inprocess(cfg: Config, seed: int, latency: float, steps: int, concurrent_too: bool,
+                     latencies: list[float] | None = None) -> tuple[float | None, float | None]:
     """Median step wall time of the sequential (and concurrent) in-process loops."""
     import asyncio
 
@@ -122,6 +143,8 @@ async def _inprocess(cfg: Config, seed: int, latency: float, steps: int, concurr
     await server.start()
     try:
         url = f"http://127.0.0.1:{server.port}"
+        if latencies:
+            cfg = with_robot_latencies(cfg, url, latencies)
         seq = await run_inprocess(cfg, seed, url, steps=steps)
         conc = await run_inprocess(cfg, seed, url, steps=steps, concurrent=True) \
             if concurrent_too else []

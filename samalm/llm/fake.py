@@ -42,6 +42,11 @@ gets HTTP 500 naming ``response_format``. ``--dialect json_schema`` mimics a ser
 refuses ``json_object`` (HTTP 400). ``any`` (default) takes both. ``--api-key-env VAR``
 answers 401 unless the request carries ``Authorization: Bearer $VAR``.
 ``GET /fake/stats`` returns counters, the last chat request body and its ``Cookie`` header.
+
+``POST /lat/<seconds>/v1/chat/completions`` answers after ``<seconds>`` instead of
+``--latency`` (0 to 600): a client whose base URL is ``http://HOST:PORT/lat/0.3`` is a robot
+with an LLM of its own speed, so one fake serves a team of heterogeneous LLMs
+(``samalm bench step --latencies``). Any other ``<seconds>`` is a 404.
 """
 
 from __future__ import annotations
@@ -203,6 +208,26 @@ def faulty_content(fault: str, answer: dict[str, Any]) -> tuple[str, str]:
 # --- the server ---------------------------------------------------------------------------------
 
 
+_CHAT = "/v1/chat/completions"
+
+
+def path_latency(path: str) -> float | None:
+    """The answer latency a ``/lat/<seconds>/v1/chat/completions`` path asks for (pure).
+
+    >>> path_latency("/lat/0.25/v1/chat/completions")
+    0.25
+    >>> [path_latency(p) for p in ("/lat/-1/v1/chat/completions", "/lat/nan/v1/chat/completions",
+    ...                            "/lat/1e9/v1/chat/completions", "/lat//v1/chat/completions")]
+    [None, None, None, None]
+    """
+    text = path.removeprefix("/lat/").removesuffix(_CHAT)
+    try:
+        seconds = float(text)
+    except ValueError:
+        return None
+    return seconds if 0.0 <= seconds <= 600.0 else None  # NaN fails both comparisons
+
+
 class FakeStats(msgspec.Struct):
     requests: int = 0
     chat_requests: int = 0
@@ -290,11 +315,15 @@ class FakeLLMServer:
             self.script.extend(faults)
             return await _respond(writer, 200, {"queued": len(self.script)})
         if method == "POST" and path == "/v1/chat/completions":
-            return await self._chat(headers, body, reader, writer)
+            return await self._chat(headers, body, reader, writer, self.latency)
+        if method == "POST" and path.startswith("/lat/") and path.endswith(_CHAT):
+            latency = path_latency(path)
+            if latency is not None:
+                return await self._chat(headers, body, reader, writer, latency)
         return await _respond(writer, 404, {"error": {"message": f"no route {method} {path}"}})
 
     async def _chat(self, headers: dict[str, str], body: bytes, reader: asyncio.StreamReader,
-                    writer: asyncio.StreamWriter) -> bool:
+                    writer: asyncio.StreamWriter, latency: float) -> bool:
         self.stats.chat_requests += 1
         if self._api_key is not None and headers.get("authorization") != f"Bearer {self._api_key}":
             return await _respond(writer, 401, {"error": {"message": "invalid api key"}})
@@ -327,7 +356,7 @@ class FakeLLMServer:
         self.stats.in_flight += 1
         self.stats.max_in_flight = max(self.stats.max_in_flight, self.stats.in_flight)
         try:
-            wait = self.slow_s if fault == "slow" else self.latency
+            wait = self.slow_s if fault == "slow" else latency
             if wait > 0 and not await _sleep_unless_gone(reader, wait):
                 self.stats.aborted += 1
                 return False

@@ -48,6 +48,29 @@ def test_step_smoke():
     assert "where the step goes" in err
 
 
+def test_step_with_llms_of_different_speeds_takes_the_slowest_as_its_critical_path():
+    # Robot 0's LLM answers after 150 ms, robot 1's after 50 (the fake's /lat/ route).
+    rc, out, err = bench("step", "--robots", "2", "--latencies", "0.15,0.05", "--steps", "4",
+                         "--seq-steps", "2", "--json")
+    assert rc == 0, err
+    assert out["latencies_s"] == [0.15, 0.05] and out["latency_s"] == 0.15
+    assert out["critical_path_s"] == pytest.approx(0.15)
+    assert out["ratio"] >= 1.0 and out["step_s"] >= 0.15
+    # The robots' calls are side by side in the runtime and one after another in the
+    # sequential design: 150 + 50 ms there at least.
+    assert out["sequential_step_s"] >= 0.2
+    assert out["anatomy_ms"]["llm_ms"] >= 50.0  # the median robot's call
+    assert "latencies [0.15, 0.05] s (slowest 0.15)" in err
+    for args, needle in ((["--latencies", "0.1,,0.2"], "--latencies"),
+                         (["--latencies", "0.1,-1"], "--latencies"),
+                         (["--robots", "2", "--latencies", "0.1,0.1,0.1"], "3 values for 2"),
+                         (["--method", "centralized", "--latencies", "0.1"], "centralized")):
+        proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "step", *args],
+                              capture_output=True, text=True, timeout=60, check=False)
+        assert proc.returncode == 2 and needle in proc.stderr, (args, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
 def test_overhead_smoke():
     rc, out, err = bench("overhead", "--robots", "2", "--steps", "4", "--json")
     assert rc == 0, err

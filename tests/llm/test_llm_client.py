@@ -251,6 +251,30 @@ async def test_concurrent_calls_run_in_parallel():
     assert c.stats.ok == 5 and len(c.stats.latencies) == 5
 
 
+async def test_a_latency_route_gives_one_base_url_its_own_speed():
+    # The fake's /lat/<s> route (`samalm bench step --latencies`): one server, two speeds.
+    import doctest
+
+    from samalm.llm import fake
+
+    assert doctest.testmod(fake).attempted > 0 and doctest.testmod(fake).failed == 0
+    with fake_llm_server(latency=0.0) as url:
+        finished: list[str] = []
+
+        async def call(base: str, name: str) -> float:
+            async with LLMClient(llm_cfg(base), name=name) as c:
+                t0 = time.monotonic()
+                done = await c.complete(MSGS, ActorAnswer, Deadline.after(5))
+                finished.append(name)
+                assert (done.value.vx, done.value.vy) == (0.3, -0.4)
+                return time.monotonic() - t0
+
+        slow, _ = await asyncio.gather(call(url + "/lat/0.5", "slow"), call(url, "fast"))
+        assert slow >= 0.5 and finished == ["fast", "slow"]
+        err, _ = await _fail(url + "/lat/-1", LLMHTTPError)  # not a latency: no such route
+        assert err.status == 404
+
+
 # --- configuration and secrets ---------------------------------------------------------------
 
 
