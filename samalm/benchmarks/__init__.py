@@ -4,7 +4,8 @@ One module per benchmark, each with a pure ``run_*`` coroutine/function returnin
 ``samalm.bench_cli`` prints as human-readable lines followed by ONE JSON line:
 
 * :mod:`.step`      step wall time through the real runtime against the fake LLM with a fixed
-                    latency, its ratio to the critical path, and the sequential (naive) design;
+                    latency (or one per robot, ``--latencies``), its ratio to the critical path,
+                    and the sequential (naive) design;
 * :mod:`.overhead`  the same with latency 0: framework ms per step, Zenoh messages per step;
 * :mod:`.latency`   observation-to-command round trip over Zenoh with a zero-latency actor;
 * :mod:`.sweep`     wall time of the Table I sweep with the zero-latency fake LLM;
