@@ -27,11 +27,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -84,14 +82,15 @@ def _parse_list(text: str, kind: type, name: str) -> list[Any]:
 
 async def _case(cfg: Any, seeds: list[int], stack: Any, delay: Any, out_dir: Path
                 ) -> dict[str, Any]:
-    from samalm.benchmarks.anatomy import anatomy_medians, step_anatomy
-    from samalm.benchmarks.episodes import step_timings
+    from types import SimpleNamespace
+
+    from samalm.benchmarks.anatomy import anatomy_medians
+    from samalm.benchmarks.episodes import run_one
     from samalm.benchmarks.stats import median
-    from samalm.runtime.launcher import run_episode
     from samalm.runtime.procs import free_port, wait_port
 
     proxy = None
-    connect = stack.connect
+    via = stack
     if delay != "none":
         port = free_port()
         router = stack.connect[0].removeprefix("tcp/")
@@ -102,18 +101,11 @@ async def _case(cfg: Any, seeds: list[int], stack: Any, delay: Any, out_dir: Pat
         if not await asyncio.to_thread(wait_port, "127.0.0.1", port, 20.0):
             proxy.kill()
             raise SystemExit("link_delay: the delay proxy did not start")
-        connect = [f"tcp/127.0.0.1:{port}"]
-    walls, rows, statuses, lengths = [], [], [], []
+        via = SimpleNamespace(connect=[f"tcp/127.0.0.1:{port}"], llm_url=stack.llm_url)
+    runs = []
     try:
         for seed in seeds:
-            run = f"link-{os.getpid()}-{seed}-{time.monotonic_ns() % 100000}"
-            rec = await run_episode(cfg, seed, run=run, llm_url=stack.llm_url,
-                                    connect=connect, out_dir=out_dir)
-            statuses.append(rec.status)
-            timings = step_timings(rec)
-            lengths.append(len(timings))
-            walls += [s.wall_s for s in timings if s.step != 0]
-            rows += [a for a in step_anatomy(rec) if a.step != 0]
+            runs.append(await run_one(cfg, seed, via, out_dir, count=False, cpu=False))
     finally:
         held: dict[str, Any] = {}
         if proxy is not None:
@@ -121,12 +113,14 @@ async def _case(cfg: Any, seeds: list[int], stack: Any, delay: Any, out_dir: Pat
             out, _ = await asyncio.to_thread(proxy.communicate, timeout=20)
             lines = out.strip().splitlines()
             held = json.loads(lines[-1]) if lines else {}
-    a = anatomy_medians(rows)
+    walls = [s.wall_s for r in runs for s in r.steps if s.step != 0]
+    a = anatomy_medians([x for r in runs for x in r.anatomy if x.step != 0])
     return {"delay_ms": delay, "step_ms": round(median(walls) * 1e3, 2) if walls else None,
-            "steps_measured": len(walls), "statuses": statuses,
+            "steps_measured": len(walls), "statuses": [r.status for r in runs],
             "last_bundle_ms": a.get("last_bundle_ms"), "decision_ms": a.get("decision_ms"),
             "hold_p50_ms": held.get("hold_p50_ms"), "hold_p90_ms": held.get("hold_p90_ms"),
-            "link_kib_per_step": link_kib(held.get("links") or [], median(lengths or [0]))}
+            "link_kib_per_step": link_kib(held.get("links") or [],
+                                          median([len(r.steps) for r in runs] or [0]))}
 
 
 async def _run(a: argparse.Namespace) -> dict[str, Any]:

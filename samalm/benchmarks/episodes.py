@@ -23,7 +23,8 @@ import msgspec
 
 from samalm.config import Config
 
-__all__ = ["EpisodeRun", "StepTiming", "fake_server_stats", "run_runtime", "step_timings"]
+__all__ = ["EpisodeRun", "StepTiming", "fake_server_stats", "run_one", "run_runtime",
+           "step_timings"]
 
 
 class StepTiming(msgspec.Struct, frozen=True):
@@ -103,11 +104,11 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
 
                 cfg = with_robot_latencies(cfg, stack.llm_url, latencies)
             for seed in seeds:
-                runs.append(await _one(cfg, seed, stack, out_dir, count_messages, cpu))
+                runs.append(await run_one(cfg, seed, stack, out_dir, count_messages, cpu))
             if stack.llm_url:  # before count_after: the counts are of the timed runs
                 stats = await asyncio.to_thread(fake_server_stats, stack.llm_url)
             for seed in count_after or []:
-                runs.append(await _one(cfg, seed, stack, out_dir, True, False))
+                runs.append(await run_one(cfg, seed, stack, out_dir, True, False))
         finally:
             await asyncio.shield(asyncio.to_thread(stack.stop))
     finally:
@@ -116,8 +117,12 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
     return runs, stats
 
 
-async def _one(cfg: Config, seed: int, stack: Any, out_dir: Path, count: bool,
-               cpu: bool) -> EpisodeRun:
+async def run_one(cfg: Config, seed: int, stack: Any, out_dir: Path, count: bool,
+                  cpu: bool) -> EpisodeRun:
+    """Episode ``seed`` through the processes' ``stack.connect`` endpoints and its
+    ``stack.llm_url`` (a started ``LocalStack``, or anything with the two attributes, such as
+    the same stack reached through a delay proxy); ``count``: count its Zenoh messages;
+    ``cpu``: sample every process's CPU."""
     from samalm.benchmarks.counter import MessageCounter
     from samalm.benchmarks.cpu import CpuSampler, decision_walls
     from samalm.runtime.launcher import run_episode
