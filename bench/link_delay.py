@@ -77,7 +77,8 @@ def _parse_list(text: str, kind: type, name: str) -> list[Any]:
     try:
         return [x if x == "none" else kind(x) for x in (p.strip() for p in text.split(",")) if x]
     except ValueError:
-        raise SystemExit(f"link_delay: --{name}: not a comma-separated list: {text!r}") from None
+        print(f"link_delay: --{name}: not a comma-separated list: {text!r}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 async def _case(cfg: Any, seeds: list[int], stack: Any, delay: Any, out_dir: Path
@@ -180,6 +181,9 @@ def main(argv: list[str] | None = None) -> int:
     if bad or not a.uplinks:
         print(f"link_delay: --uplinks: chain and/or direct, got {bad or 'nothing'}",
               file=sys.stderr)
+        return 2
+    if not 0 <= a.latency <= 600:
+        print(f"link_delay: --latency: must be in [0, 600] s, got {a.latency}", file=sys.stderr)
         return 2
     if any(d != "none" and not 0 <= d <= 1000 for d in a.delays) or not a.delays:
         print("link_delay: --delays: each in [0, 1000] ms or 'none'", file=sys.stderr)

@@ -280,6 +280,7 @@ def test_link_delay_adds_at_least_the_links_hops():
         assert r["step_ms"] >= 100.0 + r["model_excess_ms"], r
         assert "excess_ms" in r and "model_at_held_ms" in r
     for args, needle in ((["--uplinks", "ring"], "--uplinks"), (["--delays", "-1"], "--delays"),
+                         (["--robots", "five"], "--robots"), (["--latency", "-1"], "--latency"),
                          (["--set", "zenoh.mode=peer"], "bypass")):
         bad = subprocess.run([sys.executable, str(script), *args], capture_output=True,
                              text=True, timeout=60, check=False)
