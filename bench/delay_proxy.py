@@ -78,15 +78,11 @@ class DelayLink:
     async def _pipe(self, src: asyncio.StreamReader, dst: asyncio.StreamWriter,
                     counts: list[int], side: int) -> None:
         loop = asyncio.get_running_loop()
-        queue: deque[tuple[float, float, bytes]] = deque()
-        ready = asyncio.Event()
+        queue: asyncio.Queue[tuple[float, float, bytes]] = asyncio.Queue()
 
         async def writer() -> None:
             while True:
-                while not queue:
-                    ready.clear()
-                    await ready.wait()
-                read_at, due, data = queue.popleft()
+                read_at, due, data = await queue.get()
                 wait = due - loop.time()
                 if wait > 0:
                     await asyncio.sleep(wait)
@@ -101,8 +97,7 @@ class DelayLink:
             while True:
                 data = await src.read(65536)
                 now = loop.time()
-                queue.append((now, now + self.delay_s, data))
-                ready.set()
+                queue.put_nowait((now, now + self.delay_s, data))
                 if not data:
                     break
                 self.chunks += 1

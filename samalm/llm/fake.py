@@ -314,7 +314,7 @@ class FakeLLMServer:
                 return await _respond(writer, 400, {"error": {"message": f"unknown {bad}"}})
             self.script.extend(faults)
             return await _respond(writer, 200, {"queued": len(self.script)})
-        if method == "POST" and path == "/v1/chat/completions":
+        if method == "POST" and path == _CHAT:
             return await self._chat(headers, body, reader, writer, self.latency)
         if method == "POST" and path.startswith("/lat/") and path.endswith(_CHAT):
             latency = path_latency(path)
