@@ -206,9 +206,9 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     fallback: Fallback = "safe_heading"
     realtime_rate: float = 1.0  # realtime mode: wall seconds per sim second
     sim_wait_s: float = 10.0  # robots exit when the simulator is gone this long
-    # How re-queries and the decision reach the robots: "fanout" sends them from the leader
-    # to every robot's chain key at once (one hop each); "chain" passes them down hop by hop
-    # (N-1 sequential hops, the brief's reading).
+    # How re-queries and the decision reach the robots: "fanout" has the leader put each
+    # once on the run's broadcast chain key, which every robot subscribes to (one hop
+    # each); "chain" passes them down hop by hop (N-1 sequential hops, the brief's reading).
     downlink: Literal["fanout", "chain"] = "fanout"
     # How proposals reach the leader: "chain" (the paper's message chain: each robot waits
     # for the bundle of the robot below it and forwards it with its own entry, N-1

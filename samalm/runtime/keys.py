@@ -10,6 +10,8 @@ several teams) share one router without seeing each other::
     samalm/<run>/robot/<robot>/detail   prompt/answer of an own proposal   robot -> sim
     samalm/<run>/chain/<to>/<from>      chain messages from one robot      robot -> robot
                                         to another
+    samalm/<run>/chain/all/<from>       a re-query or decision for every   leader -> robots
+                                        robot of the chain, put once
     samalm/<run>/alive/<role>/<id>      liveliness tokens                  (sim, robot)
     samalm/<run>/episode/<n>/result     episode outcome and metrics        sim -> *
 
@@ -22,6 +24,8 @@ several teams) share one router without seeing each other::
 ('samalm/demo/robot/4/detail', 4)
 >>> k.chain(2, 0), k.chain_sender(k.chain(2, 0), 2), k.chain_sender(k.chain(2, 0), 1)
 ('samalm/demo/chain/2/0', 0, None)
+>>> k.chain_all(3), k.chain_all_sender(k.chain_all(3)), k.chain_all_sender(k.chain(2, 0))
+('samalm/demo/chain/all/3', 3, None)
 
 The sending robot's id is the last chunk of every key it publishes on, so a router's access
 control can give robot N its own keys only (``deploy/zenoh/secure_config.py``), and a
@@ -34,9 +38,12 @@ import re
 
 from samalm.errors import ConfigError
 
-__all__ = ["ROOT", "Keys", "validate_run"]
+__all__ = ["BROADCAST", "ROOT", "Keys", "validate_run"]
 
 ROOT = "samalm"
+# The ``dst`` of a hop put once on ``chain/all/<from>`` for every robot of the chain; each
+# receiver records the hop with its own id, as if it had been sent a copy of its own.
+BROADCAST = -1
 _RUN_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
 
 
@@ -80,6 +87,19 @@ class Keys:
     def chain_in(self, robot: int) -> str:
         """Every chain message addressed to ``robot``, whoever sent it."""
         return f"{self.chain_prefix}{robot}/*"
+
+    def chain_all(self, sender: int) -> str:
+        """The key on which ``sender``, leading, puts a re-query or decision once for all."""
+        return f"{self.chain_prefix}all/{sender}"
+
+    @property
+    def chain_all_in(self) -> str:
+        """Every re-query and decision put for all robots, whoever leads."""
+        return f"{self.chain_prefix}all/*"
+
+    def chain_all_sender(self, key: str) -> int | None:
+        """The sender of a broadcast chain key; None when the key does not fit."""
+        return self.robot_from_key(key, f"{self.chain_prefix}all/")
 
     def chain_sender(self, key: str, to: int) -> int | None:
         """The sender of a chain key addressed to ``to``; None when the key does not fit."""

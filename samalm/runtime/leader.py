@@ -17,7 +17,7 @@ import msgspec
 from samalm.deadline import Deadline, wait_event
 from samalm.runtime.agent import entry_to_critic
 from samalm.runtime.chain import margins
-from samalm.runtime.messages import Entry, FeedbackWire, Hop, RequeryMsg
+from samalm.runtime.messages import Entry, FeedbackWire, RequeryMsg
 from samalm.state import Observation, Velocity
 
 if TYPE_CHECKING:
@@ -163,13 +163,10 @@ def _start_requery(node: RobotNode, st: StepState, index: int, requests: dict[in
                                 None if fb.suggestion is None
                                 else (fb.suggestion.vx, fb.suggestion.vy))
                 for r, fb in requests.items() if fb is not None}
-    for dst in node.down_targets(st.chain):
-        hop = Hop("requery", index, node.id, dst, time.time())
-        rs.add_hops([hop])
-        node._send(dst, RequeryMsg(episode=node._ep(), step=st.step, round=index,
-                                   sender=node.id,
-                                   chain=tuple(st.chain), requested=tuple(sorted(requests)),
-                                   feedback=feedback, hops=(hop,), fanout=node.fanout))
+    chain, requested = tuple(st.chain), tuple(sorted(requests))
+    rs.add_hops(node.send_down(chain, "requery", index, lambda hop: RequeryMsg(
+        episode=node._ep(), step=st.step, round=index, sender=node.id, chain=chain,
+        requested=requested, feedback=feedback, hops=(hop,), fanout=node.fanout)))
     if node.id in requests:
         fb = requests[node.id]
         node._spawn(st, node._propose(st, rs, fb))

@@ -20,12 +20,13 @@ One control step, as this robot sees it (DESIGN.md, "One control step"):
    simulator (``sim/trace/<me>``).
 
 Down-going messages (re-queries, the decision) add nothing on the way, so by default
-(``runtime.downlink = "fanout"``) the leader sends each robot its own copy on that robot's
-chain key: one hop for everyone instead of up to N-1 sequential ones. ``"chain"`` passes them
-down hop by hop. The bundles aggregate up the chain (``runtime.uplink = "chain"``, the
-paper's message chain), or each robot sends its own entry straight to the leader
-(``"direct"``): through a Zenoh router every robot reaches the leader in one hop anyway, and
-the chain's N-1 sequential wake-ups are then pure latency.
+(``runtime.downlink = "fanout"``) the leader puts each one once on ``chain/all/<leader>``,
+which every robot subscribes to: one hop for everyone instead of up to N-1 sequential ones,
+and one encode and put on the leader instead of N-1 (the router makes the copies).
+``"chain"`` passes them down hop by hop. The bundles aggregate up the chain
+(``runtime.uplink = "chain"``, the paper's message chain), or each robot sends its own
+entry straight to the leader (``"direct"``): through a Zenoh router every robot reaches the
+leader in one hop anyway, and the chain's N-1 sequential wake-ups are then pure latency.
 
 Bounds: every robot's step ends at ``runtime.step_deadline_s`` after its observation arrived;
 a robot that by then has no decision executes its best own proposal, else the configured
@@ -54,6 +55,7 @@ import itertools
 import os
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from typing import Any
 
 import msgspec
@@ -65,7 +67,7 @@ from samalm.logs import get_logger
 from samalm.runtime import chain as chainlib
 from samalm.runtime.agent import LLM_METHODS, LeaderPlanner, RobotAgent
 from samalm.runtime.detail_merge import split_entry
-from samalm.runtime.keys import Keys
+from samalm.runtime.keys import BROADCAST, Keys
 from samalm.runtime.messages import (
     BundleMsg,
     CmdMsg,
@@ -176,6 +178,8 @@ class RobotNode:
         k = self.keys
         self.t.subscribe(k.obs(self.id), self._on_obs)
         self.t.subscribe(k.chain_in(self.id), self._on_chain)
+        # Not our own: leading, we would wake for each re-query and decision we put.
+        self.t.subscribe(k.chain_all_in, self._on_chain_all, remote_only=True)
         self.t.subscribe(k.results, self._on_result)
         self.t.watch_liveliness(k.alive_all, self._on_alive)
         # Declared last: the simulator waits for this token, so our subscriptions must exist.
@@ -387,17 +391,39 @@ class RobotNode:
 
     # --- chain messages -----------------------------------------------------------------------
 
+    def _on_chain_all(self, key: str, payload: bytes) -> None:
+        """A re-query or decision the leader put once for every robot (fanout)."""
+        msg = self.codec.decode(payload, (RequeryMsg, DecisionMsg))
+        if msg is None or not self._this_episode(msg):
+            return
+        if msg.sender == self.id or msg.sender < 0 or \
+                self.keys.chain_all_sender(key) != msg.sender:
+            self.codec.drop("sender")
+            return
+        if self.id not in msg.chain:
+            return  # not addressed to us: a per-robot copy would not have been sent here
+        # Recorded with our id as its destination, as a copy of our own would have been.
+        hops = tuple(Hop(h.what, h.round, h.src, self.id, h.wall) if h.dst == BROADCAST else h
+                     for h in msg.hops)
+        self._on_chain_msg(msgspec.structs.replace(msg, hops=hops))
+
     def _on_chain(self, key: str, payload: bytes) -> None:
         msg = self.codec.decode(payload, (BundleMsg, RequeryMsg, DecisionMsg))
-        if msg is None:
-            return
-        if self.episode is not None and msg.episode != self.episode:
-            self.codec.drop("episode")
+        if msg is None or not self._this_episode(msg):
             return
         if msg.sender == self.id or msg.sender < 0 or \
                 self.keys.chain_sender(key, self.id) != msg.sender:
             self.codec.drop("sender")  # robot 1 may not speak for robot 2
             return
+        self._on_chain_msg(msg)
+
+    def _this_episode(self, msg: Any) -> bool:
+        if self.episode is not None and msg.episode != self.episode:
+            self.codec.drop("episode")
+            return False
+        return True
+
+    def _on_chain_msg(self, msg: Any) -> None:
         st = self.steps.get(msg.step)
         if st is None:
             base = -1 if self.current is None else self.current.step
@@ -505,10 +531,9 @@ class RobotNode:
         """Who this robot (leading) sends a re-query or decision to: every other live robot
         of the chain (``runtime.downlink = "fanout"``), or only the next one ("chain").
 
-        Fanout goes tail first: the tail's bundle has the longest way up, so it starts first.
-        A child's bundle can then reach its parent before the parent's own copy (the router
-        forwards the two on different threads); ``_on_bundle`` and ``_on_requery`` handle
-        it."""
+        Fanout reaches them all with one put (:meth:`send_down`), and the router delivers
+        its copies in its own order: a child's bundle can then reach its parent before the
+        parent's own copy; ``_on_bundle`` and ``_on_requery`` handle it."""
         if not self.fanout:
             nxt = self._next_down(chain)
             return [] if nxt is None else [nxt]
@@ -517,6 +542,27 @@ class RobotNode:
     def _send(self, robot: int, msg: Any) -> None:
         self.t.publish(self.keys.chain(robot, self.id), self.codec.encode(msg))
         self.stats["chain_sent"] += 1
+
+    def send_down(self, chain: tuple[int, ...] | list[int], what: str, index: int,
+                  build: Callable[[Hop], Any]) -> list[Hop]:
+        """Send a re-query or decision (``build(hop)``) down (``runtime.downlink``), and
+        return the hops to record, one per robot it is for.
+
+        Fanout puts it once on the broadcast key: N-1 encodes and puts on the leader, at
+        the moment the whole team waits for it, were the largest part of its decision at
+        20 robots. Each robot of ``chain`` takes it as its own copy."""
+        targets = self.down_targets(chain)
+        if not targets:
+            return []
+        now = time.time()
+        if not self.fanout:
+            hop = Hop(what, index, self.id, targets[0], now)
+            self._send(targets[0], build(hop))
+            return [hop]
+        msg = build(Hop(what, index, self.id, BROADCAST, now))
+        self.t.publish(self.keys.chain_all(self.id), self.codec.encode(msg))
+        self.stats["chain_sent"] += 1
+        return [Hop(what, index, self.id, dst, now) for dst in targets]
 
     # --- membership ---------------------------------------------------------------------------
 
@@ -557,13 +603,10 @@ class RobotNode:
     def decide(self, st: StepState, actions: dict[int, Velocity], trace: dict[str, Any]) -> None:
         """Send the decision down (``runtime.downlink``), execute our own part, send the
         trace to the sim."""
-        sent: list[Hop] = []
-        for dst in self.down_targets(st.chain):
-            hop = Hop("decision", 0, self.id, dst, time.time())
-            sent.append(hop)
-            self._send(dst, DecisionMsg(episode=self._ep(), step=st.step, sender=self.id,
-                                        leader=self.id, chain=tuple(st.chain),
-                                        actions=actions, hops=(hop,), fanout=self.fanout))
+        chain = tuple(st.chain)
+        sent = self.send_down(chain, "decision", 0, lambda hop: DecisionMsg(
+            episode=self._ep(), step=st.step, sender=self.id, leader=self.id, chain=chain,
+            actions=actions, hops=(hop,), fanout=self.fanout))
         self._execute(st, actions.get(self.id), "decision", leader=self.id, hops=())
         trace = {**trace, "decision_hop0": msgspec.to_builtins(sent)}
         self.t.publish(self.keys.trace(self.id), self.codec.encode(

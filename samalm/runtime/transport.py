@@ -237,8 +237,9 @@ class Transport:
 
     # --- pub/sub ------------------------------------------------------------------------------
 
-    def subscribe(self, key_expr: str, handler: Handler) -> None:
-        """Call ``handler(key, payload_bytes)`` on the loop for every sample on ``key_expr``."""
+    def subscribe(self, key_expr: str, handler: Handler, *, remote_only: bool = False) -> None:
+        """Call ``handler(key, payload_bytes)`` on the loop for every sample on ``key_expr``
+        (``remote_only``: but not for this session's own puts, which zenoh delivers too)."""
 
         def on_sample(sample: zenoh.Sample) -> None:
             try:
@@ -250,7 +251,9 @@ class Transport:
             self.received += 1
             self._enqueue(handler, item)
 
-        sub = self._session.declare_subscriber(key_expr, zenoh.handlers.Callback(on_sample))
+        origin = zenoh.Locality.REMOTE if remote_only else None
+        sub = self._session.declare_subscriber(key_expr, zenoh.handlers.Callback(on_sample),
+                                               allowed_origin=origin)
         self._declared.append(sub)
 
     def publish(self, key: str, payload: bytes) -> None:

@@ -72,16 +72,17 @@ def test_step_with_llms_of_different_speeds_takes_the_slowest_as_its_critical_pa
 
 
 def test_overhead_smoke():
-    rc, out, err = bench("overhead", "--robots", "2", "--steps", "4", "--json")
+    rc, out, err = bench("overhead", "--robots", "3", "--steps", "4", "--json")
     assert rc == 0, err
-    assert out["robots"] == 2 and out["ms_per_step"] > 0 and out["steps_measured"] == 3
+    assert out["robots"] == 3 and out["ms_per_step"] > 0 and out["steps_measured"] == 3
     m = out["messages"]["by_kind"]
     # Per step: one observation and one command per robot (the command carries the robot's
     # proposal details, prompt and answer, to the sim), one state, one trace; the chain
-    # carries one bundle up and one decision down between the two robots.
-    assert m["obs"] == 2.0 and m["cmd"] == 2.0 and m["state"] == 1.0 and m["trace"] == 1.0
-    assert m["chain"] == 2.0 and "detail" not in m and "other" not in m
-    assert out["messages_per_step"] == 8.0
+    # carries one bundle up each of its two links and the decision, put once for both
+    # robots below the leader (fanout's broadcast key).
+    assert m["obs"] == 3.0 and m["cmd"] == 3.0 and m["state"] == 1.0 and m["trace"] == 1.0
+    assert m["chain"] == 3.0 and "detail" not in m and "other" not in m
+    assert out["messages_per_step"] == 11.0
 
 
 def test_latency_smoke():

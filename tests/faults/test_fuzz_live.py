@@ -101,6 +101,9 @@ def _wrong_but_valid(k: Keys, step: int, obs_by_robot) -> list[tuple[str, msgspe
         # Robot 1 sending as the leader (robot 0) on its own key: the key names the sender.
         (k.chain(2, 1), _mk(DecisionMsg, step=step, sender=0, leader=0, chain=(0, 1, 2),
                             actions={2: FORGED}, hops=())),
+        # The same on the broadcast key, which every robot takes a decision from.
+        (k.chain_all(1), _mk(DecisionMsg, step=step, sender=0, leader=0, chain=(0, 1, 2),
+                             actions={2: FORGED}, hops=())),
         (k.chain(1, 0), _mk(BundleMsg, step=far, round=0, sender=0, entries=(), hops=())),
         (k.chain(2, 0), _mk(DecisionMsg, step=far, sender=0, leader=0, chain=(0, 1, 2),
                             actions={2: Velocity(0.0, 0.0)}, hops=())),
@@ -153,7 +156,7 @@ async def test_fuzz_every_key_of_a_live_samalm_run(router, tmp_path, figure):
     assert all(w != v for w, v in zip(wrong_version, valid, strict=True))
     obs0 = CrowdEnv(cfg.sim).reset(SEED)
     keys = [k.obs(r) for r in range(3)] + [k.chain(r, (r + 1) % 3) for r in range(3)] + [
-        k.cmd(r) for r in range(3)] + [k.trace(0), k.state, k.result(SEED)]
+        k.cmd(r) for r in range(3)] + [k.chain_all(0), k.trace(0), k.state, k.result(SEED)]
     # The detail keys get the well-formed spoofs of _wrong_but_valid (their decoding is the
     # codec's, fuzzed on the other keys); spraying them too overloads a 2-core VM.
     rng = random.Random(11)

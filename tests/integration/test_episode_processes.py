@@ -115,6 +115,12 @@ async def test_proposals_travel_up_the_chain_and_decisions_down(router, tmp_path
         # Every robot's prompt and answer reached the record (they ride with its command).
         for entry in d["rounds"][0]["entries"]:
             assert entry["actor"]["messages"] and entry["actor"]["answer_text"], entry
+    # Nothing was dropped: every message went where it belonged (fanout: the leader's own
+    # broadcasts do not come back to it). A robot that dropped any logs its exit as a warning.
+    for r in (0, 1, 2):
+        log = (tmp_path / "logs" / f"it-hops-{downlink}-{uplink}-robot{r}.log").read_text()
+        exits = [json.loads(ln) for ln in log.splitlines() if '"robot_exit"' in ln]
+        assert all(e["dropped"] == {} for e in exits), (r, exits)
 
 
 async def test_round_past_its_deadline_still_commands_every_robot(router, tmp_path):

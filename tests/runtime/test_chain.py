@@ -47,6 +47,11 @@ def test_keys_of_a_run_namespace():
     assert k.chain_sender("samalm/ep-7/chain/0/2", 0) == 2
     assert k.chain_sender("samalm/ep-7/chain/0/2", 1) is None  # addressed to robot 0, not 1
     assert k.chain_sender("samalm/ep-7/chain/0/x", 0) is None
+    # The broadcast key (fanout): a sender of its own, and no robot's per-robot key.
+    assert k.chain_all(1) == "samalm/ep-7/chain/all/1"
+    assert k.chain_all_in == "samalm/ep-7/chain/all/*"
+    assert k.chain_all_sender(k.chain_all(1)) == 1 and k.chain_all_sender(k.chain(1, 0)) is None
+    assert k.chain_sender(k.chain_all(1), 0) is None
     assert k.trace(3) == "samalm/ep-7/sim/trace/3" and k.trace_all == "samalm/ep-7/sim/trace/*"
     assert k.trace_sender(k.trace(3)) == 3 and k.trace_sender("samalm/ep-7/sim/trace/x") is None
     assert k.alive("robot", 2) == "samalm/ep-7/alive/robot/2"

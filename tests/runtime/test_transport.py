@@ -88,6 +88,28 @@ async def test_handler_exception_is_counted_not_lost(router_endpoint):
         await t.close()
 
 
+async def test_remote_only_subscription_skips_the_sessions_own_puts(router_endpoint):
+    """The broadcast chain key's subscription: a leader must not wake for what it put."""
+    endpoint, _ = router_endpoint
+    a = await Transport.open(ZenohConfig(connect=[endpoint]))
+    b = await Transport.open(ZenohConfig(connect=[endpoint]))
+    try:
+        every: list[bytes] = []
+        remote: list[bytes] = []
+        a.subscribe("samalm/x/all/*", lambda k, p: every.append(p))
+        a.subscribe("samalm/x/all/*", lambda k, p: remote.append(p), remote_only=True)
+        await asyncio.sleep(0.3)
+        a.publish("samalm/x/all/0", b"own")
+        b.publish("samalm/x/all/1", b"other")
+        await _wait_for(lambda: sorted(every) == [b"other", b"own"])
+        await _wait_for(lambda: remote == [b"other"])
+        await asyncio.sleep(0.2)  # and nothing else arrives late
+        assert remote == [b"other"] and len(every) == 2
+    finally:
+        await a.close()
+        await b.close()
+
+
 async def test_client_without_router_fails_in_bounded_time():
     z = ZenohConfig(connect=["tcp/127.0.0.1:1"], connect_timeout_ms=300)
     start = time.monotonic()
