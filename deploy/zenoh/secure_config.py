@@ -6,10 +6,10 @@ The access-control model (Zenoh 1.x ``access_control``), default deny:
 * every identity in the credentials dictionary may *receive* anything under ``samalm/**`` and
   declare subscribers, liveliness subscribers and queries there (reading is not the threat);
 * robot N may *publish* (put, delete, liveliness token, queryable, reply) only on
-  ``samalm/*/robot/N/**``, ``samalm/*/chain/*/N`` (chain messages to any robot, keyed by
-  their sender), ``samalm/*/alive/robot/N`` and ``samalm/*/sim/trace/N`` (its decision
-  trace when it leads); receivers drop a message whose sender is not its key's, so no robot
-  can speak for another, not even for the leader;
+  ``samalm/*/robot/N/**``, ``samalm/*/chain/*/N`` (chain messages to any robot, or to all of
+  them on ``chain/all/N``, keyed by their sender), ``samalm/*/alive/robot/N`` and
+  ``samalm/*/sim/trace/N`` (its decision trace when it leads); receivers drop a message
+  whose sender is not its key's, so no robot can speak for another, not even for the leader;
 * the simulator publishes only on ``samalm/*/sim/**``, ``samalm/*/episode/**`` and
   ``samalm/*/alive/sim/**``;
 * the runner (operator/launcher identity) and other routers (identity ``router``, for

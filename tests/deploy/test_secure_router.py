@@ -151,17 +151,22 @@ def test_robot_publishes_own_command_but_not_another_robots(open_client) -> None
 
 def test_robot_sends_chain_messages_and_traces_only_as_itself(open_client) -> None:
     sim, r1, r2 = open_client("sim"), open_client("robot1"), open_client("robot2")
-    chain, traces = _Inbox(), _Inbox()
+    chain, everyone, traces = _Inbox(), _Inbox(), _Inbox()
     subs = [r2.declare_subscriber("samalm/t3/chain/2/*", chain),
+            r2.declare_subscriber("samalm/t3/chain/all/*", everyone),
             sim.declare_subscriber("samalm/t3/sim/trace/*", traces)]
     time.sleep(0.3)
     r1.put("samalm/t3/chain/2/0", b"as the leader")  # robot 1 posing as robot 0
+    r1.put("samalm/t3/chain/all/0", b"as the leader, to all")
     r1.put("samalm/t3/sim/trace/0", b"as the leader")
     r1.put("samalm/t3/chain/2/1", b"own")  # sent after the spoofs on the same link
+    r1.put("samalm/t3/chain/all/1", b"own, to all")
     r1.put("samalm/t3/sim/trace/1", b"own")
     assert chain.wait_for("samalm/t3/chain/2/1") and traces.wait_for("samalm/t3/sim/trace/1")
+    assert everyone.wait_for("samalm/t3/chain/all/1")
     time.sleep(0.2)
     assert chain.keys == ["samalm/t3/chain/2/1"] and traces.keys == ["samalm/t3/sim/trace/1"]
+    assert everyone.keys == ["samalm/t3/chain/all/1"]
     for sub in subs:
         sub.undeclare()
 
