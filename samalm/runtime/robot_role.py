@@ -537,7 +537,7 @@ class RobotNode:
         if not self.fanout:
             nxt = self._next_down(chain)
             return [] if nxt is None else [nxt]
-        return [r for r in reversed(chain) if r != self.id and r not in self.gone]
+        return [r for r in chain if r != self.id and r not in self.gone]
 
     def _send(self, robot: int, msg: Any) -> None:
         self.t.publish(self.keys.chain(robot, self.id), self.codec.encode(msg))
@@ -548,9 +548,9 @@ class RobotNode:
         """Send a re-query or decision (``build(hop)``) down (``runtime.downlink``), and
         return the hops to record, one per robot it is for.
 
-        Fanout puts it once on the broadcast key: N-1 encodes and puts on the leader, at
-        the moment the whole team waits for it, were the largest part of its decision at
-        20 robots. Each robot of ``chain`` takes it as its own copy."""
+        Fanout puts it once on the broadcast key instead of N-1 encodes and puts on the
+        leader, in the moment the whole team waits for it; each robot of ``chain`` takes it
+        as its own copy."""
         targets = self.down_targets(chain)
         if not targets:
             return []
