@@ -403,7 +403,7 @@ class RobotNode:
         if self.id not in msg.chain:
             return  # not addressed to us: a per-robot copy would not have been sent here
         # Recorded with our id as its destination, as a copy of our own would have been.
-        hops = tuple(Hop(h.what, h.round, h.src, self.id, h.wall) if h.dst == BROADCAST else h
+        hops = tuple(msgspec.structs.replace(h, dst=self.id) if h.dst == BROADCAST else h
                      for h in msg.hops)
         self._on_chain_msg(msgspec.structs.replace(msg, hops=hops))
 
