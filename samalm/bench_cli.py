@@ -123,6 +123,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("llm", help="seconds and tokens per decision with the embedded model")
     p.add_argument("--url", default=None, help="an already running server (default: start one)")
     p.add_argument("--calls", type=_positive_int("--calls"), default=6)
+    p.add_argument("--library-sampler", action="store_true",
+                   help="start the server with llama-cpp-python's own sampler (the grammar "
+                        "over the whole vocabulary at every token; same answers, slower)")
     p.add_argument("--json", action="store_true")
 
 
@@ -186,7 +189,10 @@ def run(args: argparse.Namespace) -> int:
         from samalm.benchmarks.llm import run_llm
 
         _exit_on_sigterm()
-        out = run_llm(url=args.url, calls=args.calls)
+        if args.url and args.library_sampler:
+            raise ConfigError("bench llm: --library-sampler starts its own server; "
+                              "it cannot be given with --url")
+        out = run_llm(url=args.url, calls=args.calls, grammar_last=not args.library_sampler)
         _lines_llm(out)
     else:  # argparse guarantees a kind
         raise ConfigError(f"bench: unknown kind {kind!r}")

@@ -62,7 +62,8 @@ def reduce(raw: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def run_llm(*, url: str | None = None, calls: int = 6) -> dict[str, Any]:
+def run_llm(*, url: str | None = None, calls: int = 6, grammar_last: bool = True
+            ) -> dict[str, Any]:
     if calls < 2:
         raise ConfigError(f"--calls: must be >= 2, got {calls}")
     mod = _decision_module()
@@ -71,10 +72,12 @@ def run_llm(*, url: str | None = None, calls: int = 6) -> dict[str, Any]:
     else:
         from samalm.llm.embedded import EmbeddedServer
 
-        with EmbeddedServer() as srv:
+        with EmbeddedServer(grammar_last=grammar_last) as srv:
             raw = asyncio.run(mod._run(srv.url, calls))
             raw["threads"] = srv.n_threads
     out = reduce(raw)
+    # Which sampler the server ran ("the server at --url": this process cannot tell).
+    out["sampler"] = None if url else ("grammar-last" if grammar_last else "library")
     out["raw"] = raw
     out["machine"] = machine()
     return out

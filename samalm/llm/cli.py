@@ -20,6 +20,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     serve.add_argument("--port", type=int, default=8080)
     serve.add_argument("--threads", type=int, default=None, help="CPU threads (default: <= 4)")
     serve.add_argument("--cache", action="store_true", help="llama.cpp RAM prompt-state cache")
+    serve.add_argument("--library-sampler", action="store_true",
+                       help="llama-cpp-python's own sampler instead of grammar-last greedy "
+                            "sampling (the same answers at temperature 0, slower)")
     serve.add_argument("--ready-timeout", type=float, default=120.0)
 
     fake = sub.add_parser(
@@ -68,7 +71,7 @@ def _run_serve(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     srv = EmbeddedServer(host=args.host, port=args.port, n_threads=args.threads,
                          cache=args.cache, ready_timeout_s=args.ready_timeout,
-                         inherit_output=True)
+                         inherit_output=True, grammar_last=not args.library_sampler)
     try:
         url = srv.start()
         print(f"samalm llm serve: SmolLM2-135M-Instruct at {url}/v1 (Ctrl-C stops)",

@@ -102,6 +102,11 @@ def test_bad_input_is_one_line():
                            "nope"], capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 2 and "nope" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+    proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "llm", "--url",
+                           "http://127.0.0.1:9", "--library-sampler"],
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 2 and "--library-sampler" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
 
 
 @pytest.mark.slow
@@ -129,6 +134,7 @@ def test_llm_smoke():
     assert out["decision_s"] > 0 and out["decision_s_no_cache"] > 0
     assert out["prompt_tokens"] > 0 and out["completion_tokens"] > 0
     assert out["tokens_per_decision"] == out["prompt_tokens"] + out["completion_tokens"]
+    assert out["sampler"] == "grammar-last"
 
 
 @pytest.mark.parametrize("echo", ["loop", "thread"])

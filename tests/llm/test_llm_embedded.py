@@ -11,7 +11,7 @@ from samalm.core.world_model import build_world_model, render_text
 from samalm.deadline import Deadline
 from samalm.llm.actor import LLMActor
 from samalm.llm.client import LLMClient
-from tests.helpers.llm_servers import embedded_llm_server
+from samalm.llm.embedded import EmbeddedServer
 from tests.llm.conftest import make_obs
 
 pytest.importorskip("llama_cpp")
@@ -26,14 +26,17 @@ async def test_smollm2_gives_a_validated_velocity_for_a_world_model_prompt():
                                                                     (2.0, -1.5, 0.0, 0.4)],
                    rtype="dog", v_pref=1.0, rho_pref=0.3)
     text = render_text(build_world_model(obs, None, hints=True))
-    with embedded_llm_server() as url:
-        cfg = LLMConfig(base_url=url, dialect="auto", timeout_s=600.0, retries=1)
+    with EmbeddedServer(ready_timeout_s=180.0) as srv:
+        cfg = LLMConfig(base_url=srv.url, dialect="auto", timeout_s=600.0, retries=1)
         async with LLMClient(cfg, name="robot-0") as client:
             r = await LLMActor(client, few_shot=True).propose(obs, text, None,
                                                               Deadline.after(600))
             # llama-cpp-python refuses json_schema: auto-detection moved to json_object
             assert client.dialect == "json_object" and client.stats.dialect_switches == 1
             models = await client.list_models(Deadline.after(10))
+        assert srv.log_path is not None
+        log = srv.log_path.read_text(errors="replace")
+    assert "samalm llama_serve: grammar-last greedy sampling on" in log, log[-2000:]
     assert r.ok, (r.error_kind, r.error)
     assert r.fallback_used is None and r.how in ("json", "salvaged")
     assert math.isfinite(r.action.vx) and math.isfinite(r.action.vy)
