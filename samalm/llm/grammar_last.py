@@ -112,8 +112,7 @@ def _patched(library_sample: Callable[..., int], lib: Any) -> Callable[..., int]
         if not logits_p:
             counts.library += 1
             return library_sample(self, *args, **kwargs)
-        token = _sample(lib, self, chain.sampler, logits_p)
-        return token
+        return _sample(lib, self, chain.sampler, logits_p)
 
     sample._samalm_grammar_last = True  # type: ignore[attr-defined]
     return sample
