@@ -189,9 +189,6 @@ def run(args: argparse.Namespace) -> int:
         from samalm.benchmarks.llm import run_llm
 
         _exit_on_sigterm()
-        if args.url and args.library_sampler:
-            raise ConfigError("bench llm: --library-sampler starts its own server; "
-                              "it cannot be given with --url")
         out = run_llm(url=args.url, calls=args.calls, grammar_last=not args.library_sampler)
         _lines_llm(out)
     else:  # argparse guarantees a kind

@@ -66,6 +66,10 @@ def run_llm(*, url: str | None = None, calls: int = 6, grammar_last: bool = True
             ) -> dict[str, Any]:
     if calls < 2:
         raise ConfigError(f"--calls: must be >= 2, got {calls}")
+    if url and not grammar_last:
+        # The sampler is the server's: a running one cannot be switched from here.
+        raise ConfigError("bench llm: --library-sampler starts its own server; "
+                          "it cannot be given with --url")
     mod = _decision_module()
     if url:
         raw = asyncio.run(mod._run(url, calls))
