@@ -137,8 +137,8 @@ def _sample(lib: Any, llama: Any, chain: Any, logits_p: Any) -> int:
         llama._samalm_candidates = cand
         llama._samalm_one = np.zeros(1, dtype=_TOKEN_DATA)
     one = llama._samalm_one
+    # Only the logits need refilling: ids never change, and no sampler of this chain writes p.
     cand["logit"] = np.ctypeslib.as_array(logits_p, shape=(n_vocab,))
-    cand["p"] = 0.0
     every = lib.llama_token_data_array(
         data=cand.ctypes.data_as(lib.llama_token_data_p), size=n_vocab, selected=-1,
         sorted=False)
@@ -151,7 +151,6 @@ def _sample(lib: Any, llama: Any, chain: Any, logits_p: Any) -> int:
 
     def allows(t: int) -> bool:
         one[0] = (t, logits[t], 0.0)
-        single.size, single.selected = 1, -1
         lib.llama_sampler_apply(grammar, ctypes.byref(single))
         return bool(one[0]["logit"] != -np.inf)
 
