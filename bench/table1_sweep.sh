@@ -7,7 +7,8 @@
 #   CASES=0:50       test cases (seeds) per cell, START:STOP
 #   CHUNK=5          run cases in chunks of this size across ALL cells before the next chunk,
 #                    so an interrupted sweep still has a complete (smaller) table
-#   LLM=embedded     'embedded' (one bundled llama.cpp server for the whole sweep) or a URL
+#   LLM=embedded     'embedded' (bundled llama.cpp servers for the whole sweep) or URLs,
+#                    separated by commas (each eval spreads its --parallel episodes over them)
 #   MODEL=           model name for a URL endpoint (e.g. gpt-4o)
 #   PRESETS="fov90_h5_r3 fov360_h5_r3 fov360_h10_r5"
 #   VARIANTS="goal orca centralized ablation samalm samalm:faithful"
@@ -17,10 +18,12 @@
 #                    saves process start-up, but a robot that crashes stays dead for the rest
 #                    of its batch: keep 1 for fault experiments and final tables. An eval
 #                    runs at most CHUNK new cases, so BATCH > CHUNK gains nothing
-#   LLM_THREADS=     CPU threads of the embedded server (default: samalm llm serve's, <= 4).
-#                    Two sweeps over disjoint cases, each with LLM_THREADS=1, finish sooner on
-#                    2 cores than one sweep with 2 threads: a 135M model's matmuls are too small
-#                    to keep two threads busy (measured 1.26x the decisions per second)
+#   LLM_SERVERS=1    embedded servers; with PARALLEL=LLM_SERVERS each episode in flight has
+#                    its own. On 2 cores LLM_SERVERS=2 PARALLEL=2 (1 thread each) serves more
+#                    decisions per second than one 2-thread server: a 135M model's matmuls
+#                    are too small to keep two threads busy (bench/llm_servers.py)
+#   LLM_THREADS=     CPU threads of each embedded server (default: the cores shared between
+#                    the servers, <= 4 each)
 #   EXTRA=           more flags for every `samalm eval` (e.g. "--set runtime.step_deadline_s=30")
 #
 # Re-running the same command resumes: finished cases are skipped. The table is rewritten after
@@ -47,8 +50,18 @@ STOP=${CASES##*:}
 mkdir -p "$OUT"
 T0=$(date +%s)
 
-SERVER_PID=""
-cleanup() { if [ -n "$SERVER_PID" ]; then kill "$SERVER_PID" 2>/dev/null || true; wait "$SERVER_PID" 2>/dev/null || true; fi; }
+LLM_SERVERS=${LLM_SERVERS:-1}
+case "$LLM_SERVERS" in ''|*[!0-9]*|0) echo "LLM_SERVERS: expected a whole number >= 1, got '$LLM_SERVERS'" >&2; exit 2 ;; esac
+if [ -z "$LLM_THREADS" ] && [ "$LLM_SERVERS" -gt 1 ]; then
+  LLM_THREADS=$(( $(nproc) / LLM_SERVERS )); [ "$LLM_THREADS" -lt 1 ] && LLM_THREADS=1
+  [ "$LLM_THREADS" -gt 4 ] && LLM_THREADS=4
+fi
+
+SERVER_PIDS=()
+cleanup() {
+  for pid in "${SERVER_PIDS[@]}"; do kill "$pid" 2>/dev/null || true; done
+  for pid in "${SERVER_PIDS[@]}"; do wait "$pid" 2>/dev/null || true; done
+}
 trap cleanup EXIT
 # A signal stops the sweep (the eval in flight keeps what it finished); it must not go on.
 trap 'cleanup; exit 143' INT TERM
@@ -59,18 +72,23 @@ for v in $VARIANTS; do case "${v%%:*}" in goal|orca) ;; *) NEEDS_LLM=1 ;; esac; 
 LLM_URL="$LLM"
 LLM_EXTRA=()
 if [ "$LLM" = "embedded" ] && [ "$NEEDS_LLM" = 1 ]; then
-  # One embedded server for the whole sweep instead of one per eval.
-  PORT=$("$HERE/.venv/bin/python" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+  # Embedded servers for the whole sweep instead of one per eval.
   THREAD_ARGS=()
   [ -n "$LLM_THREADS" ] && THREAD_ARGS=(--threads "$LLM_THREADS")
-  "$SAMALM" llm serve --host 127.0.0.1 --port "$PORT" "${THREAD_ARGS[@]}" >"$OUT/llm-server.log" 2>&1 &
-  SERVER_PID=$!
-  for _ in $(seq 1 240); do
-    if curl -sf "http://127.0.0.1:$PORT/v1/models" >/dev/null 2>&1; then break; fi
-    kill -0 "$SERVER_PID" 2>/dev/null || { echo "embedded LLM server died; see $OUT/llm-server.log" >&2; exit 1; }
-    sleep 0.5
+  URLS=()
+  for i in $(seq 1 "$LLM_SERVERS"); do
+    PORT=$("$HERE/.venv/bin/python" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+    LOG="$OUT/llm-server.log"; [ "$LLM_SERVERS" -gt 1 ] && LOG="$OUT/llm-server-$i.log"
+    "$SAMALM" llm serve --host 127.0.0.1 --port "$PORT" "${THREAD_ARGS[@]}" >"$LOG" 2>&1 &
+    SERVER_PIDS+=($!)
+    for _ in $(seq 1 240); do
+      if curl -sf "http://127.0.0.1:$PORT/v1/models" >/dev/null 2>&1; then break; fi
+      kill -0 "${SERVER_PIDS[-1]}" 2>/dev/null || { echo "embedded LLM server died; see $LOG" >&2; exit 1; }
+      sleep 0.5
+    done
+    URLS+=("http://127.0.0.1:$PORT/v1")
   done
-  LLM_URL="http://127.0.0.1:$PORT/v1"
+  LLM_URL=$(IFS=,; echo "${URLS[*]}")
   # llama-cpp-python's server answers HTTP 500 to json_schema: skip auto's probe per process.
   LLM_EXTRA=(--set llm.dialect=json_object)
 fi

@@ -14,11 +14,13 @@ import contextlib
 import os
 import re
 from collections.abc import Awaitable, Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import msgspec
 
 from samalm.config import Config
+from samalm.eval.llm_pool import LLMPool
 from samalm.eval.store import EvalFolder
 
 __all__ = ["Stack", "batch_fn", "crashed_record_fn", "episode_fn", "episode_timeout_s",
@@ -29,20 +31,36 @@ class Stack(msgspec.Struct):
     """What an episode needs from the shared processes."""
 
     connect: list[str]
-    llm_url: str | None
+    llm_urls: list[str]
     handle: Any = None
+    pool: LLMPool | None = None
+
+    def __post_init__(self) -> None:
+        if self.pool is None:
+            self.pool = LLMPool(self.llm_urls)
+
+    @property
+    def llm_url(self) -> str | None:
+        return self.llm_urls[0] if self.llm_urls else None
 
 
 @contextlib.contextmanager
-def open_stack(cfg: Config, llm: str | None) -> Iterator[Stack]:
-    """Router (+ embedded LLM when ``llm == "embedded"``) for the duration of an eval.
+def open_stack(cfg: Config, llm: str | list[str] | None, *, llm_servers: int = 1,
+               llm_threads: int | None = None, log_dir: Path | None = None) -> Iterator[Stack]:
+    """Router (+ ``llm_servers`` embedded LLM servers when ``llm == "embedded"``) for the
+    duration of an eval.
 
-    ``llm`` is None for the non-LLM methods, "embedded", or an endpoint URL.
+    ``llm`` is None for the non-LLM methods, "embedded", or a list of endpoint URLs; each
+    episode (or batch) gets the least busy endpoint (:class:`LLMPool`). The router's and
+    the embedded servers' logs go to ``log_dir`` when given.
     """
     from samalm.runtime.launcher import LocalStack
 
-    with LocalStack(cfg, llm=llm) as ls:
-        yield Stack(connect=list(ls.connect), llm_url=ls.llm_url, handle=ls)
+    spec = llm if llm is None or isinstance(llm, str) else None
+    with LocalStack(cfg, llm=spec, llm_servers=llm_servers if spec == "embedded" else 1,
+                    llm_threads=llm_threads, log_dir=log_dir) as ls:
+        urls = list(ls.llm_urls) if spec is not None else list(llm or [])
+        yield Stack(connect=list(ls.connect), llm_urls=urls, handle=ls)
 
 
 def _run_name(label: str, case: int, size: int = 1) -> str:
@@ -75,9 +93,11 @@ def episode_fn(cfg: Config, stack: Stack, folder: EvalFolder, label: str, *,
         out_dir = work / f"case-{case}"
         out_dir.mkdir(parents=True, exist_ok=True)
         tmp_record = out_dir / "episode.msgpack"
-        rec = await run_episode(cfg, case, run=_run_name(label, case), llm_url=stack.llm_url,
-                                connect=stack.connect, out_dir=out_dir, timeout_s=timeout_s,
-                                record_path=tmp_record)
+        assert stack.pool is not None
+        with stack.pool.lease() as llm_url:
+            rec = await run_episode(cfg, case, run=_run_name(label, case), llm_url=llm_url,
+                                    connect=stack.connect, out_dir=out_dir,
+                                    timeout_s=timeout_s, record_path=tmp_record)
         with contextlib.suppress(FileNotFoundError):
             tmp_record.unlink()  # the runner keeps the one copy that counts
         return rec
@@ -102,12 +122,15 @@ def batch_fn(cfg: Config, stack: Stack, folder: EvalFolder, label: str, *,
         out_dir = work / f"cases-{cases[0]}-{cases[-1]}"
         out_dir.mkdir(parents=True, exist_ok=True)
         tmp_records = [out_dir / f"episode_{k}.msgpack" for k in cases]
+        assert stack.pool is not None
         try:
-            return await run_episodes(
-                cfg, list(cases), run=_run_name(label, cases[0], len(cases)),
-                llm_url=stack.llm_url, connect=stack.connect, out_dir=out_dir,
-                timeout_s=None if timeout_s is None else timeout_s * len(cases),
-                record_paths=tmp_records, on_record=lambda i, rec: report(cases[i], rec))
+            with stack.pool.lease() as llm_url:
+                return await run_episodes(
+                    cfg, list(cases), run=_run_name(label, cases[0], len(cases)),
+                    llm_url=llm_url, connect=stack.connect, out_dir=out_dir,
+                    timeout_s=None if timeout_s is None else timeout_s * len(cases),
+                    record_paths=tmp_records,
+                    on_record=lambda i, rec: report(cases[i], rec))
         finally:
             for p in tmp_records:  # the runner keeps the one copy that counts
                 with contextlib.suppress(FileNotFoundError):

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -28,6 +29,7 @@ import msgspec
 from samalm.cliutil import add_config_args
 from samalm.config import Config, load_config
 from samalm.errors import ConfigError
+from samalm.eval.llm_pool import embedded_layout, parse_llm_urls
 from samalm.eval.store import (
     LLM_FREE,
     EvalFolder,
@@ -38,6 +40,7 @@ from samalm.eval.store import (
     method_label,
     parse_cases,
     redact_url,
+    redact_urls,
     utc_now,
     versions,
 )
@@ -53,7 +56,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cases", default="0:50", help="START:STOP or K,K,... (default 0:50)")
     parser.add_argument("--llm", default="embedded",
                         help="'embedded' (start the bundled model) or an OpenAI-compatible "
-                             "base URL such as http://host:8000/v1")
+                             "base URL such as http://host:8000/v1; several URLs separated "
+                             "by commas spread the episodes of --parallel over them")
+    parser.add_argument("--llm-servers", type=int, default=None, metavar="S",
+                        help="with --llm embedded: S servers, the cores shared between them, "
+                             "each episode on the least busy (default: one per episode in "
+                             "flight, up to one per core)")
     parser.add_argument("--model", default=None, help="model name sent to the endpoint")
     parser.add_argument("--critic", default=None, choices=["rule", "llm", "hybrid"])
     parser.add_argument("--profile", default=None, choices=["enhanced", "faithful"])
@@ -95,9 +103,8 @@ def build_config(args: argparse.Namespace) -> Config:
     if args.model:
         overrides.append(f"llm.model={json.dumps(args.model)}")
     if args.llm != "embedded":
-        if not args.llm.startswith(("http://", "https://")):
-            raise ConfigError(f"--llm: expected 'embedded' or an http(s):// URL, got {args.llm!r}")
-        overrides.append(f"llm.base_url={json.dumps(args.llm)}")
+        # the first endpoint is the recorded base URL; the episodes get theirs from the pool
+        overrides.append(f"llm.base_url={json.dumps(parse_llm_urls(args.llm)[0])}")
     else:
         from samalm.llm.embedded import embedded_budgets
 
@@ -143,12 +150,12 @@ def prepare_folder(root: str | Path, preset: str, label: str, cfg: Config, cases
     manifest = Manifest(
         preset=preset, label=label, method=cfg.method, profile=cfg.profile,
         critic=cfg.critic.mode, shield=cfg.shield, model=_model(cfg),
-        llm_url=redact_url(llm_url), config=_manifest_config(cfg),
+        llm_url=redact_urls(llm_url), config=_manifest_config(cfg),
         cases=sorted(set(cases) | set(old.cases if old else [])),
         started=old.started if old and old.started else now, versions=versions(),
         command=command,
         history=[*(old.history if old else []),
-                 RunEntry(started=now, llm_url=redact_url(llm_url), command=command)],
+                 RunEntry(started=now, llm_url=redact_urls(llm_url), command=command)],
     )
     folder.path.mkdir(parents=True, exist_ok=True)
     folder.write_manifest(manifest)
@@ -165,6 +172,11 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--parallel: must be >= 1")
     if args.batch < 1:
         raise ConfigError("--batch: must be >= 1")
+    if args.llm_servers is not None and args.llm_servers < 1:
+        raise ConfigError("--llm-servers: must be >= 1")
+    if args.llm_servers is not None and args.llm != "embedded":
+        raise ConfigError("--llm-servers: only with --llm embedded (several endpoints: "
+                          "--llm URL1,URL2)")
     label = args.label or method_label(cfg.method, cfg.profile, cfg.critic.mode, cfg.shield)
     if not all(c.isalnum() or c in "-_." for c in label) or label.startswith("."):
         raise ConfigError(f"--label: {label!r} must be letters, digits, '-', '_' or '.'")
@@ -180,11 +192,20 @@ def run(args: argparse.Namespace) -> int:
         # Refuse a mismatching folder before any process starts.
         folder, manifest = prepare_folder(args.out, preset, label, cfg, cases, llm_spec or "",
                                           force=args.force)
-        with backend.open_stack(cfg, llm_spec) as stack:
-            if stack.llm_url:
-                manifest.llm_url = redact_url(stack.llm_url)
+        servers, threads = embedded_layout(args.llm_servers, args.parallel, os.cpu_count() or 1)
+        llm_arg = parse_llm_urls(llm_spec) if llm_spec not in (None, "embedded") else llm_spec
+        # the shared processes' logs sit beside the episodes' own, for post-mortems
+        with backend.open_stack(cfg, llm_arg, llm_servers=servers, llm_threads=threads,
+                                log_dir=folder.path / ".work") as stack:
+            if stack.llm_urls:
+                manifest.llm_url = redact_urls(",".join(stack.llm_urls))
                 if llm_spec == "embedded":
-                    manifest.llm_url = f"embedded ({manifest.llm_url})"
+                    each = f"{threads} thread{'s' if threads > 1 else ''}"
+                    each += " each" if servers > 1 else ""
+                    manifest.llm_url = f"embedded ({manifest.llm_url}; {each})"
+                    print(f"samalm eval: embedded model on {servers} server"
+                          f"{'s' if servers > 1 else ''}, {each} (--llm-servers)",
+                          file=sys.stderr)
                 folder.write_manifest(manifest)
             # B = 1 keeps the per-case path (its own processes, .work/case-<k>/).
             batch = (backend.batch_fn(cfg, stack, folder, label, timeout_s=timeout)

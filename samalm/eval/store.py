@@ -152,6 +152,13 @@ def redact_url(url: str | None) -> str:
     return urlunsplit((parts.scheme, host, parts.path, "", ""))
 
 
+def redact_urls(text: str | None) -> str:
+    """:func:`redact_url` of each endpoint of a comma-separated list (``--llm A,B``)."""
+    if not text:
+        return ""
+    return ",".join(redact_url(u.strip()) for u in text.split(","))
+
+
 # Keys that differ between two invocations without changing what an episode does: where the
 # router and the LLM server listen (the embedded server gets a fresh port every run).
 _VOLATILE = {("zenoh",), ("llm", "base_url"), ("llm", "api_key_env")}

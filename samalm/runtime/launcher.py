@@ -61,13 +61,18 @@ class LocalStack:
 
     ``llm``: None (no LLM: orca/goal), ``"embedded"`` (llama.cpp with SmolLM2), ``"fake"``
     (the fake test server with ``fake_latency`` seconds per answer), or a base URL to use as
-    is. ``llm_url`` is the URL the robots get (None without an LLM).
+    is. ``llm_url`` is the URL the robots get (None without an LLM). ``llm_servers`` embedded
+    servers start at ``llm_threads`` threads each (default: ``EmbeddedServer``'s), and
+    ``llm_urls`` lists them all (``llm_url`` is the first).
     """
 
     def __init__(self, cfg: Config | None = None, llm: str | None = None, *,
                  log_dir: Path | None = None, fake_latency: float = 0.0,
                  fake_fault: str = "none", router_port: int = 0,
-                 ready_timeout_s: float = 180.0) -> None:
+                 ready_timeout_s: float = 180.0, llm_servers: int = 1,
+                 llm_threads: int | None = None) -> None:
+        if llm_servers < 1 or (llm_servers > 1 and llm != "embedded"):
+            raise ConfigError("llm_servers: more than one server only for the embedded model")
         self.cfg = cfg
         self.llm = llm
         self.log_dir = log_dir
@@ -78,7 +83,10 @@ class LocalStack:
         self.children: list[Child] = []
         self.connect: list[str] = []
         self.llm_url: str | None = None
-        self._embedded: Any = None
+        self.llm_urls: list[str] = []
+        self.llm_servers = llm_servers
+        self.llm_threads = llm_threads
+        self._embedded: list[Any] = []
 
     def _log(self, name: str) -> Path | None:
         if self.log_dir is None:
@@ -96,18 +104,19 @@ class LocalStack:
             if not wait_port("127.0.0.1", port, 30.0):
                 raise SamalmError(f"router did not listen on {endpoint}: {router.log_tail()}")
             self.connect = [endpoint]
-            self.llm_url = self._start_llm()
+            self.llm_urls = self._start_llm()
+            self.llm_url = self.llm_urls[0] if self.llm_urls else None
         except BaseException:
             self.stop()
             raise
         return self
 
-    def _start_llm(self) -> str | None:
+    def _start_llm(self) -> list[str]:
         llm = self.llm
         if llm is None or llm == "none":
-            return None
+            return []
         if llm.startswith(("http://", "https://")):
-            return llm.rstrip("/")
+            return [llm.rstrip("/")]
         if llm == "fake":
             port = free_port()
             child = start_child("llm-fake", samalm_argv(
@@ -116,19 +125,23 @@ class LocalStack:
             self.children.append(child)
             if not wait_port("127.0.0.1", port, 30.0):
                 raise SamalmError(f"fake LLM did not start: {child.log_tail()}")
-            return f"http://127.0.0.1:{port}"
+            return [f"http://127.0.0.1:{port}"]
         if llm == "embedded":
             from samalm.llm.embedded import EmbeddedServer
 
-            self._embedded = EmbeddedServer(ready_timeout_s=self.ready_timeout_s,
-                                            log_path=self._log("llm-embedded"))
-            return self._embedded.start()
+            for i in range(self.llm_servers):
+                name = "llm-embedded" if self.llm_servers == 1 else f"llm-embedded-{i}"
+                self._embedded.append(EmbeddedServer(ready_timeout_s=self.ready_timeout_s,
+                                                     n_threads=self.llm_threads,
+                                                     log_path=self._log(name)))
+                self._embedded[-1].start()
+            return [srv.url for srv in self._embedded]
         raise ConfigError(f"--llm: {llm!r} is not a URL, 'embedded', 'fake' or 'none'")
 
     def stop(self) -> None:
-        if self._embedded is not None:
-            self._embedded.stop()
-            self._embedded = None
+        servers, self._embedded = self._embedded, []
+        for srv in servers:
+            srv.stop()
         children, self.children = self.children, []
         if children:
             _run_sync(stop_children(children))

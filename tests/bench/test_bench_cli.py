@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -292,3 +293,36 @@ def test_link_delay_adds_at_least_the_links_hops():
         bad = subprocess.run([sys.executable, str(script), *args], capture_output=True,
                              text=True, timeout=60, check=False)
         assert bad.returncode == 2 and needle in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_llm_servers_refuses_bad_layouts_in_one_line(capsys):
+    mod_path = _bench_script("llm_servers")  # its doctests, then its flag checks
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("llm_servers_cli", mod_path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for argv in (["--layouts", "2x0"], ["--layouts", "two"], ["--workers", "0"]):
+        assert mod.main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("llm_servers: ") and len(err.splitlines()) == 1, err
+
+
+@pytest.mark.slow
+@pytest.mark.embedded
+@pytest.mark.timeout(900)
+def test_llm_servers_gives_the_same_answers_on_one_or_two_real_servers():
+    # bench/llm_servers.py on the real embedded model: two workers, one decision each, on one
+    # 1-thread server and on two; the thread layout changes the time, not the answer.
+    pytest.importorskip("llama_cpp")
+    path = Path(__file__).resolve().parents[2] / "bench" / "llm_servers.py"
+    proc = subprocess.run([sys.executable, str(path), "--layouts", "1x1,2x1", "--workers", "2",
+                           "--decisions", "1", "--repeat", "1"],
+                          capture_output=True, text=True, timeout=850)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert [r["layout"] for r in out["runs"]] == ["1x1", "2x1"]
+    for run in out["runs"]:
+        assert run["decisions"] == 2 and run["decisions_per_s"] > 0
+        assert all(a is not None for worker in run["answers"] for a in worker), run
+    assert out["answers_identical"] is True
