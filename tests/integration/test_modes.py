@@ -32,11 +32,19 @@ async def test_decision_period_holds_the_committed_command(router, tmp_path):
     decided = [d["step"] for d in rec.decisions if "leader" in d]
     assert decided == [0, 3]  # one decision every 3 steps
     assert calls == 3 * 2  # 3 robots, 2 decisions
+    assert [d["step"] for d in rec.decisions] == list(range(steps))
     for d in rec.decisions:
         if d["step"] % 3:
-            held = rec.decisions[d["step"] - d["step"] % 3]["commands"]
+            decision = rec.decisions[d["step"] - d["step"] % 3]
+            held = decision["commands"]
             for rid, c in d["commands"].items():
                 assert c["source"] == "hold"
+                # Seen once in CI (2026-12-17, a slow VM): robot 0 had no command at its
+                # decision step. Say what the simulator did then, for the next time.
+                assert rid in held, (
+                    f"robot {rid} had no command at step {decision['step']}: sim_fallback "
+                    f"{decision.get('sim_fallback')}, missing {decision.get('missing')}, "
+                    f"sim {decision.get('sim')}, commands {sorted(held)}")
                 assert c["action"] == held[rid]["action"]
 
 
