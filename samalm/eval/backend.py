@@ -31,17 +31,8 @@ class Stack(msgspec.Struct):
     """What an episode needs from the shared processes."""
 
     connect: list[str]
-    llm_urls: list[str]
+    pool: LLMPool  # the LLM endpoints (none for the non-LLM methods)
     handle: Any = None
-    pool: LLMPool | None = None
-
-    def __post_init__(self) -> None:
-        if self.pool is None:
-            self.pool = LLMPool(self.llm_urls)
-
-    @property
-    def llm_url(self) -> str | None:
-        return self.llm_urls[0] if self.llm_urls else None
 
 
 @contextlib.contextmanager
@@ -60,7 +51,7 @@ def open_stack(cfg: Config, llm: str | list[str] | None, *, llm_servers: int = 1
     with LocalStack(cfg, llm=spec, llm_servers=llm_servers if spec == "embedded" else 1,
                     llm_threads=llm_threads, log_dir=log_dir) as ls:
         urls = list(ls.llm_urls) if spec is not None else list(llm or [])
-        yield Stack(connect=list(ls.connect), llm_urls=urls, handle=ls)
+        yield Stack(connect=list(ls.connect), pool=LLMPool(urls), handle=ls)
 
 
 def _run_name(label: str, case: int, size: int = 1) -> str:
@@ -93,7 +84,6 @@ def episode_fn(cfg: Config, stack: Stack, folder: EvalFolder, label: str, *,
         out_dir = work / f"case-{case}"
         out_dir.mkdir(parents=True, exist_ok=True)
         tmp_record = out_dir / "episode.msgpack"
-        assert stack.pool is not None
         with stack.pool.lease() as llm_url:
             rec = await run_episode(cfg, case, run=_run_name(label, case), llm_url=llm_url,
                                     connect=stack.connect, out_dir=out_dir,
@@ -122,7 +112,6 @@ def batch_fn(cfg: Config, stack: Stack, folder: EvalFolder, label: str, *,
         out_dir = work / f"cases-{cases[0]}-{cases[-1]}"
         out_dir.mkdir(parents=True, exist_ok=True)
         tmp_records = [out_dir / f"episode_{k}.msgpack" for k in cases]
-        assert stack.pool is not None
         try:
             with stack.pool.lease() as llm_url:
                 return await run_episodes(

@@ -197,8 +197,8 @@ def run(args: argparse.Namespace) -> int:
         # the shared processes' logs sit beside the episodes' own, for post-mortems
         with backend.open_stack(cfg, llm_arg, llm_servers=servers, llm_threads=threads,
                                 log_dir=folder.path / ".work") as stack:
-            if stack.llm_urls:
-                manifest.llm_url = redact_urls(",".join(stack.llm_urls))
+            if stack.pool.urls:
+                manifest.llm_url = redact_urls(",".join(stack.pool.urls))
                 if llm_spec == "embedded":
                     each = f"{threads} thread{'s' if threads > 1 else ''}"
                     each += " each" if servers > 1 else ""
