@@ -53,8 +53,10 @@ T0=$(date +%s)
 LLM_SERVERS=${LLM_SERVERS:-1}
 case "$LLM_SERVERS" in ''|*[!0-9]*|0) echo "LLM_SERVERS: expected a whole number >= 1, got '$LLM_SERVERS'" >&2; exit 2 ;; esac
 if [ -z "$LLM_THREADS" ] && [ "$LLM_SERVERS" -gt 1 ]; then
-  LLM_THREADS=$(( $(nproc) / LLM_SERVERS )); [ "$LLM_THREADS" -lt 1 ] && LLM_THREADS=1
-  [ "$LLM_THREADS" -gt 4 ] && LLM_THREADS=4
+  # the eval's own rule for sharing the cores (samalm.eval.llm_pool.embedded_layout)
+  LLM_THREADS=$("$HERE/.venv/bin/python" -c 'import os, sys
+from samalm.eval.llm_pool import embedded_layout
+print(embedded_layout(int(sys.argv[1]), 1, os.cpu_count() or 1)[1])' "$LLM_SERVERS")
 fi
 
 SERVER_PIDS=()

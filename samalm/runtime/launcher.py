@@ -82,11 +82,14 @@ class LocalStack:
         self.ready_timeout_s = ready_timeout_s
         self.children: list[Child] = []
         self.connect: list[str] = []
-        self.llm_url: str | None = None
         self.llm_urls: list[str] = []
         self.llm_servers = llm_servers
         self.llm_threads = llm_threads
         self._embedded: list[Any] = []
+
+    @property
+    def llm_url(self) -> str | None:
+        return self.llm_urls[0] if self.llm_urls else None
 
     def _log(self, name: str) -> Path | None:
         if self.log_dir is None:
@@ -105,7 +108,6 @@ class LocalStack:
                 raise SamalmError(f"router did not listen on {endpoint}: {router.log_tail()}")
             self.connect = [endpoint]
             self.llm_urls = self._start_llm()
-            self.llm_url = self.llm_urls[0] if self.llm_urls else None
         except BaseException:
             self.stop()
             raise
