@@ -56,7 +56,6 @@ import contextlib
 import math
 import os
 import re
-import signal
 import sys
 from collections import deque
 from typing import Any
@@ -445,6 +444,8 @@ async def _respond_raw(writer: asyncio.StreamWriter, status: int, payload: bytes
 
 async def main_async(*, host: str, port: int, latency: float, fault: str, dialect: str,
                      slow_s: float, api_key_env: str | None) -> int:
+    from samalm.runtime.procs import install_stop_signals
+
     api_key = os.environ.get(api_key_env, "") if api_key_env else None
     server = FakeLLMServer(host=host, port=port, latency=latency, fault=fault, dialect=dialect,
                            slow_s=slow_s, api_key=api_key)
@@ -452,9 +453,7 @@ async def main_async(*, host: str, port: int, latency: float, fault: str, dialec
     # The test helper reads this line to learn the port (the server may bind port 0).
     print(f"samalm-fake-llm (TEST DOUBLE) listening on http://{host}:{bound}", flush=True)
     stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(sig, stop.set)
+    install_stop_signals(asyncio.get_running_loop(), stop)
     try:
         await stop.wait()
     finally:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import faulthandler
 import os
 import signal
 import socket
@@ -18,7 +19,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 __all__ = [
+    "FORCED_EXIT_S",
     "Child",
+    "arm_forced_exit",
     "free_port",
     "install_stop_signals",
     "samalm_argv",
@@ -191,11 +194,48 @@ async def stop_children(children: Sequence[Child], grace_s: float = 3.0) -> None
         await c.wait(2.0)
 
 
+# How long a role may take to finish after a stop signal before it exits anyway. The launcher
+# escalates to SIGKILL after its own 3 s, but an orphan (its launcher SIGKILLed: the kernel's
+# parent-death SIGTERM), a container or a unit file may have nobody who does.
+FORCED_EXIT_S = 10.0
+
+
+def arm_forced_exit(grace_s: float = FORCED_EXIT_S) -> None:
+    """Exit (status 1) ``grace_s`` from the first call unless the process has ended by then,
+    after writing every thread's stack to stderr (the role's log), so a shutdown that hangs
+    says where.
+
+    faulthandler's watchdog is a C thread: it fires even while the main thread is stuck in
+    native code holding the GIL, where a Python timer thread would wait forever. Later calls
+    do not move the deadline.
+    """
+    global _forced_exit_armed
+    if _forced_exit_armed:
+        return
+    with contextlib.suppress(Exception):  # stderr without a file descriptor: no watchdog
+        faulthandler.dump_traceback_later(grace_s, exit=True, file=sys.stderr)
+        _forced_exit_armed = True
+
+
+_forced_exit_armed = False
+
+
+_forced_exit_armed = False
+
+
 def install_stop_signals(loop: asyncio.AbstractEventLoop,
-                         stop: asyncio.Event | Callable[[], object]) -> None:
+                         stop: asyncio.Event | Callable[[], object], *,
+                         forced_exit_s: float | None = FORCED_EXIT_S) -> None:
     """SIGTERM and SIGINT set ``stop``, or call it (a role then finishes its ``finally``
-    blocks)."""
-    handler = stop.set if isinstance(stop, asyncio.Event) else stop
+    blocks); with ``forced_exit_s``, the process exits that long after the first signal even
+    if those blocks hang (:func:`arm_forced_exit`)."""
+    inner = stop.set if isinstance(stop, asyncio.Event) else stop
+
+    def handler() -> None:
+        if forced_exit_s is not None:
+            arm_forced_exit(forced_exit_s)
+        inner()
+
     for sig in (signal.SIGTERM, signal.SIGINT):
         # Not possible outside the main thread; the role then relies on its own checks.
         with contextlib.suppress(NotImplementedError, RuntimeError):

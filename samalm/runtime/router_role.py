@@ -21,6 +21,7 @@ import msgspec
 
 from samalm.config import ZenohConfig
 from samalm.errors import ConfigError
+from samalm.runtime.procs import arm_forced_exit
 from samalm.runtime.transport import Transport, zenoh_settings
 
 __all__ = ["configure_parser", "run"]
@@ -71,8 +72,13 @@ def run(args: argparse.Namespace) -> int:
         conf = router_settings(args)
         listen = list(conf.listen)
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+
+    def on_signal(*_: object) -> None:
+        arm_forced_exit()  # a session close that hangs must not keep the router alive
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
     try:
         session = Transport.open_blocking(conf)
     except ConfigError:

@@ -150,10 +150,17 @@ def test_samalm_up_killed_with_sigkill_leaks_no_child(tmp_path):
         assert len(children) >= 5
         proc.kill()  # no chance to clean up: the kernel's parent-death signal must do it
         proc.wait()
+        # Each role exits on the kernel's SIGTERM, at the latest after its forced-exit grace
+        # (FORCED_EXIT_S, 10 s), which writes its threads' stacks to its log.
         end = time.monotonic() + 15
         while [p for p in children if _running(p)] and time.monotonic() < end:
             time.sleep(0.2)
-        assert [p for p in children if _running(p)] == []
+        left = {p: _cmdline(p) for p in children if _running(p)}
+        logs = {f.name: f.read_text(errors="replace")[-1500:]
+                for f in sorted((out / "logs").glob("*.log"))}
+        assert left == {}, f"still running: {left}; logs: {logs}"
+        forced = [name for name, text in logs.items() if "Timeout (0:00:" in text]
+        assert forced == [], f"exited only when forced: {forced}; logs: {logs}"
     finally:
         for p in children:  # only if the test failed: these are our own children
             if _running(p):
@@ -163,6 +170,14 @@ def test_samalm_up_killed_with_sigkill_leaks_no_child(tmp_path):
 def _children_of(pid: int) -> list[int]:
     out = subprocess.run(["ps", "-eo", "pid=,ppid="], capture_output=True, text=True).stdout
     return [int(a) for a, b in (line.split() for line in out.splitlines()) if int(b) == pid]
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode(errors="replace")[-200:]
+    except FileNotFoundError:
+        return "?"
 
 
 def _running(pid: int) -> bool:
