@@ -198,6 +198,7 @@ async def stop_children(children: Sequence[Child], grace_s: float = 3.0) -> None
 # escalates to SIGKILL after its own 3 s, but an orphan (its launcher SIGKILLed: the kernel's
 # parent-death SIGTERM), a container or a unit file may have nobody who does.
 FORCED_EXIT_S = 10.0
+_forced_exit_armed = False
 
 
 def arm_forced_exit(grace_s: float = FORCED_EXIT_S) -> None:
@@ -215,12 +216,6 @@ def arm_forced_exit(grace_s: float = FORCED_EXIT_S) -> None:
     with contextlib.suppress(Exception):  # stderr without a file descriptor: no watchdog
         faulthandler.dump_traceback_later(grace_s, exit=True, file=sys.stderr)
         _forced_exit_armed = True
-
-
-_forced_exit_armed = False
-
-
-_forced_exit_armed = False
 
 
 def install_stop_signals(loop: asyncio.AbstractEventLoop,
