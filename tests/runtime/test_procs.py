@@ -64,9 +64,9 @@ async def test_two_waiters_on_one_child_both_see_its_exit(tmp_path):
 
 
 # A role whose stop hangs in a busy loop (holding the GIL, as native code might): only a
-# watchdog outside Python's threads can end it.
+# watchdog outside Python's threads can end it. GRACE becomes its forced_exit_s.
 HANGS_ON_STOP = """
-import asyncio, sys
+import asyncio
 from samalm.runtime.procs import install_stop_signals
 
 def stop_that_hangs():
@@ -75,7 +75,7 @@ def stop_that_hangs():
 
 async def main():
     install_stop_signals(asyncio.get_running_loop(), stop_that_hangs,
-                         forced_exit_s=float(sys.argv[1]))
+                         forced_exit_s=GRACE)
     print("ready", flush=True)
     await asyncio.sleep(120)
 
@@ -83,14 +83,22 @@ asyncio.run(main())
 """
 
 
+async def _start_role_that_hangs(log, grace: str):
+    script = HANGS_ON_STOP.replace("GRACE", grace)
+    child = start_child("hangs", [sys.executable, "-c", script], log_path=log)
+    end = time.monotonic() + 30
+    while "ready" not in log.read_text() and time.monotonic() < end:
+        await asyncio.sleep(0.05)
+    if "ready" not in log.read_text():
+        await stop_children([child], grace_s=0.1)
+        raise AssertionError(f"the role never got ready: {log.read_text()}")
+    return child
+
+
 async def test_a_stop_that_hangs_still_exits_and_logs_where(tmp_path):
     log = tmp_path / "role.log"
-    child = start_child("hangs", [sys.executable, "-c", HANGS_ON_STOP, "1.0"], log_path=log)
+    child = await _start_role_that_hangs(log, "1.0")
     try:
-        end = time.monotonic() + 30
-        while "ready" not in log.read_text() and time.monotonic() < end:
-            await asyncio.sleep(0.05)
-        assert "ready" in log.read_text(), log.read_text()
         child.signal(signal.SIGTERM)
         assert await child.wait(30.0) == 1, log.read_text()
         text = log.read_text()
@@ -103,13 +111,8 @@ async def test_a_stop_that_hangs_still_exits_and_logs_where(tmp_path):
 async def test_without_forced_exit_a_stop_that_hangs_keeps_running(tmp_path):
     # The control: the same role with the watchdog off is still alive long after the signal,
     # so the test above measures the watchdog, not some other way out.
-    log = tmp_path / "role.log"
-    script = HANGS_ON_STOP.replace("forced_exit_s=float(sys.argv[1])", "forced_exit_s=None")
-    child = start_child("hangs", [sys.executable, "-c", script, "1.0"], log_path=log)
+    child = await _start_role_that_hangs(tmp_path / "role.log", "None")
     try:
-        end = time.monotonic() + 30
-        while "ready" not in log.read_text() and time.monotonic() < end:
-            await asyncio.sleep(0.05)
         child.signal(signal.SIGTERM)
         assert await child.wait(3.0) is None
         assert child.alive()
