@@ -343,6 +343,12 @@ class SimNode:
             if self.stop.is_set() or self.env.done:  # done: every robot failed meanwhile
                 break
             t_wait = time.monotonic() - t0
+            late = [r for r in self.env.agents if r not in self.cmds]
+            if late:
+                # Said in the log, not only in the record: a command that never came costs the
+                # whole step deadline, and the logs are where a stalled run is looked at first.
+                log.warning("commands_missing", step=step, robots=late, waited_s=round(t_wait, 3),
+                            alive=sorted(r for r in late if r in self.alive))
             # published_wall and cmd_s time the step's parts against the robots' own wall
             # clocks in the trace (samalm.benchmarks.anatomy).
             self._step(step, self.cmds, {

@@ -107,6 +107,11 @@ async def test_partitioned_robot_degrades_then_recovers(netns, tmp_path, figure,
     for s in cut:  # robots 0 and 1 kept deciding together
         assert sorted(k for k in steps[s]["commands"] if k != "2") == ["0", "1"]
     figure(f"partition {outage:g} s: outage (s)", round(t_up - t_down, 2))
+    # Every step that ran without a robot's command says so in the simulator's log too.
+    short = [s for s, d in steps.items() if d.get("sim_fallback") or d.get("missing")]
+    said = [line for line in ep.sim.log_path.read_text().splitlines()
+            if "commands_missing" in line]
+    assert short and len(said) == len(short), (short, said)
     if outage > LEASE_S:
         assert [e.robot for e in failed] == [2] and "liveliness" in failed[0].detail
         t_failed = failed[0].time
