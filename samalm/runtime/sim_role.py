@@ -303,17 +303,19 @@ class SimNode:
         return fallback_velocity(self.cfg.runtime.fallback, self.obs[rid],
                                  self.last_action.get(rid))
 
-    async def _wait_commands(self, deadline_at: float) -> None:
+    async def _wait_commands(self, deadline_at: float) -> list[int]:
+        """Wait for every navigating robot's command; the robots still without one."""
         while not self.stop.is_set():
             # Every navigating robot is waited for, also one whose token is gone but not yet
             # for --failed-after-s: else a router outage would race the episode to its end.
             waiting = [r for r in self.env.agents if r not in self.cmds]
             remaining = deadline_at - time.monotonic()
             if not waiting or remaining <= 0:
-                return
+                break
             self.changed.clear()
             if not await wait_event(self.changed, remaining):
-                return
+                break
+        return [r for r in self.env.agents if r not in self.cmds]
 
     def _actions(self, cmds: dict[int, CmdMsg]) -> tuple[dict[int, Velocity], dict[str, Any]]:
         actions: dict[int, Velocity] = {}
@@ -339,11 +341,10 @@ class SimNode:
             self.cmds, self.cmd_at = {}, {}
             wall0, t0 = time.time(), time.monotonic()
             self._publish_obs()
-            await self._wait_commands(t0 + self.cfg.runtime.step_deadline_s + grace)
+            late = await self._wait_commands(t0 + self.cfg.runtime.step_deadline_s + grace)
             if self.stop.is_set() or self.env.done:  # done: every robot failed meanwhile
                 break
             t_wait = time.monotonic() - t0
-            late = [r for r in self.env.agents if r not in self.cmds]
             if late:
                 # Said in the log, not only in the record: a command that never came costs the
                 # whole step deadline, and the logs are where a stalled run is looked at first.
