@@ -214,9 +214,16 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # for the bundle of the robot below it and forwards it with its own entry, N-1
     # sequential hops) or "direct" (each robot sends its own entry to the leader, one hop).
     uplink: Literal["chain", "direct"] = "chain"
+    # Lock step: the simulator sends a step's observation again to each robot whose command
+    # is still missing this long after the step's first command came (and every
+    # max(resend_s, step_deadline_s / 10) from the step's start, when none has come); a robot
+    # that has commanded that step answers with its command again. A lost message then costs
+    # this long, not the whole step deadline. 0: never.
+    resend_s: float = 1.0
 
     def __post_init__(self) -> None:
         _require(self.step_deadline_s > 0, "runtime.step_deadline_s", "must be > 0")
+        _require(self.resend_s >= 0, "runtime.resend_s", "must be >= 0")
         _require(self.round_deadline_s > 0, "runtime.round_deadline_s", "must be > 0")
         _require(self.decision_period >= 1, "runtime.decision_period", "must be >= 1")
         _require(self.realtime_rate > 0, "runtime.realtime_rate", "must be > 0")

@@ -171,10 +171,11 @@ def comparable_config(cfg: Config | dict[str, Any]) -> dict[str, Any]:
     data.pop("zenoh", None)
     runtime = data.get("runtime")
     if isinstance(runtime, dict):
-        # How proposals, re-queries and decisions travel costs time, not outcomes (and
-        # folders written before the options existed must still resume).
-        runtime.pop("downlink", None)
-        runtime.pop("uplink", None)
+        # How proposals, re-queries and decisions travel, and how soon a lost one is sent
+        # again, cost time, not outcomes (and folders written before the options existed
+        # must still resume).
+        for key in ("downlink", "uplink", "resend_s"):
+            runtime.pop(key, None)
     if data.get("method") in LLM_FREE:
         # The references call no LLM and no critic: a sweep that changes llm.* or critic.*
         # for its LLM methods still resumes (and pools) their folders.

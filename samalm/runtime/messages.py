@@ -49,7 +49,7 @@ __all__ = [
     "TraceMsg",
 ]
 
-VERSION = 1
+VERSION = 2  # 2: ObsMsg.repeat and CmdMsg.repeat (the simulator's re-sends)
 MAX_BYTES = 4 * 1024 * 1024  # a bundle of 50 robots stays far below this
 
 
@@ -73,6 +73,9 @@ class ObsMsg(_Base, tag="obs"):
     obs: Observation
     team: tuple[TeamMember, ...]
     step_deadline_s: float  # the time budget of this step, measured from receipt
+    # 0: the step's first send; n: the simulator's n-th re-send to a robot whose command it
+    # still lacks (runtime.resend_s). A robot that has commanded this step sends it again.
+    repeat: int = 0
 
 
 class Hop(msgspec.Struct, frozen=True, forbid_unknown_fields=True, array_like=True):
@@ -109,6 +112,7 @@ class CmdMsg(_Base, tag="cmd"):
     leader: int = -1  # the leader whose decision this executes (-1: none reached this robot)
     hops: tuple[Hop, ...] = ()  # the path the decision took down the chain to this robot
     details: tuple[EntryDetail, ...] = ()
+    repeat: int = 0  # >0: sent again, answering the simulator's re-sent observation
 
 
 class Entry(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):

@@ -33,7 +33,10 @@ a robot that by then has no decision executes its best own proposal, else the co
 fallback. A hop gives up waiting for its child ``hop_margin`` earlier than its parent does, so
 one dead or slow robot costs one deadline, not one per hop. A robot that vanishes is dropped
 from the chain at once (its child re-sends to the new parent); a dead leader is replaced by the
-next id, who leads the rest of the step with whatever reached it.
+next id, who leads the rest of the step with whatever reached it. The simulator re-sends the
+observation of a robot whose command it lacks (``runtime.resend_s``): one that has commanded
+the step sends the same command again (its first was lost), one still deciding goes on; a
+robot whose first observation was lost starts the step then, with the budget left.
 
 Lifetime: a robot serves the episodes of its namespace (one, or a batch of ``samalm sim
 --seeds``), resetting its memory between them, and exits 0 after the result of the last one;
@@ -138,6 +141,8 @@ class StepState:
         self.timers: list[asyncio.TimerHandle] = []
         self.details: list[EntryDetail] = []  # to ride with the command
         self.t0 = time.monotonic()
+        self.obs_repeat = msg.repeat  # >0: the first observation of this step was lost
+        self.cmd: CmdMsg | None = None  # as sent, to send again if the simulator asks
 
 
 class RobotNode:
@@ -255,7 +260,7 @@ class RobotNode:
                 return
             self._new_episode()  # the next episode began while its result never reached us
         if msg.step in self.steps:
-            self.codec.drop("duplicate")
+            self._on_obs_again(self.steps[msg.step], msg)
             return
         if self.current is not None and msg.step < self.current.step:
             self.codec.drop("stale")  # an old observation must not end the step in flight
@@ -273,6 +278,8 @@ class RobotNode:
         prev = self.prev_obs
         self.prev_obs = msg.obs
         st = StepState(msg, prev)
+        if msg.repeat:
+            self.stats["obs_first_lost"] += 1  # this step starts late, with the budget left
         self.steps[st.step] = st
         self.current = st
         for old in [s for s in self.steps if s < st.step - 2]:
@@ -292,6 +299,21 @@ class RobotNode:
             self._become_leader(st)
         for m in self.pending.pop(st.step, []):
             self._dispatch(st, m)
+
+    def _on_obs_again(self, st: StepState, msg: ObsMsg) -> None:
+        """The simulator lacks our command of ``st`` and sent its observation again: send the
+        command again (it was lost), or go on working (it comes when decided)."""
+        if msg.repeat == 0:
+            if st.obs_repeat == 0:
+                self.codec.drop("duplicate")  # nobody sends a first observation twice
+            else:
+                self.stats["obs_first_after_repeat"] += 1  # the first was late, not lost
+            return
+        self.stats["obs_repeats"] += 1
+        if st.cmd is not None:
+            self.stats["cmd_resent"] += 1
+            self.t.publish(self.keys.cmd(self.id), self.codec.encode(
+                msgspec.structs.replace(st.cmd, repeat=msg.repeat)))
 
     def _chain(self, st: StepState) -> list[int]:
         members = [r for r in st.team if r not in self.gone]
@@ -637,10 +659,9 @@ class RobotNode:
         if not source.startswith("hold"):
             self.committed = action
         self.agent.last_command = action
-        self.t.publish(self.keys.cmd(self.id), self.codec.encode(
-            CmdMsg(episode=self._ep(), step=st.step, robot=self.id, action=action,
-                   source=source, leader=leader, hops=hops,
-                   details=self._take_details(st))))
+        st.cmd = CmdMsg(episode=self._ep(), step=st.step, robot=self.id, action=action,
+                        source=source, leader=leader, hops=hops, details=self._take_details(st))
+        self.t.publish(self.keys.cmd(self.id), self.codec.encode(st.cmd))
         self._end_step(st, keep_tasks=True)
 
     def best_own(self, st: StepState) -> Velocity | None:

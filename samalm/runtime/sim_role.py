@@ -5,7 +5,11 @@ Lock-step mode (evaluation; ``runtime.mode = "lockstep"``), per step:
 1. publish each navigating robot's observation on ``sim/obs/<id>`` with the roster of
    navigating robots (the chain is computed from it);
 2. wait until every navigating robot whose liveliness token is alive has sent its command
-   for this step, or ``runtime.step_deadline_s`` (+ a small grace) passed;
+   for this step, or ``runtime.step_deadline_s`` (+ a small grace) passed; meanwhile a robot
+   whose command is still missing ``runtime.resend_s`` after the step's first command came
+   (or every ``max(resend_s, step_deadline_s / 10)`` while none has) gets its observation
+   again (``ObsMsg.repeat``), and a robot that had commanded answers with its command again:
+   a lost observation or command costs that long, not the whole deadline;
 3. a late robot gets ``runtime.fallback`` (recorded as ``sim_fallback`` in the step's trace);
    a robot whose token vanished is marked failed (``env.mark_failed``) unless the token is
    back within ``--failed-after-s`` (1 s: a router restart drops every token for about
@@ -37,6 +41,7 @@ import argparse
 import asyncio
 import os
 import time
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -93,6 +98,10 @@ class SimNode:
         self.failed: set[int] = set()
         self.cmds: dict[int, CmdMsg] = {}  # this step's commands
         self.cmd_at: dict[int, float] = {}  # when each of them came (monotonic)
+        self.step_obs: dict[int, ObsMsg] = {}  # this step's observations, for re-sending
+        self.resent: dict[int, int] = {}  # this step: observations re-sent, by robot
+        # Over the process: re-sends and their echoes, which are no drops (logged at the end).
+        self.repeats: Counter[str] = Counter()
         self.latest: dict[int, CmdMsg] = {}  # real time: the newest command of each robot
         self.last_action: dict[int, Velocity] = {}
         self.traces: dict[int, dict[str, Any]] = {}
@@ -191,6 +200,14 @@ class SimNode:
         if msg.episode != self.seed:
             self.codec.drop("episode")  # a late command of an earlier episode of the batch
             return
+        if msg.repeat > 0 and (msg.step != self.env.step_index or msg.robot in self.cmds
+                               or self.cfg.runtime.mode == "realtime"):
+            # The echo of a re-sent observation whose first command came after all (or a
+            # step ago): expected, and its details came with that first command.
+            self.repeats["cmd_echo_redundant"] += 1
+            return
+        if msg.repeat > 0:
+            self.repeats["cmd_recovered"] += 1  # the first command was lost; this one counts
         for d in msg.details:
             self._accept_detail(DetailMsg(episode=msg.episode, step=msg.step, round=d.round,
                                           robot=msg.robot, seq=d.seq, detail=d.detail))
@@ -292,10 +309,23 @@ class SimNode:
         if rt.mode == "realtime":
             # A decision must not outlive the wall-clock window it was made for.
             budget = min(budget, rt.decision_period * self.cfg.sim.dt * rt.realtime_rate)
-        for r in agents:
-            self.t.publish(self.keys.obs(r), self.codec.encode(ObsMsg(
-                episode=self.seed, step=step, obs=self.obs[r], team=team,
-                step_deadline_s=budget)))
+        self.step_obs = {r: ObsMsg(episode=self.seed, step=step, obs=self.obs[r], team=team,
+                                   step_deadline_s=budget) for r in agents}
+        for r, msg in self.step_obs.items():
+            self.t.publish(self.keys.obs(r), self.codec.encode(msg))
+
+    def _resend_obs(self, robots: list[int], elapsed_s: float) -> None:
+        """Send this step's observation again to ``robots``, with the budget left of it."""
+        for r in robots:
+            msg = self.step_obs.get(r)
+            if msg is None:
+                continue
+            n = self.resent.get(r, 0) + 1
+            self.resent[r] = n
+            self.repeats["obs_resent"] += 1
+            left = max(0.0, msg.step_deadline_s - elapsed_s)
+            self.t.publish(self.keys.obs(r), self.codec.encode(msgspec.structs.replace(
+                msg, repeat=n, step_deadline_s=left)))
 
     def _fallback(self, rid: int) -> Velocity:
         from samalm.llm.fallback import fallback_velocity
@@ -303,18 +333,35 @@ class SimNode:
         return fallback_velocity(self.cfg.runtime.fallback, self.obs[rid],
                                  self.last_action.get(rid))
 
-    async def _wait_commands(self, deadline_at: float) -> list[int]:
-        """Wait for every navigating robot's command; the robots still without one."""
+    async def _wait_commands(self, t0: float, deadline_at: float) -> list[int]:
+        """Wait for every navigating robot's command, re-sending observations to the robots
+        still without one (``runtime.resend_s``); the robots still without one at the end."""
+        rt = self.cfg.runtime
+        # Until some command came, slow LLMs and a lost message look alike: re-send rarely.
+        idle_period = max(rt.resend_s, rt.step_deadline_s / 10)
+        last_resend = t0
         while not self.stop.is_set():
             # Every navigating robot is waited for, also one whose token is gone but not yet
             # for --failed-after-s: else a router outage would race the episode to its end.
             waiting = [r for r in self.env.agents if r not in self.cmds]
-            remaining = deadline_at - time.monotonic()
+            now = time.monotonic()
+            remaining = deadline_at - now
             if not waiting or remaining <= 0:
                 break
+            wake_in = remaining
+            if rt.resend_s > 0:
+                if self.cmd_at:
+                    due = max(last_resend, min(self.cmd_at.values())) + rt.resend_s
+                else:
+                    due = last_resend + idle_period
+                if now >= due:
+                    # Not to a robot whose token is gone: it cannot hear it, and is failed or
+                    # back (with a fresh re-send) within --failed-after-s.
+                    self._resend_obs([r for r in waiting if r in self.alive], now - t0)
+                    last_resend, due = now, now + rt.resend_s
+                wake_in = min(remaining, due - now)
             self.changed.clear()
-            if not await wait_event(self.changed, remaining):
-                break
+            await wait_event(self.changed, wake_in)
         return [r for r in self.env.agents if r not in self.cmds]
 
     def _actions(self, cmds: dict[int, CmdMsg]) -> tuple[dict[int, Velocity], dict[str, Any]]:
@@ -338,10 +385,10 @@ class SimNode:
         grace = GRACE_S + 0.05 * self.cfg.runtime.step_deadline_s
         while not self.env.done and not self.stop.is_set():
             step = self.env.step_index
-            self.cmds, self.cmd_at = {}, {}
+            self.cmds, self.cmd_at, self.resent = {}, {}, {}
             wall0, t0 = time.time(), time.monotonic()
             self._publish_obs()
-            late = await self._wait_commands(t0 + self.cfg.runtime.step_deadline_s + grace)
+            late = await self._wait_commands(t0, t0 + self.cfg.runtime.step_deadline_s + grace)
             if self.stop.is_set() or self.env.done:  # done: every robot failed meanwhile
                 break
             t_wait = time.monotonic() - t0
@@ -352,9 +399,14 @@ class SimNode:
                             alive=sorted(r for r in late if r in self.alive))
             # published_wall and cmd_s time the step's parts against the robots' own wall
             # clocks in the trace (samalm.benchmarks.anatomy).
-            self._step(step, self.cmds, {
+            timing: dict[str, Any] = {
                 "wait_s": round(t_wait, 5), "published_wall": wall0,
-                "cmd_s": {str(r): round(t - t0, 5) for r, t in sorted(self.cmd_at.items())}})
+                "cmd_s": {str(r): round(t - t0, 5) for r, t in sorted(self.cmd_at.items())}}
+            if self.resent:
+                timing["obs_resent"] = {str(r): n for r, n in sorted(self.resent.items())}
+                log.warning("observation_resent", step=step, robots=timing["obs_resent"],
+                            recovered=sorted(r for r in self.resent if r in self.cmds))
+            self._step(step, self.cmds, timing)
 
     async def run_realtime(self) -> None:
         period = self.cfg.sim.dt * self.cfg.runtime.realtime_rate
@@ -463,10 +515,11 @@ async def run_batch_process(cfg: Config, run_ns: str, seeds: list[int], paths: l
             node.t.publish(node.keys.result(seed), node.codec.encode(ResultMsg(
                 episode=seed, status=status, metrics=msgspec.to_builtins(record.metrics),
                 record=str(path), error=error, last=last)))
-            # Dropped messages are worth a warning: someone sends what nobody asked for.
-            emit = log.warning if node.codec.dropped else log.info
+            # Dropped messages are worth a warning: someone sends what nobody asked for. So
+            # are re-sends: a message was lost, or a robot was that late.
+            emit = log.warning if node.codec.dropped or node.repeats else log.info
             emit("episode_done", seed=seed, status=status, steps=node.env.step_index,
-                 dropped=dict(node.codec.dropped))
+                 dropped=dict(node.codec.dropped), repeats=dict(node.repeats))
             all_ok = all_ok and status == "completed"
         await asyncio.sleep(0.1)  # let the last result leave before the session closes
         return 0 if all_ok else 1

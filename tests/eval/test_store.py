@@ -163,11 +163,11 @@ def test_references_ignore_llm_and_critic_settings(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("timing", [["runtime.downlink=chain"], ["runtime.uplink=direct"],
-                                    ["llm.http=httpcore"]])
+                                    ["runtime.resend_s=0"], ["llm.http=httpcore"]])
 def test_how_messages_travel_is_not_part_of_an_experiment(tmp_path: Path, timing) -> None:
-    # The down- and uplink and the HTTP stack change how fast a decision travels, not what
-    # it is; folders written before the options existed (no such keys in their manifest)
-    # resume as well.
+    # The down- and uplink, the re-send period and the HTTP stack change how fast a decision
+    # travels, not what it is; folders written before the options existed (no such keys in
+    # their manifest) resume as well.
     cfg = load_config("fov90_h5_r3", None, timing)
     prepare_folder(tmp_path, "fov90_h5_r3", "samalm", cfg, [0], "", force=False)
     _, man = prepare_folder(tmp_path, "fov90_h5_r3", "samalm", load_config("fov90_h5_r3"),
@@ -175,5 +175,6 @@ def test_how_messages_travel_is_not_part_of_an_experiment(tmp_path: Path, timing
     assert man.cases == [0, 1]
     old = comparable_config(load_config("fov90_h5_r3"))
     assert "downlink" not in old["runtime"] and "uplink" not in old["runtime"]
+    assert "resend_s" not in old["runtime"]
     assert "round_deadline_s" in old["runtime"]
     assert "http" not in old["llm"] and "max_tokens" in old["llm"]

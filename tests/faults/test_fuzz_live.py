@@ -24,6 +24,7 @@ from samalm.config import ZenohConfig
 from samalm.runtime.keys import Keys
 from samalm.runtime.messages import (
     MAX_BYTES,
+    VERSION,
     BundleMsg,
     CmdMsg,
     Codec,
@@ -152,7 +153,8 @@ async def test_fuzz_every_key_of_a_live_samalm_run(router, tmp_path, figure):
     k = Keys(RUN)
     codec = Codec()
     valid = [codec.encode(m) for m in _templates(cfg)]
-    wrong_version = [raw.replace(b"\xa1v\x01", b"\xa1v\x07") for raw in valid]
+    this_v, other_v = b"\xa1v" + bytes([VERSION]), b"\xa1v" + bytes([VERSION + 5])
+    wrong_version = [raw.replace(this_v, other_v) for raw in valid]
     assert all(w != v for w, v in zip(wrong_version, valid, strict=True))
     obs0 = CrowdEnv(cfg.sim).reset(SEED)
     keys = [k.obs(r) for r in range(3)] + [k.chain(r, (r + 1) % 3) for r in range(3)] + [

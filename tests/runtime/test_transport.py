@@ -145,10 +145,12 @@ def test_codec_drops_by_reason():
     assert c.decode(ok, (CmdMsg,)).robot == 2
     assert c.decode(b"\xc1", (CmdMsg,)) is None
     assert c.decode(b"x" * 201, (CmdMsg,)) is None
-    newer = msgspec.msgpack.encode({"t": "cmd", "v": 2, "episode": 0, "step": 1, "robot": 2,
-                                    "action": [0, 0], "extra": 1})
+    from samalm.runtime.messages import VERSION
+
+    newer = msgspec.msgpack.encode({"t": "cmd", "v": VERSION + 1, "episode": 0, "step": 1,
+                                    "robot": 2, "action": [0, 0], "extra": 1})
     assert c.decode(newer, (CmdMsg,)) is None
-    same_v_extra = msgspec.msgpack.encode({"t": "cmd", "v": 1, "episode": 0, "step": 1,
+    same_v_extra = msgspec.msgpack.encode({"t": "cmd", "v": VERSION, "episode": 0, "step": 1,
                                            "robot": 2, "action": [0, 0], "extra": 1})
     assert c.decode(same_v_extra, (CmdMsg,)) is None
     from samalm.runtime.messages import TraceMsg
