@@ -42,6 +42,7 @@ __all__ = [
     "Hop",
     "Message",
     "ObsMsg",
+    "RecallMsg",
     "RequeryMsg",
     "ResultMsg",
     "StateMsg",
@@ -49,7 +50,7 @@ __all__ = [
     "TraceMsg",
 ]
 
-VERSION = 2  # 2: ObsMsg.repeat and CmdMsg.repeat (the simulator's re-sends)
+VERSION = 2  # 2: the re-sends (ObsMsg.repeat, CmdMsg.repeat, RecallMsg)
 MAX_BYTES = 4 * 1024 * 1024  # a bundle of 50 robots stays far below this
 
 
@@ -181,6 +182,15 @@ class DecisionMsg(_Base, tag="decision"):
     fanout: bool = False
 
 
+class RecallMsg(_Base, tag="recall"):
+    """robot -> the leader of its chain: the decision of ``step`` never reached me (the
+    simulator re-sent my observation, so the others have commanded); send it again."""
+
+    episode: int
+    step: int
+    sender: int
+
+
 class TraceMsg(_Base, tag="trace"):
     """leader -> sim: the DecisionTrace of one step (stored in the episode record)."""
 
@@ -231,8 +241,8 @@ class ResultMsg(_Base, tag="result"):
 
 
 Message = (
-    ObsMsg | CmdMsg | BundleMsg | RequeryMsg | DecisionMsg | TraceMsg | DetailMsg | StateMsg
-    | ResultMsg
+    ObsMsg | CmdMsg | BundleMsg | RequeryMsg | DecisionMsg | RecallMsg | TraceMsg | DetailMsg
+    | StateMsg | ResultMsg
 )
 
 

@@ -35,8 +35,10 @@ one dead or slow robot costs one deadline, not one per hop. A robot that vanishe
 from the chain at once (its child re-sends to the new parent); a dead leader is replaced by the
 next id, who leads the rest of the step with whatever reached it. The simulator re-sends the
 observation of a robot whose command it lacks (``runtime.resend_s``): one that has commanded
-the step sends the same command again (its first was lost), one still deciding goes on; a
-robot whose first observation was lost starts the step then, with the budget left.
+the step sends the same command again (its first was lost); one still waiting for the decision
+asks the leader for it (``RecallMsg``: the others have commanded, so it is out), and the
+leader sends it again to that robot alone; a robot whose first observation was lost starts
+the step then, with the budget left.
 
 Lifetime: a robot serves the episodes of its namespace (one, or a batch of ``samalm sim
 --seeds``), resetting its memory between them, and exits 0 after the result of the last one;
@@ -82,6 +84,7 @@ from samalm.runtime.messages import (
     FeedbackWire,
     Hop,
     ObsMsg,
+    RecallMsg,
     RequeryMsg,
     ResultMsg,
     TraceMsg,
@@ -143,6 +146,7 @@ class StepState:
         self.t0 = time.monotonic()
         self.obs_repeat = msg.repeat  # >0: the first observation of this step was lost
         self.cmd: CmdMsg | None = None  # as sent, to send again if the simulator asks
+        self.decision: DecisionMsg | None = None  # leading: as decided, for a RecallMsg
 
 
 class RobotNode:
@@ -314,6 +318,12 @@ class RobotNode:
             self.stats["cmd_resent"] += 1
             self.t.publish(self.keys.cmd(self.id), self.codec.encode(
                 msgspec.structs.replace(st.cmd, repeat=msg.repeat)))
+        elif not st.leading and st.chain and st.chain[0] != self.id:
+            # Others have commanded, mostly (the simulator asks sooner then): the decision
+            # is out and ours was lost. Ask the leader instead of waiting out the deadline
+            # (one that has not decided yet ignores it).
+            self.stats["recalls_sent"] += 1
+            self._send(st.chain[0], RecallMsg(episode=self._ep(), step=st.step, sender=self.id))
 
     def _chain(self, st: StepState) -> list[int]:
         members = [r for r in st.team if r not in self.gone]
@@ -430,7 +440,7 @@ class RobotNode:
         self._on_chain_msg(msgspec.structs.replace(msg, hops=hops))
 
     def _on_chain(self, key: str, payload: bytes) -> None:
-        msg = self.codec.decode(payload, (BundleMsg, RequeryMsg, DecisionMsg))
+        msg = self.codec.decode(payload, (BundleMsg, RequeryMsg, DecisionMsg, RecallMsg))
         if msg is None or not self._this_episode(msg):
             return
         if msg.sender == self.id or msg.sender < 0 or \
@@ -447,6 +457,9 @@ class RobotNode:
 
     def _on_chain_msg(self, msg: Any) -> None:
         st = self.steps.get(msg.step)
+        if st is None and isinstance(msg, RecallMsg):
+            self.codec.drop("stale")  # we never had the step: nothing to send again
+            return
         if st is None:
             base = -1 if self.current is None else self.current.step
             if msg.step > base + 2 or len(self.pending[msg.step]) >= PENDING_MAX:
@@ -468,6 +481,16 @@ class RobotNode:
             self._on_requery(st, msg)
         elif isinstance(msg, DecisionMsg):
             self._on_decision(st, msg)
+        elif isinstance(msg, RecallMsg):
+            self._on_recall(st, msg)
+
+    def _on_recall(self, st: StepState, msg: RecallMsg) -> None:
+        if st.decision is None or msg.sender not in st.decision.chain:
+            self.stats["recalls_unanswered"] += 1  # not decided by us (yet), or not theirs
+            return
+        self.stats["decisions_resent"] += 1
+        hop = Hop("decision", 0, self.id, msg.sender, time.time())
+        self._send(msg.sender, msgspec.structs.replace(st.decision, hops=(hop,)))
 
     def _on_bundle(self, st: StepState, msg: BundleMsg) -> None:
         # A re-query round we have not heard of: our child's bundle overtook our copy of the
@@ -629,6 +652,10 @@ class RobotNode:
         sent = self.send_down(chain, "decision", 0, lambda hop: DecisionMsg(
             episode=self._ep(), step=st.step, sender=self.id, leader=self.id, chain=chain,
             actions=actions, hops=(hop,), fanout=self.fanout))
+        # Kept for a robot that recalls it; fanout: the robot takes it and forwards nothing.
+        st.decision = DecisionMsg(episode=self._ep(), step=st.step, sender=self.id,
+                                  leader=self.id, chain=chain, actions=actions, hops=(),
+                                  fanout=True)
         self._execute(st, actions.get(self.id), "decision", leader=self.id, hops=())
         trace = {**trace, "decision_hop0": msgspec.to_builtins(sent)}
         self.t.publish(self.keys.trace(self.id), self.codec.encode(

@@ -7,9 +7,10 @@ purpose:
 * a real ``samalm sim`` with scripted robots that ignore the first observation of a step (to
   the simulator, exactly a lost command): the simulator sends it again and the step goes on
   when the answer comes; with ``resend_s=0`` (the control) the step waits its deadline;
-* a real ``samalm robot`` with a scripted simulator: a repeated observation of a step the
-  robot has commanded brings the same command again, and a step whose first observation was
-  lost starts from the repeat.
+* a real ``samalm robot`` with a scripted simulator (and scripted teammates): a repeated
+  observation of a step the robot has commanded brings the same command again, a step whose
+  first observation was lost starts from the repeat, a robot whose decision was lost asks its
+  leader for it (``RecallMsg``) and executes it, and a leader sends a recalled decision again.
 
 (The clean-clone failure that prompted this: the leader's step-0 command never reached the
 simulator, which waited its whole 441 s deadline, on the embedded model.)
@@ -29,7 +30,18 @@ import pytest
 from samalm.config import Config, ZenohConfig
 from samalm.runtime.keys import Keys
 from samalm.runtime.launcher import write_config_json
-from samalm.runtime.messages import CmdMsg, Codec, ObsMsg, ResultMsg, TeamMember
+from samalm.runtime.messages import (
+    BundleMsg,
+    CmdMsg,
+    Codec,
+    DecisionMsg,
+    Entry,
+    Hop,
+    ObsMsg,
+    RecallMsg,
+    ResultMsg,
+    TeamMember,
+)
 from samalm.runtime.procs import samalm_argv, start_child, stop_children
 from samalm.runtime.transport import Transport
 from samalm.sim.env import CrowdEnv
@@ -164,23 +176,26 @@ async def test_with_no_command_yet_the_repeat_waits_a_tenth_of_the_deadline(rout
 # --- the robot's half ------------------------------------------------------------------------
 
 
-class ScriptedSim:
-    """The simulator of ``run`` in one client session: it publishes what the test says and
-    collects every command."""
+class ScriptedPeers:
+    """The simulator of ``run`` and the robots ``robots`` in one client session: it publishes
+    what the test says and collects every command and every chain message to those robots."""
 
-    def __init__(self, connect: list[str], run: str) -> None:
-        self.connect, self.keys = connect, Keys(run)
+    def __init__(self, connect: list[str], run: str, robots: tuple[int, ...] = ()) -> None:
+        self.connect, self.keys, self.robots = connect, Keys(run), robots
         self.codec = Codec()
-        self.cmds: list[CmdMsg] = []
+        self.got: list[tuple[str, object]] = []  # (key, message), commands and chain messages
         self.came = asyncio.Event()
         self.robot_up = asyncio.Event()
         self.t: Transport | None = None
 
-    async def __aenter__(self) -> ScriptedSim:
+    async def __aenter__(self) -> ScriptedPeers:
         self.t = await Transport.open(ZenohConfig(connect=self.connect))
-        self.t.subscribe(self.keys.cmd_all, self._on_cmd)
-        self.t.watch_liveliness(self.keys.alive_robots,
-                                lambda key, up: self.robot_up.set() if up else None)
+        self.t.subscribe(self.keys.cmd_all, self._on_msg)
+        self.t.subscribe(self.keys.chain_all_in, self._on_msg)
+        for r in self.robots:
+            self.t.subscribe(self.keys.chain_in(r), self._on_msg)
+            self.t.declare_token(self.keys.alive("robot", r))
+        self.t.watch_liveliness(self.keys.alive_robots, self._on_alive)
         self.t.declare_token(self.keys.alive("sim", 0))
         return self
 
@@ -188,75 +203,180 @@ class ScriptedSim:
         assert self.t is not None
         await self.t.close()
 
-    def _on_cmd(self, key: str, payload: bytes) -> None:
-        msg = self.codec.decode(payload, (CmdMsg,))
-        assert msg is not None
-        self.cmds.append(msg)
+    def _on_alive(self, key: str, up: bool) -> None:
+        who = self.keys.alive_from_key(key)
+        if up and who is not None and int(who[1]) not in self.robots:
+            self.robot_up.set()  # the real robot's token, not one of ours
+
+    def _on_msg(self, key: str, payload: bytes) -> None:
+        msg = self.codec.decode(payload, (CmdMsg, BundleMsg, DecisionMsg, RecallMsg))
+        assert msg is not None, key
+        self.got.append((key, msg))
         self.came.set()
 
-    def send(self, msg: ObsMsg | ResultMsg, key: str) -> None:
+    def send(self, key: str, msg: object) -> None:
         assert self.t is not None
         self.t.publish(key, self.codec.encode(msg))
 
-    async def next_cmd(self, timeout_s: float = 20.0) -> CmdMsg | None:
-        n = len(self.cmds)
+    async def next(self, kind: type, timeout_s: float = 20.0) -> tuple[str, object] | None:
+        """The next message of ``kind`` from now on (None if none came in time)."""
+        n = len(self.got)
         end = time.monotonic() + timeout_s
-        while len(self.cmds) == n and time.monotonic() < end:
+        while time.monotonic() < end:
+            for key, msg in self.got[n:]:
+                if isinstance(msg, kind):
+                    return key, msg
+            n = len(self.got)
             self.came.clear()
             try:
                 await asyncio.wait_for(self.came.wait(), end - time.monotonic())
             except TimeoutError:
                 break
-        return self.cmds[n] if len(self.cmds) > n else None
+        return None
+
+
+def _robot_setup(tmp: Path, router: list[str], robots: int) -> tuple[Path, list, tuple]:
+    cfg = short_config("fov360_h5_r3", "method=goal", f"sim.robots={robots}")
+    cfg = msgspec.structs.replace(cfg, zenoh=msgspec.structs.replace(
+        cfg.zenoh, mode="client", connect=list(router)))
+    conf = write_config_json(cfg, tmp / "robot.json")
+    obs = CrowdEnv(cfg.sim).reset(SEED)
+    team = tuple(TeamMember(r, o.me.px, o.me.py) for r, o in sorted(obs.items()))
+    return conf, [obs[r] for r in sorted(obs)], team
+
+
+def _start_robot(conf: Path, run: str, rid: int, tmp: Path):
+    return start_child(f"robot{rid}", samalm_argv(
+        "robot", "--config-json", str(conf), "--run", run, "--id", str(rid)),
+        log_path=tmp / f"robot{rid}.log", env={"SAMALM_LOG_LEVEL": "info"})
+
+
+def _exit_line(tmp: Path, rid: int) -> dict:
+    lines = [json.loads(x) for x in (tmp / f"robot{rid}.log").read_text().splitlines()
+             if x.startswith("{")]
+    found = [x for x in lines if x.get("event") == "robot_exit"]
+    assert found, lines
+    return found[0]
+
+
+SEED = 5
+LAST = ResultMsg(episode=SEED, status="completed", metrics={}, record="", error="", last=True)
 
 
 async def test_a_robot_answers_a_repeated_observation_with_its_command(router, tmp_path):
-    run, seed = "fz-resend-robot", 5
-    cfg = short_config("fov360_h5_r3", "method=goal", "sim.robots=1")
-    cfg = msgspec.structs.replace(cfg, zenoh=msgspec.structs.replace(
-        cfg.zenoh, mode="client", connect=list(router)))
-    conf = write_config_json(cfg, tmp_path / "robot.json")
-    obs = CrowdEnv(cfg.sim).reset(seed)[0]
-    team = (TeamMember(0, obs.me.px, obs.me.py),)
+    run = "fz-resend-robot"
+    conf, obs, team = _robot_setup(tmp_path, router, 1)
 
     def obs_msg(step: int, repeat: int) -> ObsMsg:
-        return ObsMsg(episode=seed, step=step, obs=obs, team=team, step_deadline_s=10.0,
+        return ObsMsg(episode=SEED, step=step, obs=obs[0], team=team, step_deadline_s=10.0,
                       repeat=repeat)
 
-    async with ScriptedSim(router, run) as sim:
-        robot = start_child("robot", samalm_argv(
-            "robot", "--config-json", str(conf), "--run", run, "--id", "0"),
-            log_path=tmp_path / "robot.log", env={"SAMALM_LOG_LEVEL": "info"})
+    async with ScriptedPeers(router, run) as sim:
+        robot = _start_robot(conf, run, 0, tmp_path)
         try:
             await asyncio.wait_for(sim.robot_up.wait(), 60.0)
             key = sim.keys.obs(0)
-            sim.send(obs_msg(0, 0), key)
-            first = await sim.next_cmd()
-            assert first is not None and first.step == 0 and first.repeat == 0
+            sim.send(key, obs_msg(0, 0))
+            got = await sim.next(CmdMsg)
+            assert got is not None, robot.log_tail()
+            first = got[1]
+            assert first.step == 0 and first.repeat == 0
             # The simulator never got it: it asks again, twice; the same command comes back.
             for n in (1, 2):
-                sim.send(obs_msg(0, n), key)
-                again = await sim.next_cmd()
-                assert again is not None, robot.log_tail()
-                assert again.repeat == n
-                assert msgspec.structs.replace(again, repeat=0) == first
+                sim.send(key, obs_msg(0, n))
+                got = await sim.next(CmdMsg)
+                assert got is not None, robot.log_tail()
+                assert got[1].repeat == n
+                assert msgspec.structs.replace(got[1], repeat=0) == first
             # Step 1's first observation is lost: the repeat starts the step.
-            sim.send(obs_msg(1, 1), key)
-            late = await sim.next_cmd()
-            assert late is not None and late.step == 1 and late.repeat == 0, robot.log_tail()
+            sim.send(key, obs_msg(1, 1))
+            got = await sim.next(CmdMsg)
+            assert got is not None, robot.log_tail()
+            assert got[1].step == 1 and got[1].repeat == 0
             # The lost original shows up after all: the step is done, no second command.
-            sim.send(obs_msg(1, 0), key)
-            assert await sim.next_cmd(1.5) is None
-            sim.send(ResultMsg(episode=seed, status="completed", metrics={}, record="",
-                               error="", last=True), sim.keys.result(seed))
+            sim.send(key, obs_msg(1, 0))
+            assert await sim.next(CmdMsg, 1.5) is None
+            sim.send(sim.keys.result(SEED), LAST)
             assert await robot.wait(20.0) == 0, robot.log_tail()
         finally:
             await stop_children([robot])
-    lines = [json.loads(x) for x in (tmp_path / "robot.log").read_text().splitlines()
-             if x.startswith("{")]
-    exit_line = [x for x in lines if x.get("event") == "robot_exit"]
-    assert exit_line, lines
-    assert exit_line[0]["dropped"] == {}  # repeats are no drops
-    stats = exit_line[0]["stats"]
+    line = _exit_line(tmp_path, 0)
+    assert line["dropped"] == {}  # repeats are no drops
+    stats = line["stats"]
     assert stats["obs_repeats"] == 2 and stats["cmd_resent"] == 2
     assert stats["obs_first_lost"] == 1 and stats["obs_first_after_repeat"] == 1
+
+
+async def test_a_robot_whose_decision_was_lost_recalls_it(router, tmp_path):
+    # Real robot 1; the test plays the simulator and leader 0, which "loses" the decision.
+    run = "fz-recall"
+    conf, obs, team = _robot_setup(tmp_path, router, 2)
+    async with ScriptedPeers(router, run, robots=(0,)) as peers:
+        robot = _start_robot(conf, run, 1, tmp_path)
+        try:
+            await asyncio.wait_for(peers.robot_up.wait(), 60.0)
+            first = ObsMsg(episode=SEED, step=0, obs=obs[1], team=team, step_deadline_s=20.0)
+            peers.send(peers.keys.obs(1), first)
+            got = await peers.next(BundleMsg)
+            assert got is not None, robot.log_tail()
+            assert got[0] == peers.keys.chain(0, 1) and got[1].entries[0].robot == 1
+            # No decision came; the others commanded, so the simulator asks robot 1 again.
+            peers.send(peers.keys.obs(1), msgspec.structs.replace(
+                first, repeat=1, step_deadline_s=19.0))
+            got = await peers.next(RecallMsg)
+            assert got is not None, robot.log_tail()
+            assert got[0] == peers.keys.chain(0, 1)
+            assert (got[1].step, got[1].sender, got[1].episode) == (0, 1, SEED)
+            decided = Velocity(0.3, 0.1)
+            peers.send(peers.keys.chain(1, 0), DecisionMsg(
+                episode=SEED, step=0, sender=0, leader=0, chain=(0, 1),
+                actions={0: Velocity(0.0, 0.0), 1: decided},
+                hops=(Hop("decision", 0, 0, 1, time.time()),), fanout=True))
+            got = await peers.next(CmdMsg)
+            assert got is not None, robot.log_tail()
+            cmd = got[1]
+            assert (cmd.step, cmd.robot, cmd.leader, cmd.action) == (0, 1, 0, decided)
+            assert cmd.source == "decision"  # the leader's, not its own proposal
+            peers.send(peers.keys.result(SEED), LAST)
+            assert await robot.wait(20.0) == 0, robot.log_tail()
+        finally:
+            await stop_children([robot])
+    line = _exit_line(tmp_path, 1)
+    assert line["dropped"] == {} and line["stats"]["recalls_sent"] == 1
+
+
+async def test_a_leader_sends_a_recalled_decision_again(router, tmp_path):
+    # Real leader 0; the test plays the simulator and robot 1, which "loses" the decision.
+    run = "fz-recall-leader"
+    conf, obs, team = _robot_setup(tmp_path, router, 2)
+    async with ScriptedPeers(router, run, robots=(1,)) as peers:
+        robot = _start_robot(conf, run, 0, tmp_path)
+        try:
+            await asyncio.wait_for(peers.robot_up.wait(), 60.0)
+            peers.send(peers.keys.obs(0), ObsMsg(episode=SEED, step=0, obs=obs[0], team=team,
+                                                 step_deadline_s=20.0))
+            mine = Entry(robot=1, round=0, obs=obs[1], action=Velocity(0.2, 0.0))
+            peers.send(peers.keys.chain(0, 1), BundleMsg(
+                episode=SEED, step=0, round=0, sender=1, entries=(mine,), hops=()))
+            got = await peers.next(DecisionMsg)
+            assert got is not None, robot.log_tail()
+            assert got[0] == peers.keys.chain_all(0)  # the fanout put, "lost" on its way
+            out = got[1]
+            assert out.actions[1] == Velocity(0.2, 0.0)
+            # A recall for a step the leader never had is dropped, and answers nothing.
+            peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=7, sender=1))
+            peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=0, sender=1))
+            got = await peers.next(DecisionMsg)
+            assert got is not None, robot.log_tail()
+            key, again = got
+            assert key == peers.keys.chain(1, 0)  # to robot 1 alone
+            assert (again.step, again.leader, again.chain, again.actions) == (
+                0, 0, out.chain, out.actions)
+            assert again.fanout and [(h.src, h.dst) for h in again.hops] == [(0, 1)]
+            peers.send(peers.keys.result(SEED), LAST)
+            assert await robot.wait(20.0) == 0, robot.log_tail()
+        finally:
+            await stop_children([robot])
+    line = _exit_line(tmp_path, 0)
+    assert line["dropped"] == {"stale": 1}  # the recall of step 7
+    assert line["stats"]["decisions_resent"] == 1
