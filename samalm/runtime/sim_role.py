@@ -7,9 +7,9 @@ Lock-step mode (evaluation; ``runtime.mode = "lockstep"``), per step:
 2. wait until every navigating robot whose liveliness token is alive has sent its command
    for this step, or ``runtime.step_deadline_s`` (+ a small grace) passed; meanwhile a robot
    whose command is still missing ``runtime.resend_s`` after the step's first command came
-   (or every ``max(resend_s, step_deadline_s / 10)`` while none has) gets its observation
-   again (``ObsMsg.repeat``), and a robot that had commanded answers with its command again:
-   a lost observation or command costs that long, not the whole deadline;
+   (and the leader, every ``max(resend_s, step_deadline_s / 10)`` while none has) gets its
+   observation again (``ObsMsg.repeat``), and a robot that had commanded answers with its
+   command again: a lost observation or command costs that long, not the whole deadline;
 3. a late robot gets ``runtime.fallback`` (recorded as ``sim_fallback`` in the step's trace);
    a robot whose token vanished is marked failed (``env.mark_failed``) unless the token is
    back within ``--failed-after-s`` (1 s: a router restart drops every token for about
@@ -100,6 +100,7 @@ class SimNode:
         self.cmd_at: dict[int, float] = {}  # when each of them came (monotonic)
         self.step_obs: dict[int, ObsMsg] = {}  # this step's observations, for re-sending
         self.resent: dict[int, int] = {}  # this step: observations re-sent, by robot
+        self.resent_late = False  # this step: some went after the first command came
         # Over the process: re-sends and their echoes, which are no drops (logged at the end).
         self.repeats: Counter[str] = Counter()
         self.latest: dict[int, CmdMsg] = {}  # real time: the newest command of each robot
@@ -314,15 +315,16 @@ class SimNode:
         for r, msg in self.step_obs.items():
             self.t.publish(self.keys.obs(r), self.codec.encode(msg))
 
-    def _resend_obs(self, robots: list[int], elapsed_s: float) -> None:
-        """Send this step's observation again to ``robots``, with the budget left of it."""
+    def _resend_obs(self, robots: list[int], elapsed_s: float, *, late: bool) -> None:
+        """Send this step's observation again to ``robots``, with the budget left of it
+        (``late``: after the step's first command came)."""
         for r in robots:
             msg = self.step_obs.get(r)
             if msg is None:
                 continue
             n = self.resent.get(r, 0) + 1
             self.resent[r] = n
-            self.repeats["obs_resent"] += 1
+            self.repeats["obs_resent" if late else "obs_resent_to_idle_leader"] += 1
             left = max(0.0, msg.step_deadline_s - elapsed_s)
             self.t.publish(self.keys.obs(r), self.codec.encode(msgspec.structs.replace(
                 msg, repeat=n, step_deadline_s=left)))
@@ -337,7 +339,10 @@ class SimNode:
         """Wait for every navigating robot's command, re-sending observations to the robots
         still without one (``runtime.resend_s``); the robots still without one at the end."""
         rt = self.cfg.runtime
-        # Until some command came, slow LLMs and a lost message look alike: re-send rarely.
+        # Until some command came, slow LLMs and a lost message look alike: re-send rarely,
+        # and only to the leader (the lowest live id, as the robots compute it). If it has
+        # its observation it decides in time, and a robot whose own observation was lost
+        # gets it again once the others have commanded.
         idle_period = max(rt.resend_s, rt.step_deadline_s / 10)
         last_resend = t0
         while not self.stop.is_set():
@@ -357,8 +362,12 @@ class SimNode:
                 if now >= due:
                     # Not to a robot whose token is gone: it cannot hear it, and is failed or
                     # back (with a fresh re-send) within --failed-after-s.
-                    self._resend_obs([r for r in waiting if r in self.alive], now - t0)
-                    last_resend, due = now, now + rt.resend_s
+                    targets = sorted(r for r in waiting if r in self.alive)
+                    late = bool(self.cmd_at)  # then a robot lags its team: worth a warning
+                    self.resent_late = self.resent_late or late
+                    self._resend_obs(targets if late else targets[:1], now - t0, late=late)
+                    last_resend = now
+                    continue  # the next re-send is due from now
                 wake_in = min(remaining, due - now)
             self.changed.clear()
             await wait_event(self.changed, wake_in)
@@ -385,7 +394,7 @@ class SimNode:
         grace = GRACE_S + 0.05 * self.cfg.runtime.step_deadline_s
         while not self.env.done and not self.stop.is_set():
             step = self.env.step_index
-            self.cmds, self.cmd_at, self.resent = {}, {}, {}
+            self.cmds, self.cmd_at, self.resent, self.resent_late = {}, {}, {}, False
             wall0, t0 = time.time(), time.monotonic()
             self._publish_obs()
             late = await self._wait_commands(t0, t0 + self.cfg.runtime.step_deadline_s + grace)
@@ -404,8 +413,10 @@ class SimNode:
                 "cmd_s": {str(r): round(t - t0, 5) for r, t in sorted(self.cmd_at.items())}}
             if self.resent:
                 timing["obs_resent"] = {str(r): n for r, n in sorted(self.resent.items())}
-                log.warning("observation_resent", step=step, robots=timing["obs_resent"],
-                            recovered=sorted(r for r in self.resent if r in self.cmds))
+                # Only to the leader, before any command: most often a slow LLM, not a loss.
+                emit = log.warning if self.resent_late else log.info
+                emit("observation_resent", step=step, robots=timing["obs_resent"],
+                     recovered=sorted(r for r in self.resent if r in self.cmds))
             self._step(step, self.cmds, timing)
 
     async def run_realtime(self) -> None:
@@ -516,8 +527,10 @@ async def run_batch_process(cfg: Config, run_ns: str, seeds: list[int], paths: l
                 episode=seed, status=status, metrics=msgspec.to_builtins(record.metrics),
                 record=str(path), error=error, last=last)))
             # Dropped messages are worth a warning: someone sends what nobody asked for. So
-            # are re-sends: a message was lost, or a robot was that late.
-            emit = log.warning if node.codec.dropped or node.repeats else log.info
+            # are re-sends to a robot that lagged its team: a message was lost, or it was
+            # that late (not those to a leader still deciding: mostly a slow LLM).
+            late = node.repeats["obs_resent"] or node.repeats["cmd_recovered"]
+            emit = log.warning if node.codec.dropped or late else log.info
             emit("episode_done", seed=seed, status=status, steps=node.env.step_index,
                  dropped=dict(node.codec.dropped), repeats=dict(node.repeats))
             all_ok = all_ok and status == "completed"

@@ -51,8 +51,13 @@ from tests.faults.helpers import short_config
 
 pytestmark = pytest.mark.slow
 
-# Answer this (robot, step, repeat)? The scripted robots' whole behaviour.
-Policy = Callable[[int, int, int], bool]
+# Answer this (robot, step, repeat), and after how many seconds (None: never)? The scripted
+# robots' whole behaviour.
+Policy = Callable[[int, int, int], float | None]
+
+
+def answer(cond: bool) -> float | None:
+    return 0.0 if cond else None
 
 
 class ScriptedRobots:
@@ -81,11 +86,16 @@ class ScriptedRobots:
         assert msg is not None, key
         r = msg.obs.me.id
         self.seen.append((r, msg.step, msg.repeat, msg.step_deadline_s))
-        if self.policy(r, msg.step, msg.repeat):
-            assert self.t is not None
-            self.t.publish(self.keys.cmd(r), self.codec.encode(CmdMsg(
-                episode=msg.episode, step=msg.step, robot=r, action=Velocity(0.0, 0.0),
-                source="scripted", repeat=msg.repeat)))
+        after = self.policy(r, msg.step, msg.repeat)
+        if after is not None:
+            asyncio.get_running_loop().call_later(after, self._answer, msg)
+
+    def _answer(self, msg: ObsMsg) -> None:
+        assert self.t is not None
+        r = msg.obs.me.id
+        self.t.publish(self.keys.cmd(r), self.codec.encode(CmdMsg(
+            episode=msg.episode, step=msg.step, robot=r, action=Velocity(0.0, 0.0),
+            source="scripted", repeat=msg.repeat)))
 
 
 def _sim_config(*overrides: str) -> Config:
@@ -114,7 +124,7 @@ async def test_a_lost_command_costs_resend_s_not_the_deadline(router, tmp_path, 
     # Robot 2 "loses" its first command of every step; its answers to repeats arrive.
     cfg = _sim_config("runtime.step_deadline_s=30", "runtime.resend_s=0.5")
     rec, robots, log = await _run_sim(router, tmp_path, "fz-resend-cmd", cfg,
-                                      lambda r, step, repeat: r != 2 or repeat > 0)
+                                      lambda r, step, repeat: answer(r != 2 or repeat > 0))
     assert rec.status == "completed", rec.error
     steps = [d for d in rec.decisions if "commands" in d]
     assert len(steps) == rec.metrics.steps >= 1
@@ -145,7 +155,7 @@ async def test_without_resend_a_lost_command_costs_the_deadline(router, tmp_path
     # The control: the same loss with resend_s=0 waits the whole step deadline (3 s here).
     cfg = _sim_config("runtime.step_deadline_s=3", "runtime.resend_s=0", "sim.time_limit=0.5")
     rec, robots, _ = await _run_sim(router, tmp_path, "fz-resend-off", cfg,
-                                    lambda r, step, repeat: r != 2 or repeat > 0)
+                                    lambda r, step, repeat: answer(r != 2 or repeat > 0))
     assert rec.status == "completed", rec.error
     steps = [d for d in rec.decisions if "commands" in d]
     assert steps and all(d["sim_fallback"] == [2] for d in steps)
@@ -156,21 +166,44 @@ async def test_without_resend_a_lost_command_costs_the_deadline(router, tmp_path
            min(d["sim"]["wait_s"] for d in steps))
 
 
-async def test_with_no_command_yet_the_repeat_waits_a_tenth_of_the_deadline(router, tmp_path):
+async def test_with_no_command_yet_only_the_leader_gets_a_repeat(router, tmp_path):
     # Every first observation "lost" (or every LLM slow: the simulator cannot tell), so no
-    # command came: the repeat goes after max(resend_s, step_deadline_s / 10) = 2 s.
+    # command came: the leader (robot 0) alone gets a repeat, after max(resend_s,
+    # step_deadline_s / 10) = 2 s; once it has commanded, the others get theirs 0.5 s later.
     cfg = _sim_config("runtime.step_deadline_s=20", "runtime.resend_s=0.5", "sim.time_limit=0.5")
-    rec, robots, _ = await _run_sim(router, tmp_path, "fz-resend-idle", cfg,
-                                    lambda r, step, repeat: repeat > 0)
+    rec, robots, log = await _run_sim(router, tmp_path, "fz-resend-idle", cfg,
+                                      lambda r, step, repeat: answer(repeat > 0))
     assert rec.status == "completed", rec.error
     steps = [d for d in rec.decisions if "commands" in d]
     assert steps
     for d in steps:
         assert sorted(d["commands"]) == ["0", "1", "2"] and d["sim_fallback"] == []
         assert d["sim"]["obs_resent"] == {"0": 1, "1": 1, "2": 1}
-        assert 1.9 <= d["sim"]["wait_s"] < 8.0, d["sim"]
-    budgets = [b for _, _, n, b in robots.seen if n > 0]
-    assert len(budgets) == 3 * len(steps) and all(12.0 < b <= 18.1 for b in budgets), budgets
+        cmd_s = d["sim"]["cmd_s"]
+        assert 1.9 <= cmd_s["0"] < 6.0, cmd_s
+        assert 0.45 <= min(cmd_s["1"], cmd_s["2"]) - cmd_s["0"] < 5.0, cmd_s
+    for step in {s for _, s, _, _ in robots.seen}:
+        repeats = [(r, b) for r, s, n, b in robots.seen if s == step and n > 0]
+        assert repeats[0][0] == 0 and sorted(r for r, _ in repeats) == [0, 1, 2], repeats
+        assert 12.0 < repeats[0][1] <= 18.1 and all(b < repeats[0][1] for _, b in repeats[1:])
+    lines = [json.loads(x) for x in log.splitlines() if x.startswith("{")]
+    done = [x for x in lines if x.get("event") == "episode_done"]
+    assert done[0]["repeats"]["obs_resent_to_idle_leader"] == len(steps)
+    assert done[0]["repeats"]["obs_resent"] == 2 * len(steps)
+
+
+async def test_a_slow_leader_gets_a_repeat_but_no_warning(router, tmp_path):
+    # Nothing lost: the leader "decides" in 1.3 s, more than step_deadline_s / 10 = 1 s, and
+    # ignores the repeat as a real one still deciding does; the others command right after
+    # it. The repeat is recorded, but at the default level (warning) the log stays empty.
+    cfg = _sim_config("runtime.step_deadline_s=10", "runtime.resend_s=0.5", "sim.time_limit=0.5")
+    rec, _, log = await _run_sim(router, tmp_path, "fz-resend-slow", cfg,
+                                 lambda r, step, repeat: None if repeat else 1.3 + 0.02 * r)
+    assert rec.status == "completed", rec.error
+    steps = [d for d in rec.decisions if "commands" in d]
+    assert steps and all(d["sim"]["obs_resent"] == {"0": 1} for d in steps), steps
+    assert all(sorted(d["commands"]) == ["0", "1", "2"] for d in steps)
+    assert log.strip() == "", log
 
 
 # --- the robot's half ------------------------------------------------------------------------
