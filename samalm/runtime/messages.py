@@ -184,7 +184,7 @@ class DecisionMsg(_Base, tag="decision"):
 
 class RecallMsg(_Base, tag="recall"):
     """robot -> the leader of its chain: the decision of ``step`` has not reached me, and the
-    simulator re-sent my observation (mostly: the others have commanded); send it again."""
+    simulator re-sent my observation (so the others have commanded); send it again."""
 
     episode: int
     step: int

@@ -319,9 +319,9 @@ class RobotNode:
             self.t.publish(self.keys.cmd(self.id), self.codec.encode(
                 msgspec.structs.replace(st.cmd, repeat=msg.repeat)))
         elif not st.leading and st.chain and st.chain[0] != self.id:
-            # Others have commanded, mostly (the simulator asks sooner then): the decision
-            # is out and ours was lost. Ask the leader instead of waiting out the deadline
-            # (one that has not decided yet ignores it).
+            # Others have commanded (before that the simulator asks the leader alone): the
+            # decision is out and ours was lost. Ask the leader instead of waiting out the
+            # deadline (one that has not decided, say a new leader, ignores it).
             self.stats["recalls_sent"] += 1
             self._send(st.chain[0], RecallMsg(episode=self._ep(), step=st.step, sender=self.id))
 
