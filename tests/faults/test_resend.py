@@ -19,9 +19,10 @@ simulator, which waited its whole 441 s deadline, on the embedded model.)
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
 import msgspec
@@ -42,7 +43,7 @@ from samalm.runtime.messages import (
     ResultMsg,
     TeamMember,
 )
-from samalm.runtime.procs import samalm_argv, start_child, stop_children
+from samalm.runtime.procs import Child, samalm_argv, start_child, stop_children
 from samalm.runtime.transport import Transport
 from samalm.sim.env import CrowdEnv
 from samalm.sim.records import read_record
@@ -209,6 +210,10 @@ async def test_a_slow_leader_gets_a_repeat_but_no_warning(router, tmp_path):
 # --- the robot's half ------------------------------------------------------------------------
 
 
+SEED = 5  # the scripted simulator's episode
+LAST = ResultMsg(episode=SEED, status="completed", metrics={}, record="", error="", last=True)
+
+
 class ScriptedPeers:
     """The simulator of ``run`` and the robots ``robots`` in one client session: it publishes
     what the test says and collects every command and every chain message to those robots."""
@@ -278,10 +283,22 @@ def _robot_setup(tmp: Path, router: list[str], robots: int) -> tuple[Path, list,
     return conf, [obs[r] for r in sorted(obs)], team
 
 
-def _start_robot(conf: Path, run: str, rid: int, tmp: Path):
-    return start_child(f"robot{rid}", samalm_argv(
-        "robot", "--config-json", str(conf), "--run", run, "--id", str(rid)),
-        log_path=tmp / f"robot{rid}.log", env={"SAMALM_LOG_LEVEL": "info"})
+@contextlib.asynccontextmanager
+async def _real_robot(router: list[str], tmp: Path, run: str, rid: int, conf: Path,
+                      played: tuple[int, ...] = ()) -> AsyncIterator[tuple[ScriptedPeers, Child]]:
+    """Robot ``rid`` as a real process, with the simulator and the robots ``played`` scripted;
+    at the end of the block the episode's result, and the robot must exit 0."""
+    async with ScriptedPeers(router, run, robots=played) as peers:
+        robot = start_child(f"robot{rid}", samalm_argv(
+            "robot", "--config-json", str(conf), "--run", run, "--id", str(rid)),
+            log_path=tmp / f"robot{rid}.log", env={"SAMALM_LOG_LEVEL": "info"})
+        try:
+            await asyncio.wait_for(peers.robot_up.wait(), 60.0)
+            yield peers, robot
+            peers.send(peers.keys.result(SEED), LAST)
+            assert await robot.wait(20.0) == 0, robot.log_tail()
+        finally:
+            await stop_children([robot])
 
 
 def _exit_line(tmp: Path, rid: int) -> dict:
@@ -292,10 +309,6 @@ def _exit_line(tmp: Path, rid: int) -> dict:
     return found[0]
 
 
-SEED = 5
-LAST = ResultMsg(episode=SEED, status="completed", metrics={}, record="", error="", last=True)
-
-
 async def test_a_robot_answers_a_repeated_observation_with_its_command(router, tmp_path):
     run = "fz-resend-robot"
     conf, obs, team = _robot_setup(tmp_path, router, 1)
@@ -304,35 +317,28 @@ async def test_a_robot_answers_a_repeated_observation_with_its_command(router, t
         return ObsMsg(episode=SEED, step=step, obs=obs[0], team=team, step_deadline_s=10.0,
                       repeat=repeat)
 
-    async with ScriptedPeers(router, run) as sim:
-        robot = _start_robot(conf, run, 0, tmp_path)
-        try:
-            await asyncio.wait_for(sim.robot_up.wait(), 60.0)
-            key = sim.keys.obs(0)
-            sim.send(key, obs_msg(0, 0))
+    async with _real_robot(router, tmp_path, run, 0, conf) as (sim, robot):
+        key = sim.keys.obs(0)
+        sim.send(key, obs_msg(0, 0))
+        got = await sim.next(CmdMsg)
+        assert got is not None, robot.log_tail()
+        first = got[1]
+        assert first.step == 0 and first.repeat == 0
+        # The simulator never got it: it asks again, twice; the same command comes back.
+        for n in (1, 2):
+            sim.send(key, obs_msg(0, n))
             got = await sim.next(CmdMsg)
             assert got is not None, robot.log_tail()
-            first = got[1]
-            assert first.step == 0 and first.repeat == 0
-            # The simulator never got it: it asks again, twice; the same command comes back.
-            for n in (1, 2):
-                sim.send(key, obs_msg(0, n))
-                got = await sim.next(CmdMsg)
-                assert got is not None, robot.log_tail()
-                assert got[1].repeat == n
-                assert msgspec.structs.replace(got[1], repeat=0) == first
-            # Step 1's first observation is lost: the repeat starts the step.
-            sim.send(key, obs_msg(1, 1))
-            got = await sim.next(CmdMsg)
-            assert got is not None, robot.log_tail()
-            assert got[1].step == 1 and got[1].repeat == 0
-            # The lost original shows up after all: the step is done, no second command.
-            sim.send(key, obs_msg(1, 0))
-            assert await sim.next(CmdMsg, 1.5) is None
-            sim.send(sim.keys.result(SEED), LAST)
-            assert await robot.wait(20.0) == 0, robot.log_tail()
-        finally:
-            await stop_children([robot])
+            assert got[1].repeat == n
+            assert msgspec.structs.replace(got[1], repeat=0) == first
+        # Step 1's first observation is lost: the repeat starts the step.
+        sim.send(key, obs_msg(1, 1))
+        got = await sim.next(CmdMsg)
+        assert got is not None, robot.log_tail()
+        assert got[1].step == 1 and got[1].repeat == 0
+        # The lost original shows up after all: the step is done, no second command.
+        sim.send(key, obs_msg(1, 0))
+        assert await sim.next(CmdMsg, 1.5) is None
     line = _exit_line(tmp_path, 0)
     assert line["dropped"] == {}  # repeats are no drops
     stats = line["stats"]
@@ -344,36 +350,29 @@ async def test_a_robot_whose_decision_was_lost_recalls_it(router, tmp_path):
     # Real robot 1; the test plays the simulator and leader 0, which "loses" the decision.
     run = "fz-recall"
     conf, obs, team = _robot_setup(tmp_path, router, 2)
-    async with ScriptedPeers(router, run, robots=(0,)) as peers:
-        robot = _start_robot(conf, run, 1, tmp_path)
-        try:
-            await asyncio.wait_for(peers.robot_up.wait(), 60.0)
-            first = ObsMsg(episode=SEED, step=0, obs=obs[1], team=team, step_deadline_s=20.0)
-            peers.send(peers.keys.obs(1), first)
-            got = await peers.next(BundleMsg)
-            assert got is not None, robot.log_tail()
-            assert got[0] == peers.keys.chain(0, 1) and got[1].entries[0].robot == 1
-            # No decision came; the others commanded, so the simulator asks robot 1 again.
-            peers.send(peers.keys.obs(1), msgspec.structs.replace(
-                first, repeat=1, step_deadline_s=19.0))
-            got = await peers.next(RecallMsg)
-            assert got is not None, robot.log_tail()
-            assert got[0] == peers.keys.chain(0, 1)
-            assert (got[1].step, got[1].sender, got[1].episode) == (0, 1, SEED)
-            decided = Velocity(0.3, 0.1)
-            peers.send(peers.keys.chain(1, 0), DecisionMsg(
-                episode=SEED, step=0, sender=0, leader=0, chain=(0, 1),
-                actions={0: Velocity(0.0, 0.0), 1: decided},
-                hops=(Hop("decision", 0, 0, 1, time.time()),), fanout=True))
-            got = await peers.next(CmdMsg)
-            assert got is not None, robot.log_tail()
-            cmd = got[1]
-            assert (cmd.step, cmd.robot, cmd.leader, cmd.action) == (0, 1, 0, decided)
-            assert cmd.source == "decision"  # the leader's, not its own proposal
-            peers.send(peers.keys.result(SEED), LAST)
-            assert await robot.wait(20.0) == 0, robot.log_tail()
-        finally:
-            await stop_children([robot])
+    async with _real_robot(router, tmp_path, run, 1, conf, played=(0,)) as (peers, robot):
+        first = ObsMsg(episode=SEED, step=0, obs=obs[1], team=team, step_deadline_s=20.0)
+        peers.send(peers.keys.obs(1), first)
+        got = await peers.next(BundleMsg)
+        assert got is not None, robot.log_tail()
+        assert got[0] == peers.keys.chain(0, 1) and got[1].entries[0].robot == 1
+        # No decision came; the others commanded, so the simulator asks robot 1 again.
+        peers.send(peers.keys.obs(1), msgspec.structs.replace(
+            first, repeat=1, step_deadline_s=19.0))
+        got = await peers.next(RecallMsg)
+        assert got is not None, robot.log_tail()
+        assert got[0] == peers.keys.chain(0, 1)
+        assert (got[1].step, got[1].sender, got[1].episode) == (0, 1, SEED)
+        decided = Velocity(0.3, 0.1)
+        peers.send(peers.keys.chain(1, 0), DecisionMsg(
+            episode=SEED, step=0, sender=0, leader=0, chain=(0, 1),
+            actions={0: Velocity(0.0, 0.0), 1: decided},
+            hops=(Hop("decision", 0, 0, 1, time.time()),), fanout=True))
+        got = await peers.next(CmdMsg)
+        assert got is not None, robot.log_tail()
+        cmd = got[1]
+        assert (cmd.step, cmd.robot, cmd.leader, cmd.action) == (0, 1, 0, decided)
+        assert cmd.source == "decision"  # the leader's, not its own proposal
     line = _exit_line(tmp_path, 1)
     assert line["dropped"] == {} and line["stats"]["recalls_sent"] == 1
 
@@ -382,34 +381,27 @@ async def test_a_leader_sends_a_recalled_decision_again(router, tmp_path):
     # Real leader 0; the test plays the simulator and robot 1, which "loses" the decision.
     run = "fz-recall-leader"
     conf, obs, team = _robot_setup(tmp_path, router, 2)
-    async with ScriptedPeers(router, run, robots=(1,)) as peers:
-        robot = _start_robot(conf, run, 0, tmp_path)
-        try:
-            await asyncio.wait_for(peers.robot_up.wait(), 60.0)
-            peers.send(peers.keys.obs(0), ObsMsg(episode=SEED, step=0, obs=obs[0], team=team,
-                                                 step_deadline_s=20.0))
-            mine = Entry(robot=1, round=0, obs=obs[1], action=Velocity(0.2, 0.0))
-            peers.send(peers.keys.chain(0, 1), BundleMsg(
-                episode=SEED, step=0, round=0, sender=1, entries=(mine,), hops=()))
-            got = await peers.next(DecisionMsg)
-            assert got is not None, robot.log_tail()
-            assert got[0] == peers.keys.chain_all(0)  # the fanout put, "lost" on its way
-            out = got[1]
-            assert out.actions[1] == Velocity(0.2, 0.0)
-            # A recall for a step the leader never had is dropped, and answers nothing.
-            peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=7, sender=1))
-            peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=0, sender=1))
-            got = await peers.next(DecisionMsg)
-            assert got is not None, robot.log_tail()
-            key, again = got
-            assert key == peers.keys.chain(1, 0)  # to robot 1 alone
-            assert (again.step, again.leader, again.chain, again.actions) == (
-                0, 0, out.chain, out.actions)
-            assert again.fanout and [(h.src, h.dst) for h in again.hops] == [(0, 1)]
-            peers.send(peers.keys.result(SEED), LAST)
-            assert await robot.wait(20.0) == 0, robot.log_tail()
-        finally:
-            await stop_children([robot])
+    async with _real_robot(router, tmp_path, run, 0, conf, played=(1,)) as (peers, robot):
+        peers.send(peers.keys.obs(0), ObsMsg(episode=SEED, step=0, obs=obs[0], team=team,
+                                             step_deadline_s=20.0))
+        mine = Entry(robot=1, round=0, obs=obs[1], action=Velocity(0.2, 0.0))
+        peers.send(peers.keys.chain(0, 1), BundleMsg(
+            episode=SEED, step=0, round=0, sender=1, entries=(mine,), hops=()))
+        got = await peers.next(DecisionMsg)
+        assert got is not None, robot.log_tail()
+        assert got[0] == peers.keys.chain_all(0)  # the fanout put, "lost" on its way
+        out = got[1]
+        assert out.actions[1] == Velocity(0.2, 0.0)
+        # A recall for a step the leader never had is dropped, and answers nothing.
+        peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=7, sender=1))
+        peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=0, sender=1))
+        got = await peers.next(DecisionMsg)
+        assert got is not None, robot.log_tail()
+        key, again = got
+        assert key == peers.keys.chain(1, 0)  # to robot 1 alone
+        assert (again.step, again.leader, again.chain, again.actions) == (
+            0, 0, out.chain, out.actions)
+        assert again.fanout and [(h.src, h.dst) for h in again.hops] == [(0, 1)]
     line = _exit_line(tmp_path, 0)
     assert line["dropped"] == {"stale": 1}  # the recall of step 7
     assert line["stats"]["decisions_resent"] == 1
