@@ -215,10 +215,10 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # sequential hops) or "direct" (each robot sends its own entry to the leader, one hop).
     uplink: Literal["chain", "direct"] = "chain"
     # Lock step: the simulator sends a step's observation again to each robot whose command
-    # is still missing this long after the step's first command came (and to the leader
-    # every max(resend_s, step_deadline_s / 10) while none has); a robot that has commanded
-    # that step answers with its command again, one without the decision asks the leader for
-    # it. A lost message then costs this long, not the whole step deadline. 0: never.
+    # is still missing this long after the step's first command came (or every
+    # max(resend_s, step_deadline_s / 10) while none has); a robot that has commanded that
+    # step answers with its command again, one without the decision asks the leader for it.
+    # A lost message then costs this long, not the whole step deadline. 0: never.
     resend_s: float = 1.0
 
     def __post_init__(self) -> None:

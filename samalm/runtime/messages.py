@@ -50,7 +50,7 @@ __all__ = [
     "TraceMsg",
 ]
 
-VERSION = 2  # 2: the re-sends (ObsMsg.repeat, CmdMsg.repeat, RecallMsg)
+VERSION = 2  # 2: the re-sends (ObsMsg.repeat and .team_commanded, CmdMsg.repeat, RecallMsg)
 MAX_BYTES = 4 * 1024 * 1024  # a bundle of 50 robots stays far below this
 
 
@@ -77,6 +77,9 @@ class ObsMsg(_Base, tag="obs"):
     # 0: the step's first send; n: the simulator's n-th re-send to a robot whose command it
     # still lacks (runtime.resend_s). A robot that has commanded this step sends it again.
     repeat: int = 0
+    # A re-send after some robot's command of this step came: the decision is out, and a
+    # robot still without it recalls it from its leader (RecallMsg).
+    team_commanded: bool = False
 
 
 class Hop(msgspec.Struct, frozen=True, forbid_unknown_fields=True, array_like=True):
@@ -184,7 +187,7 @@ class DecisionMsg(_Base, tag="decision"):
 
 class RecallMsg(_Base, tag="recall"):
     """robot -> the leader of its chain: the decision of ``step`` has not reached me, and the
-    simulator re-sent my observation (so the others have commanded); send it again."""
+    simulator re-sent my observation after the others commanded; send it again."""
 
     episode: int
     step: int

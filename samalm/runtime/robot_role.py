@@ -36,8 +36,8 @@ from the chain at once (its child re-sends to the new parent); a dead leader is 
 next id, who leads the rest of the step with whatever reached it. The simulator re-sends the
 observation of a robot whose command it lacks (``runtime.resend_s``): one that has commanded
 the step sends the same command again (its first was lost); one still waiting for the decision
-asks the leader for it (``RecallMsg``: the others have commanded, so it is out), and the
-leader sends it again to that robot alone; a robot whose first observation was lost starts
+asks the leader for it when the others have commanded (``RecallMsg``), and the leader sends
+it again to that robot alone; a robot whose first observation was lost starts
 the step then, with the budget left.
 
 Lifetime: a robot serves the episodes of its namespace (one, or a batch of ``samalm sim
@@ -318,10 +318,10 @@ class RobotNode:
             self.stats["cmd_resent"] += 1
             self.t.publish(self.keys.cmd(self.id), self.codec.encode(
                 msgspec.structs.replace(st.cmd, repeat=msg.repeat)))
-        elif not st.leading and st.chain and st.chain[0] != self.id:
-            # Others have commanded (before that the simulator asks the leader alone): the
-            # decision is out and ours was lost. Ask the leader instead of waiting out the
-            # deadline (one that has not decided, say a new leader, ignores it).
+        elif msg.team_commanded and not st.leading and st.chain and st.chain[0] != self.id:
+            # Others have commanded: the decision is out and ours was lost. Ask the leader
+            # instead of waiting out the deadline (one that has not decided, say a new
+            # leader, ignores it).
             self.stats["recalls_sent"] += 1
             self._send(st.chain[0], RecallMsg(episode=self._ep(), step=st.step, sender=self.id))
 

@@ -7,8 +7,8 @@ Lock-step mode (evaluation; ``runtime.mode = "lockstep"``), per step:
 2. wait until every navigating robot whose liveliness token is alive has sent its command
    for this step, or ``runtime.step_deadline_s`` (+ a small grace) passed; meanwhile a robot
    whose command is still missing ``runtime.resend_s`` after the step's first command came
-   (and the leader, every ``max(resend_s, step_deadline_s / 10)`` while none has) gets its
-   observation again (``ObsMsg.repeat``), and a robot that had commanded answers with its
+   (or every ``max(resend_s, step_deadline_s / 10)`` while none has) gets its observation
+   again (``ObsMsg.repeat``), and a robot that had commanded answers with its
    command again: a lost observation or command costs that long, not the whole deadline;
 3. a late robot gets ``runtime.fallback`` (recorded as ``sim_fallback`` in the step's trace);
    a robot whose token vanished is marked failed (``env.mark_failed``) unless the token is
@@ -324,10 +324,10 @@ class SimNode:
                 continue
             n = self.resent.get(r, 0) + 1
             self.resent[r] = n
-            self.repeats["obs_resent" if late else "obs_resent_to_idle_leader"] += 1
+            self.repeats["obs_resent" if late else "obs_resent_idle"] += 1
             left = max(0.0, msg.step_deadline_s - elapsed_s)
             self.t.publish(self.keys.obs(r), self.codec.encode(msgspec.structs.replace(
-                msg, repeat=n, step_deadline_s=left)))
+                msg, repeat=n, step_deadline_s=left, team_commanded=late)))
 
     def _fallback(self, rid: int) -> Velocity:
         from samalm.llm.fallback import fallback_velocity
@@ -339,10 +339,9 @@ class SimNode:
         """Wait for every navigating robot's command, re-sending observations to the robots
         still without one (``runtime.resend_s``); the robots still without one at the end."""
         rt = self.cfg.runtime
-        # Until some command came, slow LLMs and a lost message look alike: re-send rarely,
-        # and only to the leader (the lowest live id, as the robots compute it). If it has
-        # its observation it decides in time, and a robot whose own observation was lost
-        # gets it again once the others have commanded.
+        # Until some command came, slow LLMs and a lost message look alike: re-send rarely
+        # (a robot still deciding ignores it; one whose observation was lost starts the
+        # step, in time for the leader's collect, which waits for it up to the round deadline).
         idle_period = max(rt.resend_s, rt.step_deadline_s / 10)
         last_resend = t0
         while not self.stop.is_set():
@@ -362,10 +361,10 @@ class SimNode:
                 if now >= due:
                     # Not to a robot whose token is gone: it cannot hear it, and is failed or
                     # back (with a fresh re-send) within --failed-after-s.
-                    targets = sorted(r for r in waiting if r in self.alive)
+                    targets = [r for r in waiting if r in self.alive]
                     late = bool(self.cmd_at)  # then a robot lags its team: worth a warning
                     self.resent_late = self.resent_late or late
-                    self._resend_obs(targets if late else targets[:1], now - t0, late=late)
+                    self._resend_obs(targets, now - t0, late=late)
                     last_resend = now
                     continue  # the next re-send is due from now
                 wake_in = min(remaining, due - now)
@@ -413,7 +412,7 @@ class SimNode:
                 "cmd_s": {str(r): round(t - t0, 5) for r, t in sorted(self.cmd_at.items())}}
             if self.resent:
                 timing["obs_resent"] = {str(r): n for r, n in sorted(self.resent.items())}
-                # Only to the leader, before any command: most often a slow LLM, not a loss.
+                # Only before any command came: most often a slow LLM, not a loss.
                 emit = log.warning if self.resent_late else log.info
                 emit("observation_resent", step=step, robots=timing["obs_resent"],
                      recovered=sorted(r for r in self.resent if r in self.cmds))
@@ -528,7 +527,7 @@ async def run_batch_process(cfg: Config, run_ns: str, seeds: list[int], paths: l
                 record=str(path), error=error, last=last)))
             # Dropped messages are worth a warning: someone sends what nobody asked for. So
             # are re-sends to a robot that lagged its team: a message was lost, or it was
-            # that late (not those to a leader still deciding: mostly a slow LLM).
+            # that late (not those before any command came: mostly a slow LLM).
             late = node.repeats["obs_resent"] or node.repeats["cmd_recovered"]
             emit = log.warning if node.codec.dropped or late else log.info
             emit("episode_done", seed=seed, status=status, steps=node.env.step_index,

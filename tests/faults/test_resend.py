@@ -52,13 +52,17 @@ from tests.faults.helpers import short_config
 
 pytestmark = pytest.mark.slow
 
-# Answer this (robot, step, repeat), and after how many seconds (None: never)? The scripted
-# robots' whole behaviour.
-Policy = Callable[[int, int, int], float | None]
+# What robot r does with observation (step, repeat): the scripted robots' whole behaviour.
+# A float: command after that many seconds; LOST: command at once, and the command is lost;
+# None: the observation itself is lost (or, while a command is scheduled, ignored: a robot
+# still deciding does nothing with a repeat).
+Policy = Callable[[int, int, int], "float | str | None"]
+LOST = "lost"
 
 
-def answer(cond: bool) -> float | None:
-    return 0.0 if cond else None
+def lose_first_command(of: int) -> Policy:
+    """Robot ``of`` loses its first command of every step; every other answer arrives."""
+    return lambda r, step, repeat: LOST if r == of and repeat == 0 else 0.0
 
 
 class ScriptedRobots:
@@ -68,7 +72,9 @@ class ScriptedRobots:
     def __init__(self, connect: list[str], run: str, n: int, policy: Policy) -> None:
         self.connect, self.keys, self.n, self.policy = connect, Keys(run), n, policy
         self.codec = Codec()
+        self.commanded: set[tuple[int, int]] = set()  # (robot, step): sent (or lost) one
         self.seen: list[tuple[int, int, int, float]] = []  # (robot, step, repeat, budget)
+        self.seen_full: list[tuple[int, int, int, float, bool]] = []  # ..., team_commanded
         self.t: Transport | None = None
 
     async def __aenter__(self) -> ScriptedRobots:
@@ -87,16 +93,24 @@ class ScriptedRobots:
         assert msg is not None, key
         r = msg.obs.me.id
         self.seen.append((r, msg.step, msg.repeat, msg.step_deadline_s))
-        after = self.policy(r, msg.step, msg.repeat)
-        if after is not None:
-            asyncio.get_running_loop().call_later(after, self._answer, msg)
+        self.seen_full.append((r, msg.step, msg.repeat, msg.step_deadline_s,
+                               msg.team_commanded))
+        what = self.policy(r, msg.step, msg.repeat)
+        if what is None:
+            return
+        # As a real robot: a repeat of a step it has commanded brings that command again
+        # (repeat n); one of a step it never had starts the step (a first command, 0).
+        repeat = msg.repeat if (r, msg.step) in self.commanded else 0
+        self.commanded.add((r, msg.step))
+        if what != LOST:
+            asyncio.get_running_loop().call_later(float(what), self._answer, msg, repeat)
 
-    def _answer(self, msg: ObsMsg) -> None:
+    def _answer(self, msg: ObsMsg, repeat: int) -> None:
         assert self.t is not None
         r = msg.obs.me.id
         self.t.publish(self.keys.cmd(r), self.codec.encode(CmdMsg(
             episode=msg.episode, step=msg.step, robot=r, action=Velocity(0.0, 0.0),
-            source="scripted", repeat=msg.repeat)))
+            source="scripted", repeat=repeat)))
 
 
 def _sim_config(*overrides: str) -> Config:
@@ -125,7 +139,7 @@ async def test_a_lost_command_costs_resend_s_not_the_deadline(router, tmp_path, 
     # Robot 2 "loses" its first command of every step; its answers to repeats arrive.
     cfg = _sim_config("runtime.step_deadline_s=30", "runtime.resend_s=0.5")
     rec, robots, log = await _run_sim(router, tmp_path, "fz-resend-cmd", cfg,
-                                      lambda r, step, repeat: answer(r != 2 or repeat > 0))
+                                      lose_first_command(2))
     assert rec.status == "completed", rec.error
     steps = [d for d in rec.decisions if "commands" in d]
     assert len(steps) == rec.metrics.steps >= 1
@@ -142,6 +156,7 @@ async def test_a_lost_command_costs_resend_s_not_the_deadline(router, tmp_path, 
     # The repeats carried the budget left of the step, not the whole 30 s again.
     repeats = [b for r, _, n, b in robots.seen if n > 0]
     assert len(repeats) == len(steps) and all(29.0 < b < 29.6 for b in repeats), repeats
+    assert all(c for _, _, n, _, c in robots.seen_full if n > 0)  # after 0's and 1's
     lines = [json.loads(x) for x in log.splitlines() if x.startswith("{")]
     resent = [x for x in lines if x.get("event") == "observation_resent"]
     assert [x["step"] for x in resent] == [d["step"] for d in steps]
@@ -156,7 +171,7 @@ async def test_without_resend_a_lost_command_costs_the_deadline(router, tmp_path
     # The control: the same loss with resend_s=0 waits the whole step deadline (3 s here).
     cfg = _sim_config("runtime.step_deadline_s=3", "runtime.resend_s=0", "sim.time_limit=0.5")
     rec, robots, _ = await _run_sim(router, tmp_path, "fz-resend-off", cfg,
-                                    lambda r, step, repeat: answer(r != 2 or repeat > 0))
+                                    lose_first_command(2))
     assert rec.status == "completed", rec.error
     steps = [d for d in rec.decisions if "commands" in d]
     assert steps and all(d["sim_fallback"] == [2] for d in steps)
@@ -167,42 +182,39 @@ async def test_without_resend_a_lost_command_costs_the_deadline(router, tmp_path
            min(d["sim"]["wait_s"] for d in steps))
 
 
-async def test_with_no_command_yet_only_the_leader_gets_a_repeat(router, tmp_path):
+async def test_with_no_command_yet_the_repeat_waits_a_tenth_of_the_deadline(router, tmp_path):
     # Every first observation "lost" (or every LLM slow: the simulator cannot tell), so no
-    # command came: the leader (robot 0) alone gets a repeat, after max(resend_s,
-    # step_deadline_s / 10) = 2 s; once it has commanded, the others get theirs 0.5 s later.
+    # command came: the repeats go after max(resend_s, step_deadline_s / 10) = 2 s, and say
+    # that no robot has commanded yet (no recalls then: no decision is out).
     cfg = _sim_config("runtime.step_deadline_s=20", "runtime.resend_s=0.5", "sim.time_limit=0.5")
     rec, robots, log = await _run_sim(router, tmp_path, "fz-resend-idle", cfg,
-                                      lambda r, step, repeat: answer(repeat > 0))
+                                      lambda r, step, repeat: 0.0 if repeat else None)
     assert rec.status == "completed", rec.error
     steps = [d for d in rec.decisions if "commands" in d]
     assert steps
     for d in steps:
         assert sorted(d["commands"]) == ["0", "1", "2"] and d["sim_fallback"] == []
         assert d["sim"]["obs_resent"] == {"0": 1, "1": 1, "2": 1}
-        cmd_s = d["sim"]["cmd_s"]
-        assert 1.9 <= cmd_s["0"] < 6.0, cmd_s
-        assert 0.45 <= min(cmd_s["1"], cmd_s["2"]) - cmd_s["0"] < 5.0, cmd_s
-    for step in {s for _, s, _, _ in robots.seen}:
-        repeats = [(r, b) for r, s, n, b in robots.seen if s == step and n > 0]
-        assert repeats[0][0] == 0 and sorted(r for r, _ in repeats) == [0, 1, 2], repeats
-        assert 12.0 < repeats[0][1] <= 18.1 and all(b < repeats[0][1] for _, b in repeats[1:])
+        assert 1.9 <= d["sim"]["wait_s"] < 8.0, d["sim"]
+    budgets = [b for _, _, n, b in robots.seen if n > 0]
+    assert len(budgets) == 3 * len(steps) and all(12.0 < b <= 18.1 for b in budgets), budgets
+    assert not any(c for _, _, n, _, c in robots.seen_full if n > 0)  # team_commanded
     lines = [json.loads(x) for x in log.splitlines() if x.startswith("{")]
     done = [x for x in lines if x.get("event") == "episode_done"]
-    assert done[0]["repeats"]["obs_resent_to_idle_leader"] == len(steps)
-    assert done[0]["repeats"]["obs_resent"] == 2 * len(steps)
+    assert done == []  # info: re-sends before any command are mostly a slow LLM
 
 
-async def test_a_slow_leader_gets_a_repeat_but_no_warning(router, tmp_path):
-    # Nothing lost: the leader "decides" in 1.3 s, more than step_deadline_s / 10 = 1 s, and
-    # ignores the repeat as a real one still deciding does; the others command right after
-    # it. The repeat is recorded, but at the default level (warning) the log stays empty.
+async def test_a_slow_leader_brings_repeats_but_no_warning(router, tmp_path):
+    # Nothing lost: the leader "decides" in 1.3 s, more than step_deadline_s / 10 = 1 s;
+    # every robot ignores its repeat, as a real one still deciding does, and the others
+    # command right after the leader. The repeats are recorded, but at the default level
+    # (warning) the log stays empty.
     cfg = _sim_config("runtime.step_deadline_s=10", "runtime.resend_s=0.5", "sim.time_limit=0.5")
     rec, _, log = await _run_sim(router, tmp_path, "fz-resend-slow", cfg,
                                  lambda r, step, repeat: None if repeat else 1.3 + 0.02 * r)
     assert rec.status == "completed", rec.error
     steps = [d for d in rec.decisions if "commands" in d]
-    assert steps and all(d["sim"]["obs_resent"] == {"0": 1} for d in steps), steps
+    assert steps and all(d["sim"]["obs_resent"] == {"0": 1, "1": 1, "2": 1} for d in steps)
     assert all(sorted(d["commands"]) == ["0", "1", "2"] for d in steps)
     assert log.strip() == "", log
 
@@ -356,9 +368,13 @@ async def test_a_robot_whose_decision_was_lost_recalls_it(router, tmp_path):
         got = await peers.next(BundleMsg)
         assert got is not None, robot.log_tail()
         assert got[0] == peers.keys.chain(0, 1) and got[1].entries[0].robot == 1
-        # No decision came; the others commanded, so the simulator asks robot 1 again.
+        # A repeat before anyone commanded (a slow step): no decision is out, no recall.
         peers.send(peers.keys.obs(1), msgspec.structs.replace(
             first, repeat=1, step_deadline_s=19.0))
+        assert await peers.next(RecallMsg, 1.0) is None
+        # No decision came, and the others commanded: the simulator asks robot 1 again.
+        peers.send(peers.keys.obs(1), msgspec.structs.replace(
+            first, repeat=2, step_deadline_s=18.0, team_commanded=True))
         got = await peers.next(RecallMsg)
         assert got is not None, robot.log_tail()
         assert got[0] == peers.keys.chain(0, 1)
