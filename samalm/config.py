@@ -223,7 +223,9 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
     def __post_init__(self) -> None:
         _require(self.step_deadline_s > 0, "runtime.step_deadline_s", "must be > 0")
-        _require(self.resend_s >= 0, "runtime.resend_s", "must be >= 0")
+        # Below 50 ms a straggler's observation would be re-sent many times per LLM call.
+        _require(self.resend_s == 0 or self.resend_s >= 0.05, "runtime.resend_s",
+                 "must be 0 (off) or >= 0.05")
         _require(self.round_deadline_s > 0, "runtime.round_deadline_s", "must be > 0")
         _require(self.decision_period >= 1, "runtime.decision_period", "must be >= 1")
         _require(self.realtime_rate > 0, "runtime.realtime_rate", "must be > 0")

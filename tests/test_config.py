@@ -52,6 +52,8 @@ def test_robot_types_follow_paper() -> None:
         ("critic.kappa=0", "critic.kappa"),
         ("runtime.decision_period=0", "runtime.decision_period"),
         ("runtime.step_deadline_s=0", "runtime.step_deadline_s"),
+        ("runtime.resend_s=-1", "runtime.resend_s"),
+        ("runtime.resend_s=0.001", "runtime.resend_s"),
         ("llm.base_url='ftp://x'", "llm.base_url"),
         ("method='magic'", "method"),
         ("profile='faithful'", "shield"),  # only bad together with the next line
