@@ -8,8 +8,8 @@ Lock-step mode (evaluation; ``runtime.mode = "lockstep"``), per step:
    for this step, or ``runtime.step_deadline_s`` (+ a small grace) passed; meanwhile a robot
    whose command is still missing ``runtime.resend_s`` after the step's first command came
    (or every ``max(resend_s, step_deadline_s / 10)`` while none has) gets its observation
-   again (``ObsMsg.repeat``), and a robot that had commanded answers with its
-   command again: a lost observation or command costs that long, not the whole deadline;
+   again (``ObsMsg.repeat``), and a robot that had commanded answers with its command
+   again: a lost observation or command costs that long, not the whole deadline;
 3. a late robot gets ``runtime.fallback`` (recorded as ``sim_fallback`` in the step's trace);
    a robot whose token vanished is marked failed (``env.mark_failed``) unless the token is
    back within ``--failed-after-s`` (1 s: a router restart drops every token for about
@@ -318,10 +318,8 @@ class SimNode:
     def _resend_obs(self, robots: list[int], elapsed_s: float, *, late: bool) -> None:
         """Send this step's observation again to ``robots``, with the budget left of it
         (``late``: after the step's first command came)."""
-        for r in robots:
-            msg = self.step_obs.get(r)
-            if msg is None:
-                continue
+        for r in robots:  # navigating robots: every one of them had an observation
+            msg = self.step_obs[r]
             n = self.resent.get(r, 0) + 1
             self.resent[r] = n
             self.repeats["obs_resent" if late else "obs_resent_idle"] += 1
@@ -412,7 +410,7 @@ class SimNode:
                 "cmd_s": {str(r): round(t - t0, 5) for r, t in sorted(self.cmd_at.items())}}
             if self.resent:
                 timing["obs_resent"] = {str(r): n for r, n in sorted(self.resent.items())}
-                # Only before any command came: most often a slow LLM, not a loss.
+                # At info when all went before any command came: mostly a slow LLM, no loss.
                 emit = log.warning if self.resent_late else log.info
                 emit("observation_resent", step=step, robots=timing["obs_resent"],
                      recovered=sorted(r for r in self.resent if r in self.cmds))
