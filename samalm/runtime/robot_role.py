@@ -37,8 +37,8 @@ next id, who leads the rest of the step with whatever reached it. The simulator 
 observation of a robot whose command it lacks (``runtime.resend_s``): one that has commanded
 the step sends the same command again (its first was lost); one still waiting for the decision
 asks the leader for it when the others have commanded (``RecallMsg``), and the leader sends
-it again to that robot alone; a robot whose first observation was lost starts
-the step then, with the budget left.
+it again to that robot alone; a robot whose first observation was lost starts the step then,
+with the budget left.
 
 Lifetime: a robot serves the episodes of its namespace (one, or a batch of ``samalm sim
 --seeds``), resetting its memory between them, and exits 0 after the result of the last one;
@@ -306,7 +306,8 @@ class RobotNode:
 
     def _on_obs_again(self, st: StepState, msg: ObsMsg) -> None:
         """The simulator lacks our command of ``st`` and sent its observation again: send the
-        command again (it was lost), or go on working (it comes when decided)."""
+        command again (it was lost), recall the decision (the others have commanded, so ours
+        was lost), or go on working (the command comes when decided)."""
         if msg.repeat == 0:
             if st.obs_repeat == 0:
                 self.codec.drop("duplicate")  # nobody sends a first observation twice
