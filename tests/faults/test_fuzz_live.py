@@ -24,7 +24,6 @@ from samalm.config import ZenohConfig
 from samalm.runtime.keys import Keys
 from samalm.runtime.messages import (
     MAX_BYTES,
-    VERSION,
     BundleMsg,
     CmdMsg,
     Codec,
@@ -43,6 +42,7 @@ from samalm.sim.env import CrowdEnv
 from samalm.state import Velocity
 from tests.faults.helpers import Episode, StateWatcher, short_config, with_llm
 from tests.helpers.llm_servers import fake_llm_server
+from tests.helpers.wire import with_other_version
 
 pytestmark = pytest.mark.slow
 
@@ -153,8 +153,7 @@ async def test_fuzz_every_key_of_a_live_samalm_run(router, tmp_path, figure):
     k = Keys(RUN)
     codec = Codec()
     valid = [codec.encode(m) for m in _templates(cfg)]
-    this_v, other_v = b"\xa1v" + bytes([VERSION]), b"\xa1v" + bytes([VERSION + 5])
-    wrong_version = [raw.replace(this_v, other_v) for raw in valid]
+    wrong_version = [with_other_version(raw) for raw in valid]
     assert all(w != v for w, v in zip(wrong_version, valid, strict=True))
     obs0 = CrowdEnv(cfg.sim).reset(SEED)
     keys = [k.obs(r) for r in range(3)] + [k.chain(r, (r + 1) % 3) for r in range(3)] + [

@@ -73,8 +73,7 @@ class ScriptedRobots:
         self.connect, self.keys, self.n, self.policy = connect, Keys(run), n, policy
         self.codec = Codec()
         self.commanded: set[tuple[int, int]] = set()  # (robot, step): sent (or lost) one
-        self.seen: list[tuple[int, int, int, float]] = []  # (robot, step, repeat, budget)
-        self.seen_full: list[tuple[int, int, int, float, bool]] = []  # ..., team_commanded
+        self.seen: list[ObsMsg] = []  # every observation, as it came
         self.t: Transport | None = None
 
     async def __aenter__(self) -> ScriptedRobots:
@@ -92,9 +91,7 @@ class ScriptedRobots:
         msg = self.codec.decode(payload, (ObsMsg,))
         assert msg is not None, key
         r = msg.obs.me.id
-        self.seen.append((r, msg.step, msg.repeat, msg.step_deadline_s))
-        self.seen_full.append((r, msg.step, msg.repeat, msg.step_deadline_s,
-                               msg.team_commanded))
+        self.seen.append(msg)
         what = self.policy(r, msg.step, msg.repeat)
         if what is None:
             return
@@ -154,9 +151,9 @@ async def test_a_lost_command_costs_resend_s_not_the_deadline(router, tmp_path, 
         waits.append(d["sim"]["wait_s"])
     assert max(waits) < 5.0  # the deadline is 30 s
     # The repeats carried the budget left of the step, not the whole 30 s again.
-    repeats = [b for r, _, n, b in robots.seen if n > 0]
+    repeats = [m.step_deadline_s for m in robots.seen if m.repeat > 0]
     assert len(repeats) == len(steps) and all(29.0 < b < 29.6 for b in repeats), repeats
-    assert all(c for _, _, n, _, c in robots.seen_full if n > 0)  # after 0's and 1's
+    assert all(m.team_commanded for m in robots.seen if m.repeat > 0)  # after 0's and 1's
     lines = [json.loads(x) for x in log.splitlines() if x.startswith("{")]
     resent = [x for x in lines if x.get("event") == "observation_resent"]
     assert [x["step"] for x in resent] == [d["step"] for d in steps]
@@ -177,7 +174,7 @@ async def test_without_resend_a_lost_command_costs_the_deadline(router, tmp_path
     assert steps and all(d["sim_fallback"] == [2] for d in steps)
     assert all(d["sim"]["wait_s"] >= 3.0 for d in steps)
     assert all("obs_resent" not in d["sim"] for d in steps)
-    assert all(n == 0 for _, _, n, _ in robots.seen)
+    assert all(m.repeat == 0 for m in robots.seen)
     figure("step wait with a lost command, resend_s=0 (s, min)",
            min(d["sim"]["wait_s"] for d in steps))
 
@@ -196,9 +193,9 @@ async def test_with_no_command_yet_the_repeat_waits_a_tenth_of_the_deadline(rout
         assert sorted(d["commands"]) == ["0", "1", "2"] and d["sim_fallback"] == []
         assert d["sim"]["obs_resent"] == {"0": 1, "1": 1, "2": 1}
         assert 1.9 <= d["sim"]["wait_s"] < 8.0, d["sim"]
-    budgets = [b for _, _, n, b in robots.seen if n > 0]
+    budgets = [m.step_deadline_s for m in robots.seen if m.repeat > 0]
     assert len(budgets) == 3 * len(steps) and all(12.0 < b <= 18.1 for b in budgets), budgets
-    assert not any(c for _, _, n, _, c in robots.seen_full if n > 0)  # team_commanded
+    assert not any(m.team_commanded for m in robots.seen if m.repeat > 0)
     lines = [json.loads(x) for x in log.splitlines() if x.startswith("{")]
     done = [x for x in lines if x.get("event") == "episode_done"]
     assert done == []  # info: re-sends before any command are mostly a slow LLM

@@ -243,9 +243,10 @@ async def test_garbage_on_every_key_changes_nothing(router, tmp_path):
 
     from samalm.config import ZenohConfig
     from samalm.runtime.keys import Keys
-    from samalm.runtime.messages import VERSION, CmdMsg, Codec
+    from samalm.runtime.messages import CmdMsg, Codec
     from samalm.runtime.transport import Transport
     from samalm.state import Velocity
+    from tests.helpers.wire import with_other_version
 
     cfg = load_config("fov360_h5_r3", overrides=["method=goal", *SHORT])
     run = "it-garbage"
@@ -256,8 +257,8 @@ async def test_garbage_on_every_key_changes_nothing(router, tmp_path):
     codec = Codec()
     # robot 1's command on robot 2's key, and a newer protocol version:
     spoof = codec.encode(CmdMsg(episode=3, step=0, robot=1, action=Velocity(1.0, 0.0)))
-    newer = codec.encode(CmdMsg(episode=3, step=0, robot=0, action=Velocity(1.0, 0.0))).replace(
-        b"\xa1v" + bytes([VERSION]), b"\xa1v" + bytes([VERSION + 5]))
+    newer = with_other_version(codec.encode(CmdMsg(episode=3, step=0, robot=0,
+                                                   action=Velocity(1.0, 0.0))))
     assert newer != codec.encode(CmdMsg(episode=3, step=0, robot=0, action=Velocity(1.0, 0.0)))
     rng = random.Random(7)
     t = await Transport.open(ZenohConfig(connect=router))
