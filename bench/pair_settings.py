@@ -8,7 +8,9 @@ that pair ``--repeat`` times (A, B, A, B, ...), so that the machine's load drift
 settings alike: on these shared VMs only figures measured in one sitting are comparable.
 ``--a``/``--b`` take several ``KEY=VALUE`` separated by commas, or ``-`` for the defaults;
 ``--a-dir``/``--b-dir`` run that side from another checkout (old code against new:
-``git worktree add /tmp/old COMMIT``, then ``--a - --a-dir /tmp/old --b -``).
+``git worktree add /tmp/old COMMIT``, then ``--a - --a-dir /tmp/old --b -``);
+``--a-env``/``--b-env`` add ``KEY=VALUE`` to that side's environment (repeatable; every
+process of the benchmark inherits it: ``--b-env 'ZENOH_RUNTIME=(rx: (worker_threads: 1))'``).
 Every JSON line goes to ``--out`` as it arrives. The figure compared is the benchmark's
 headline: ``ratio`` (step), ``ms_per_step`` (overhead), ``p50_ms``/``p90_ms`` (latency),
 ``wall_s`` (sweep); plus the whole-system CPU per step where the benchmark reports it.
@@ -45,32 +47,46 @@ def sets(spec: str) -> list[str]:
     return [a for kv in spec.split(",") if kv.strip() for a in ("--set", kv.strip())]
 
 
+def envs_of(items: list[str], ap: argparse.ArgumentParser) -> dict[str, str]:
+    out = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            ap.error(f"--a-env/--b-env: expected KEY=VALUE, got {item!r}")
+        out[key] = value
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--a", required=True)
     ap.add_argument("--b", required=True)
     ap.add_argument("--a-dir", type=Path, default=None)
     ap.add_argument("--b-dir", type=Path, default=None)
+    ap.add_argument("--a-env", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--b-env", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--timeout", type=float, default=900.0)
     ap.add_argument("--out", type=Path, default=Path("runs/pair.jsonl"))
     ap.add_argument("benchmarks", nargs="+")
     a = ap.parse_args()
     a.out.parent.mkdir(parents=True, exist_ok=True)
+    envs = {"a": envs_of(a.a_env, ap), "b": envs_of(a.b_env, ap)}
     rows: dict[tuple[str, str], list[dict[str, float]]] = {}
     for i in range(a.repeat):
         for b in a.benchmarks:
             for side, spec, cwd in (("a", a.a, a.a_dir), ("b", a.b, a.b_dir)):
-                out = bench([*shlex.split(b), *sets(spec)], a.timeout, cwd)
+                out = bench([*shlex.split(b), *sets(spec)], a.timeout, cwd, envs[side])
                 if out is None:
                     continue
                 out.update(pair_side=side, pair_setting=spec, pair_run=i,
-                           pair_dir=str(cwd or Path.cwd()))
+                           pair_dir=str(cwd or Path.cwd()), pair_env=envs[side])
                 with a.out.open("a") as f:
                     f.write(json.dumps(out) + "\n")
                 rows.setdefault((b, side), []).append(figures(out))
                 print(f"{b} [{side}: {spec} {cwd or ''}] run {i}: {figures(out)}", flush=True)
-    name = {s: f"{spec}{f' ({d})' if d else ''}" for s, spec, d in
+    name = {s: f"{spec}{f' ({d})' if d else ''}"
+               f"{''.join(f' {k}={v}' for k, v in envs[s].items())}" for s, spec, d in
             (("a", a.a, a.a_dir), ("b", a.b, a.b_dir))}
     print(f"\n| benchmark | figure | {name['a']} | {name['b']} |\n|---|---|---:|---:|")
     for b in a.benchmarks:

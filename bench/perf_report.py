@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import statistics
 import subprocess
@@ -25,13 +26,15 @@ from pathlib import Path
 from typing import Any
 
 
-def bench(args: list[str], timeout: float, cwd: Path | None = None) -> dict[str, Any] | None:
+def bench(args: list[str], timeout: float, cwd: Path | None = None,
+          env: dict[str, str] | None = None) -> dict[str, Any] | None:
     """``samalm bench ARGS --json`` run from ``cwd`` (another checkout's code: ``-m`` puts
-    the working directory first on the import path, for every process the bench starts)."""
+    the working directory first on the import path, for every process the bench starts),
+    with ``env`` added to the environment (every process the bench starts inherits it)."""
     cmd = [sys.executable, "-m", "samalm.cli", "bench", *args, "--json"]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False,
-                              cwd=cwd)
+                              cwd=cwd, env={**os.environ, **env} if env else None)
     except subprocess.TimeoutExpired:
         print(f"  timed out: samalm bench {' '.join(args)}", file=sys.stderr)
         return None

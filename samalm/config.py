@@ -218,7 +218,9 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # is still missing this long after the step's first command came (or every
     # max(resend_s, step_deadline_s / 10) while none has); a robot that has commanded that
     # step answers with its command again, one without the decision asks the leader for it.
-    # A lost message then costs this long, not the whole step deadline. 0: never.
+    # A lost message then costs this long, not the whole step deadline. On the re-sends
+    # before any command, robots send their bundles again and ask the leader for a re-query
+    # they may have missed: a lost bundle or re-query costs the tenth, not the round. 0: never.
     resend_s: float = 1.0
 
     def __post_init__(self) -> None:

@@ -164,9 +164,12 @@ def _start_requery(node: RobotNode, st: StepState, index: int, requests: dict[in
                                 else (fb.suggestion.vx, fb.suggestion.vy))
                 for r, fb in requests.items() if fb is not None}
     chain, requested = tuple(st.chain), tuple(sorted(requests))
-    rs.add_hops(node.send_down(chain, "requery", index, lambda hop: RequeryMsg(
-        episode=node._ep(), step=st.step, round=index, sender=node.id, chain=chain,
-        requested=requested, feedback=feedback, hops=(hop,), fanout=node.fanout)))
+    # Kept for a robot that recalls it (its copy was lost); fanout: it forwards nothing.
+    rs.requery = RequeryMsg(episode=node._ep(), step=st.step, round=index, sender=node.id,
+                            chain=chain, requested=requested, feedback=feedback, hops=(),
+                            fanout=True)
+    rs.add_hops(node.send_down(chain, "requery", index, lambda hop: msgspec.structs.replace(
+        rs.requery, hops=(hop,), fanout=node.fanout)))
     if node.id in requests:
         fb = requests[node.id]
         node._spawn(st, node._propose(st, rs, fb))

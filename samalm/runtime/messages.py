@@ -186,8 +186,9 @@ class DecisionMsg(_Base, tag="decision"):
 
 
 class RecallMsg(_Base, tag="recall"):
-    """robot -> the leader of its chain: the decision of ``step`` has not reached me, and the
-    simulator re-sent my observation after the others commanded; send it again."""
+    """robot -> the leader of its chain: the simulator re-sent my observation of ``step`` and I
+    have nothing in flight; send again what I may have lost: the decision, or while you are
+    still deciding, the re-query of the round in flight."""
 
     episode: int
     step: int

@@ -38,7 +38,10 @@ observation of a robot whose command it lacks (``runtime.resend_s``): one that h
 the step sends the same command again (its first was lost); one still waiting for the decision
 asks the leader for it when the others have commanded (``RecallMsg``), and the leader sends
 it again to that robot alone; a robot whose first observation was lost starts the step then,
-with the budget left.
+with the budget left. While nobody has commanded (the simulator re-sends then only every tenth
+of the step deadline), a robot that has forwarded its bundle sends it again, and one with
+nothing in flight asks the leader for the round's re-query, which the leader sends again
+unless that robot's entry came: a lost bundle or re-query costs that tenth, not the round.
 
 Lifetime: a robot serves the episodes of its namespace (one, or a batch of ``samalm sim
 --seeds``), resetting its memory between them, and exits 0 after the result of the last one;
@@ -117,6 +120,7 @@ class RoundState:
         self.feedback: dict[int, FeedbackWire] = {}
         self.requested_ids: set[int] | None = None  # leader: who was asked (None: everyone)
         self.leader = -1  # the leader that opened this round (re-query rounds)
+        self.requery: RequeryMsg | None = None  # leader: as sent, for a RecallMsg
 
     def add_hops(self, hops: tuple[Hop, ...] | list[Hop]) -> None:
         for h in hops:
@@ -319,12 +323,46 @@ class RobotNode:
             self.stats["cmd_resent"] += 1
             self.t.publish(self.keys.cmd(self.id), self.codec.encode(
                 msgspec.structs.replace(st.cmd, repeat=msg.repeat)))
-        elif msg.team_commanded and not st.leading and st.chain and st.chain[0] != self.id:
+        elif st.leading or not st.chain or st.chain[0] == self.id:
+            return  # the leader decides in time or not at all: nothing of ours to recover
+        elif msg.team_commanded:
             # Others have commanded: the decision is out and ours was lost. Ask the leader
             # instead of waiting out the deadline (one that has not decided, say a new
             # leader, ignores it).
-            self.stats["recalls_sent"] += 1
-            self._send(st.chain[0], RecallMsg(episode=self._ep(), step=st.step, sender=self.id))
+            self._recall(st)
+        else:
+            self._on_idle_repeat(st)
+
+    def _on_idle_repeat(self, st: StepState) -> None:
+        """Nobody has commanded yet. Mostly the LLMs are slow; but if our bundle or the
+        leader's re-query was lost, the round would wait for its deadline. So once this robot
+        has nothing left to wait for below it, it sends its bundle again (its parent takes a
+        copy it already has as redundant) and asks the leader for a re-query it may have
+        missed."""
+        rs = st.rounds[max(st.rounds)] if st.rounds else None
+        if rs is None:
+            return
+        if rs.forwarded_to is not None:
+            self._resend_bundle(st, rs)
+        elif not (rs.index > 0 and rs.leader == -1):
+            return  # our own proposal or our child's bundle is still to come
+        # (else: a re-query round known only from our child's bundle: its re-query was lost)
+        self._recall(st)
+
+    def _recall(self, st: StepState) -> None:
+        self.stats["recalls_sent"] += 1
+        self._send(st.chain[0], RecallMsg(episode=self._ep(), step=st.step, sender=self.id))
+
+    def _resend_bundle(self, st: StepState, rs: RoundState) -> None:
+        par = chainlib.parent(st.chain, self.id, direct=self.direct_uplink)
+        if par is None or (not rs.entries and self.direct_uplink):
+            return  # (an empty bundle up the chain tells the parent not to wait for us)
+        # Every entry we hold, with the hops as first sent: no new hop, so that the trace
+        # and the step's anatomy keep the bundles' first sending.
+        self.stats["bundles_resent"] += 1
+        self._send(par, BundleMsg(episode=self._ep(), step=st.step, round=rs.index,
+                                  sender=self.id, entries=tuple(e for _, e in sorted(
+                                      rs.entries.items())), hops=tuple(rs.hops)))
 
     def _chain(self, st: StepState) -> list[int]:
         members = [r for r in st.team if r not in self.gone]
@@ -486,12 +524,24 @@ class RobotNode:
             self._on_recall(st, msg)
 
     def _on_recall(self, st: StepState, msg: RecallMsg) -> None:
-        if st.decision is None or msg.sender not in st.decision.chain:
-            self.stats["recalls_unanswered"] += 1  # not decided by us (yet), or not theirs
+        """Send the robot what it may have lost of ours: the decision, or while we are still
+        deciding, the re-query of the round in flight (unless its entry for that round came:
+        then it had the re-query)."""
+        if st.decision is not None and msg.sender in st.decision.chain:
+            self.stats["decisions_resent"] += 1
+            hop = Hop("decision", 0, self.id, msg.sender, time.time())
+            self._send(msg.sender, msgspec.structs.replace(st.decision, hops=(hop,)))
             return
-        self.stats["decisions_resent"] += 1
-        hop = Hop("decision", 0, self.id, msg.sender, time.time())
-        self._send(msg.sender, msgspec.structs.replace(st.decision, hops=(hop,)))
+        rs = st.rounds[max(st.rounds)] if st.leading and st.decision is None and st.rounds \
+            else None
+        req = None if rs is None else rs.requery
+        if req is None or msg.sender not in req.chain or msg.sender in rs.entries:
+            # Nothing they lack: no decision or re-query of ours yet, or their entry came.
+            self.stats["recalls_unanswered"] += 1
+            return
+        self.stats["requeries_resent"] += 1
+        hop = Hop("requery", rs.index, self.id, msg.sender, time.time())
+        self._send(msg.sender, msgspec.structs.replace(req, hops=(hop,), fanout=True))
 
     def _on_bundle(self, st: StepState, msg: BundleMsg) -> None:
         # A re-query round we have not heard of: our child's bundle overtook our copy of the
@@ -499,6 +549,10 @@ class RobotNode:
         # the child's entries (up to the hop deadline) instead of forwarding them at once.
         unheard = msg.round > 0 and msg.round not in st.rounds and not st.leading
         rs = self._round(st, msg.round, requested=unheard)
+        if msg.sender in rs.senders and all(
+                rs.entries.get(e.robot) == e for e in msg.entries):
+            self.stats["bundles_redundant"] += 1  # a re-send of one that came (idle repeat)
+            return
         rs.senders.add(msg.sender)
         for e in msg.entries:
             if e.round != msg.round or e.robot not in st.team:
@@ -516,8 +570,9 @@ class RobotNode:
         leader = msg.chain[0] if msg.chain else msg.sender
         old = st.rounds.get(msg.round)
         if old is not None:
-            if old.leader == leader and old.forwarded_to is not None:
-                return  # a duplicate
+            if old.leader == leader:
+                self.stats["requeries_redundant"] += 1  # a recalled copy of one that came
+                return
             if old.leader == -1:
                 # Opened by our child's bundle, which overtook this re-query (fanout): keep
                 # what the child sent and join the round, as asked or not.

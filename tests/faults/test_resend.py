@@ -1,4 +1,4 @@
-"""A lost observation or command costs ``runtime.resend_s``, not the whole step deadline.
+"""A lost observation, command, decision, bundle or re-query costs a re-send, not a deadline.
 
 Both halves of the re-send, each against a real process over a real router, with a scripted
 Zenoh session of the test process standing in for the other side and losing messages on
@@ -10,7 +10,10 @@ purpose:
 * a real ``samalm robot`` with a scripted simulator (and scripted teammates): a repeated
   observation of a step the robot has commanded brings the same command again, a step whose
   first observation was lost starts from the repeat, a robot whose decision was lost asks its
-  leader for it (``RecallMsg``) and executes it, and a leader sends a recalled decision again.
+  leader for it (``RecallMsg``) and executes it, and a leader sends a recalled decision again;
+* while nobody has commanded (idle repeats), a real robot sends its bundle again and asks for
+  a re-query it never had, takes a bundle or re-query it already has as redundant, and a real
+  leader sends a recalled re-query again.
 
 (The clean-clone failure that prompted this: the leader's step-0 command never reached the
 simulator, which waited its whole 441 s deadline, on the embedded model.)
@@ -28,7 +31,10 @@ from pathlib import Path
 import msgspec
 import pytest
 
+from samalm.benchmarks.setup import forced_rounds_overrides
 from samalm.config import Config, ZenohConfig
+from samalm.core.velocity_set import goal_velocity
+from samalm.runtime import chain as chainlib
 from samalm.runtime.keys import Keys
 from samalm.runtime.launcher import write_config_json
 from samalm.runtime.messages import (
@@ -40,6 +46,7 @@ from samalm.runtime.messages import (
     Hop,
     ObsMsg,
     RecallMsg,
+    RequeryMsg,
     ResultMsg,
     TeamMember,
 )
@@ -49,6 +56,7 @@ from samalm.sim.env import CrowdEnv
 from samalm.sim.records import read_record
 from samalm.state import Velocity
 from tests.faults.helpers import short_config
+from tests.helpers.llm_servers import fake_llm_server
 
 pytestmark = pytest.mark.slow
 
@@ -256,7 +264,8 @@ class ScriptedPeers:
             self.robot_up.set()  # the real robot's token, not one of ours
 
     def _on_msg(self, key: str, payload: bytes) -> None:
-        msg = self.codec.decode(payload, (CmdMsg, BundleMsg, DecisionMsg, RecallMsg))
+        msg = self.codec.decode(payload, (CmdMsg, BundleMsg, DecisionMsg, RecallMsg,
+                                              RequeryMsg))
         assert msg is not None, key
         self.got.append((key, msg))
         self.came.set()
@@ -282,8 +291,9 @@ class ScriptedPeers:
         return None
 
 
-def _robot_setup(tmp: Path, router: list[str], robots: int) -> tuple[Path, list, tuple]:
-    cfg = short_config("fov360_h5_r3", "method=goal", f"sim.robots={robots}")
+def _robot_setup(tmp: Path, router: list[str], robots: int, *overrides: str
+                 ) -> tuple[Path, list, tuple]:
+    cfg = short_config("fov360_h5_r3", "method=goal", f"sim.robots={robots}", *overrides)
     cfg = msgspec.structs.replace(cfg, zenoh=msgspec.structs.replace(
         cfg.zenoh, mode="client", connect=list(router)))
     conf = write_config_json(cfg, tmp / "robot.json")
@@ -365,10 +375,15 @@ async def test_a_robot_whose_decision_was_lost_recalls_it(router, tmp_path):
         got = await peers.next(BundleMsg)
         assert got is not None, robot.log_tail()
         assert got[0] == peers.keys.chain(0, 1) and got[1].entries[0].robot == 1
-        # A repeat before anyone commanded (a slow step): no decision is out, no recall.
+        bundle = got[1]
+        # A repeat before anyone commanded (a slow step, or a lost bundle or re-query): the
+        # same bundle again, and a recall (which a leader still deciding leaves unanswered).
         peers.send(peers.keys.obs(1), msgspec.structs.replace(
             first, repeat=1, step_deadline_s=19.0))
-        assert await peers.next(RecallMsg, 1.0) is None
+        got = await peers.next(RecallMsg)
+        assert got is not None, robot.log_tail()
+        again = [m for k, m in peers.got if isinstance(m, BundleMsg)]
+        assert again == [bundle, bundle], again
         # No decision came, and the others commanded: the simulator asks robot 1 again.
         peers.send(peers.keys.obs(1), msgspec.structs.replace(
             first, repeat=2, step_deadline_s=18.0, team_commanded=True))
@@ -387,7 +402,8 @@ async def test_a_robot_whose_decision_was_lost_recalls_it(router, tmp_path):
         assert (cmd.step, cmd.robot, cmd.leader, cmd.action) == (0, 1, 0, decided)
         assert cmd.source == "decision"  # the leader's, not its own proposal
     line = _exit_line(tmp_path, 1)
-    assert line["dropped"] == {} and line["stats"]["recalls_sent"] == 1
+    assert line["dropped"] == {}
+    assert line["stats"]["recalls_sent"] == 2 and line["stats"]["bundles_resent"] == 1
 
 
 async def test_a_leader_sends_a_recalled_decision_again(router, tmp_path):
@@ -418,3 +434,238 @@ async def test_a_leader_sends_a_recalled_decision_again(router, tmp_path):
     line = _exit_line(tmp_path, 0)
     assert line["dropped"] == {"stale": 1}  # the recall of step 7
     assert line["stats"]["decisions_resent"] == 1
+
+
+async def test_a_lost_bundle_or_requery_is_sent_again_on_an_idle_repeat(router, tmp_path):
+    # Real robot 1 in the middle of the chain 0 <- 1 <- 2; the test plays the simulator,
+    # leader 0 and robot 2. Nobody commands, so every repeat is an idle one.
+    run = "fz-resend-bundle"
+    conf, obs, _ = _robot_setup(tmp_path, router, 3)
+    team = tuple(TeamMember(r, float(r), 0.0) for r in range(3))  # the chain is 0, 1, 2
+    async with _real_robot(router, tmp_path, run, 1, conf, played=(0, 2)) as (peers, robot):
+        first = ObsMsg(episode=SEED, step=0, obs=obs[1], team=team, step_deadline_s=20.0)
+        peers.send(peers.keys.obs(1), first)
+        tail = Entry(robot=2, round=0, obs=obs[2], action=Velocity(0.1, 0.0))
+        peers.send(peers.keys.chain(1, 2), BundleMsg(
+            episode=SEED, step=0, round=0, sender=2, entries=(tail,), hops=()))
+        got = await peers.next(BundleMsg)
+        assert got is not None, robot.log_tail()
+        assert got[0] == peers.keys.chain(0, 1)
+        up = got[1]
+        assert [e.robot for e in up.entries] == [1, 2]
+        # Robot 2 sends its bundle again (its idle repeat): robot 1 forwards nothing new.
+        peers.send(peers.keys.chain(1, 2), BundleMsg(
+            episode=SEED, step=0, round=0, sender=2, entries=(tail,), hops=()))
+        assert await peers.next(BundleMsg, 1.0) is None
+        # The leader "lost" the bundle: on the idle repeat robot 1 sends it again, as it was.
+        peers.send(peers.keys.obs(1), msgspec.structs.replace(
+            first, repeat=1, step_deadline_s=19.0))
+        got = await peers.next(BundleMsg)
+        assert got is not None, robot.log_tail()
+        assert got == (peers.keys.chain(0, 1), up)
+        # Round 1: robot 2 had the re-query and answers; robot 1's copy was lost, so it
+        # holds robot 2's entry (it may be asked to propose too) ...
+        tail1 = Entry(robot=2, round=1, action=Velocity(0.2, 0.0))
+        peers.send(peers.keys.chain(1, 2), BundleMsg(
+            episode=SEED, step=0, round=1, sender=2, entries=(tail1,), hops=()))
+        assert await peers.next(BundleMsg, 1.0) is None
+        # ... and asks the leader on the next repeat, without a bundle (none is ready).
+        n = len(peers.got)
+        peers.send(peers.keys.obs(1), msgspec.structs.replace(
+            first, repeat=2, step_deadline_s=18.0))
+        got = await peers.next(RecallMsg)
+        assert got is not None, robot.log_tail()
+        assert not [m for _, m in peers.got[n:] if isinstance(m, BundleMsg)]
+        # The leader sends the re-query to robot 1 alone (only robot 2 is asked): robot 1
+        # forwards robot 2's entry at once.
+        peers.send(peers.keys.chain(1, 0), RequeryMsg(
+            episode=SEED, step=0, round=1, sender=0, chain=(0, 1, 2), requested=(2,),
+            feedback={}, hops=(Hop("requery", 1, 0, 1, time.time()),), fanout=True))
+        got = await peers.next(BundleMsg)
+        assert got is not None, robot.log_tail()
+        assert got[0] == peers.keys.chain(0, 1)
+        assert (got[1].round, got[1].entries) == (1, (tail1,))
+        # A second copy of the re-query changes nothing.
+        peers.send(peers.keys.chain(1, 0), RequeryMsg(
+            episode=SEED, step=0, round=1, sender=0, chain=(0, 1, 2), requested=(2,),
+            feedback={}, hops=(Hop("requery", 1, 0, 1, time.time()),), fanout=True))
+        assert await peers.next(BundleMsg, 1.0) is None
+        decided = Velocity(0.3, 0.1)
+        peers.send(peers.keys.chain_all(0), DecisionMsg(
+            episode=SEED, step=0, sender=0, leader=0, chain=(0, 1, 2),
+            actions={0: Velocity(0.0, 0.0), 1: decided, 2: Velocity(0.0, 0.0)},
+            hops=(Hop("decision", 0, 0, -1, time.time()),), fanout=True))
+        got = await peers.next(CmdMsg)
+        assert got is not None, robot.log_tail()
+        assert (got[1].robot, got[1].action, got[1].source) == (1, decided, "decision")
+    line = _exit_line(tmp_path, 1)
+    assert line["dropped"] == {}  # re-sends are no drops
+    stats = line["stats"]
+    assert stats["bundles_resent"] == 1 and stats["recalls_sent"] == 2
+    assert stats["bundles_redundant"] == 1 and stats["requeries_redundant"] == 1
+
+
+async def test_a_leader_sends_a_recalled_requery_again(router, tmp_path):
+    # Real leader 0 (samalm, two rounds forced, the fake LLM: a TEST DOUBLE); the test plays
+    # the simulator and robot 1, whose copy of the re-query is "lost".
+    run = "fz-recall-requery"
+    with fake_llm_server(latency=0.0) as url:
+        conf, obs, team = _robot_setup(tmp_path, router, 2, "method=samalm",
+                                       f"llm.base_url={url}", *forced_rounds_overrides(2))
+        # t > 0: the forced time penalty holds, so round 0 is re-queried.
+        later = [msgspec.structs.replace(o, time=1.0) for o in obs]
+        async with _real_robot(router, tmp_path, run, 0, conf, played=(1,)) as (peers, robot):
+            peers.send(peers.keys.obs(0), ObsMsg(episode=SEED, step=0, obs=later[0],
+                                                 team=team, step_deadline_s=20.0))
+            # A recall before any re-query: nothing to send again.
+            peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=0, sender=1))
+            mine = Entry(robot=1, round=0, obs=later[1], action=Velocity(0.2, 0.0),
+                         score=10.0, reason="too close")  # low: robot 1 is re-queried
+            peers.send(peers.keys.chain(0, 1), BundleMsg(
+                episode=SEED, step=0, round=0, sender=1, entries=(mine,), hops=()))
+            got = await peers.next(RequeryMsg)
+            assert got is not None, robot.log_tail()
+            assert got[0] == peers.keys.chain_all(0)  # the fanout put, "lost" on its way
+            out = got[1]
+            assert out.round == 1 and 1 in out.requested
+            peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=0, sender=1))
+            got = await peers.next(RequeryMsg)
+            assert got is not None, robot.log_tail()
+            key, again = got
+            assert key == peers.keys.chain(1, 0)  # to robot 1 alone
+            assert msgspec.structs.replace(again, hops=(), fanout=False) == \
+                msgspec.structs.replace(out, hops=(), fanout=False)
+            assert again.fanout and [(h.src, h.dst) for h in again.hops] == [(0, 1)]
+            # Robot 1 answers round 1; a recall now has its entry: nothing to send again.
+            peers.send(peers.keys.chain(0, 1), BundleMsg(
+                episode=SEED, step=0, round=1, sender=1, hops=(),
+                entries=(Entry(robot=1, round=1, action=Velocity(0.1, 0.0)),)))
+            got = await peers.next(DecisionMsg)
+            assert got is not None, robot.log_tail()
+            assert got[1].actions[1] in (Velocity(0.1, 0.0), Velocity(0.2, 0.0))
+    line = _exit_line(tmp_path, 0)
+    assert line["dropped"] == {}
+    stats = line["stats"]
+    assert stats["requeries_resent"] == 1 and stats["recalls_unanswered"] == 1
+
+
+class LossyRobot:
+    """Robot ``rid`` of ``run``, scripted, on a team of real robots: its bundle of each step's
+    first observation is "lost"; on a repeat it sends it (with the goal velocity, the
+    method of its teammates); a child's bundle it passes up at once; a decision brings its
+    command."""
+
+    def __init__(self, connect: list[str], run: str, rid: int) -> None:
+        self.connect, self.keys, self.id = connect, Keys(run), rid
+        self.codec = Codec()
+        self.seen: list[ObsMsg] = []
+        self.held: list[BundleMsg] = []  # a child's, come before our observation
+        self.t: Transport | None = None
+
+    async def __aenter__(self) -> LossyRobot:
+        self.t = await Transport.open(ZenohConfig(connect=self.connect))
+        self.t.subscribe(self.keys.obs(self.id), self._on_obs)
+        self.t.subscribe(self.keys.chain_all_in, self._on_decision)
+        self.t.subscribe(self.keys.chain_in(self.id), self._on_decision)
+        self.t.declare_token(self.keys.alive("robot", self.id))
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        assert self.t is not None
+        await self.t.close()
+
+    def _bundle(self, msg: ObsMsg, entries: tuple[Entry, ...]) -> None:
+        order = chainlib.chain_order({m.id: (m.px, m.py) for m in msg.team},
+                                     [m.id for m in msg.team])
+        par = chainlib.parent(order, self.id)
+        assert par is not None, order
+        assert self.t is not None
+        self.t.publish(self.keys.chain(par, self.id), self.codec.encode(BundleMsg(
+            episode=msg.episode, step=msg.step, round=0, sender=self.id, entries=entries,
+            hops=())))
+
+    def _on_obs(self, key: str, payload: bytes) -> None:
+        msg = self.codec.decode(payload, (ObsMsg,))
+        assert msg is not None, key
+        self.seen.append(msg)
+        for b in [b for b in self.held if b.step == msg.step]:
+            self.held.remove(b)
+            self._bundle(msg, b.entries)
+        if msg.repeat == 0:
+            return  # our own bundle "lost"
+        me = msg.obs.me
+        goal = Velocity(*goal_velocity(me.px, me.py, me.gx, me.gy, me.v_pref, msg.obs.dt))
+        self._bundle(msg, (Entry(robot=self.id, round=0, obs=msg.obs, action=goal),))
+
+    def _on_decision(self, key: str, payload: bytes) -> None:
+        msg = self.codec.decode(payload, (DecisionMsg, RequeryMsg, BundleMsg))
+        if isinstance(msg, BundleMsg):  # from our child: pass it up (once we know the step)
+            obs = [m for m in self.seen if m.step == msg.step]
+            if obs:
+                self._bundle(obs[0], msg.entries)
+            else:
+                self.held.append(msg)
+            return
+        if not isinstance(msg, DecisionMsg) or self.id not in msg.actions:
+            return
+        assert self.t is not None
+        self.t.publish(self.keys.cmd(self.id), self.codec.encode(CmdMsg(
+            episode=msg.episode, step=msg.step, robot=self.id, action=msg.actions[self.id],
+            leader=msg.leader)))
+
+
+async def _run_team(router: list[str], tmp: Path, run: str, cfg: Config
+                    ) -> tuple[object, LossyRobot]:
+    """A real simulator and real robots 0 and 1, with robot 2 a LossyRobot."""
+    cfg = msgspec.structs.replace(cfg, zenoh=msgspec.structs.replace(
+        cfg.zenoh, mode="client", connect=list(router)))
+    conf = write_config_json(cfg, tmp / f"{run}.json")
+    record = tmp / f"{run}.msgpack"
+    async with LossyRobot(router, run, 2) as tail:
+        robots = [start_child(f"robot{r}", samalm_argv(
+            "robot", "--config-json", str(conf), "--run", run, "--id", str(r)),
+            log_path=tmp / f"{run}-robot{r}.log") for r in (0, 1)]
+        sim = start_child("sim", samalm_argv("sim", "--config-json", str(conf), "--run", run,
+                                             "--record", str(record)),
+                          log_path=tmp / f"{run}-sim.log")
+        try:
+            assert await sim.wait(120.0) == 0, sim.log_tail()
+            for r in robots:
+                assert await r.wait(20.0) == 0, r.log_tail()
+        finally:
+            await stop_children([sim, *robots])
+    return read_record(record), tail
+
+
+async def test_a_lost_bundle_costs_a_tenth_of_the_deadline_not_the_round(router, tmp_path,
+                                                                         figure):
+    # Real simulator and robots 0 and 1; robot 2's bundle of every step is lost, and sent
+    # again on the simulator's idle repeat, after max(resend_s, 10 s / 10) = 1 s.
+    cfg = _sim_config("runtime.step_deadline_s=10", "runtime.resend_s=0.5",
+                      "sim.time_limit=0.5")
+    rec, tail = await _run_team(router, tmp_path, "fz-resend-bundle-e2e", cfg)
+    assert rec.status == "completed", rec.error
+    steps = [d for d in rec.decisions if "commands" in d]
+    assert steps
+    for d in steps:
+        assert sorted(d["commands"]) == ["0", "1", "2"] and d["sim_fallback"] == []
+        assert d["commands"]["2"]["source"] == "decision"  # the leader had its entry
+        assert "2" in d["sim"]["obs_resent"]
+        assert 0.9 <= d["sim"]["wait_s"] < 5.0, d["sim"]  # the collect would wait ~8 s
+    assert all(not m.team_commanded for m in tail.seen if m.repeat > 0)
+    figure("step wait with a lost bundle, deadline 10 s (s, max)",
+           max(d["sim"]["wait_s"] for d in steps))
+
+
+async def test_without_resend_a_lost_bundle_costs_the_round(router, tmp_path, figure):
+    # The control: with resend_s=0 nobody re-sends, the leader decides at its collect
+    # deadline without robot 2, whose entry never comes.
+    cfg = _sim_config("runtime.step_deadline_s=10", "runtime.resend_s=0", "sim.time_limit=0.3")
+    rec, _ = await _run_team(router, tmp_path, "fz-resend-bundle-off", cfg)
+    assert rec.status == "completed", rec.error
+    steps = [d for d in rec.decisions if "commands" in d]
+    assert steps and all(d["sim"]["wait_s"] >= 5.0 for d in steps), steps
+    # The leader decided without robot 2, which then got nothing to execute.
+    assert all(d["sim_fallback"] == [2] and "obs_resent" not in d["sim"] for d in steps)
+    figure("step wait with a lost bundle, resend_s=0, deadline 10 s (s, min)",
+           min(d["sim"]["wait_s"] for d in steps))
