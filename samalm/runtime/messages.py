@@ -50,7 +50,9 @@ __all__ = [
     "TraceMsg",
 ]
 
-VERSION = 2  # 2: the re-sends (ObsMsg.repeat and .team_commanded, CmdMsg.repeat, RecallMsg)
+# 2: the re-sends (ObsMsg.repeat and .team_commanded, CmdMsg.repeat, RecallMsg);
+# 3: the re-sends of bundles and re-queries (BundleMsg.repeat, RecallMsg.round)
+VERSION = 3
 MAX_BYTES = 4 * 1024 * 1024  # a bundle of 50 robots stays far below this
 
 
@@ -145,6 +147,7 @@ class BundleMsg(_Base, tag="bundle"):
     sender: int
     entries: tuple[Entry, ...]
     hops: tuple[Hop, ...]
+    repeat: int = 0  # >0: sent again on the simulator's n-th re-sent observation
 
 
 class FeedbackWire(msgspec.Struct, frozen=True, forbid_unknown_fields=True, array_like=True):
@@ -193,6 +196,7 @@ class RecallMsg(_Base, tag="recall"):
     episode: int
     step: int
     sender: int
+    round: int = 0  # the latest round whose re-query reached me: send a later one, if any
 
 
 class TraceMsg(_Base, tag="trace"):

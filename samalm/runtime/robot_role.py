@@ -40,8 +40,8 @@ asks the leader for it when the others have commanded (``RecallMsg``), and the l
 it again to that robot alone; a robot whose first observation was lost starts the step then,
 with the budget left. While nobody has commanded (the simulator re-sends then only every tenth
 of the step deadline), a robot that has forwarded its bundle sends it again, and one with
-nothing in flight asks the leader for the round's re-query, which the leader sends again
-unless that robot's entry came: a lost bundle or re-query costs that tenth, not the round.
+nothing in flight asks the leader for a re-query later than the last it had, which the
+leader sends again: a lost bundle or re-query costs that tenth, not the round.
 
 Lifetime: a robot serves the episodes of its namespace (one, or a batch of ``samalm sim
 --seeds``), resetting its memory between them, and exits 0 after the result of the last one;
@@ -331,9 +331,9 @@ class RobotNode:
             # leader, ignores it).
             self._recall(st)
         else:
-            self._on_idle_repeat(st)
+            self._on_idle_repeat(st, msg.repeat)
 
-    def _on_idle_repeat(self, st: StepState) -> None:
+    def _on_idle_repeat(self, st: StepState, repeat: int) -> None:
         """Nobody has commanded yet. Mostly the LLMs are slow; but if our bundle or the
         leader's re-query was lost, the round would wait for its deadline. So once this robot
         has nothing left to wait for below it, it sends its bundle again (its parent takes a
@@ -343,7 +343,7 @@ class RobotNode:
         if rs is None:
             return
         if rs.forwarded_to is not None:
-            self._resend_bundle(st, rs)
+            self._resend_bundle(st, rs, repeat)
         elif not (rs.index > 0 and rs.leader == -1):
             return  # our own proposal or our child's bundle is still to come
         # (else: a re-query round known only from our child's bundle: its re-query was lost)
@@ -351,9 +351,12 @@ class RobotNode:
 
     def _recall(self, st: StepState) -> None:
         self.stats["recalls_sent"] += 1
-        self._send(st.chain[0], RecallMsg(episode=self._ep(), step=st.step, sender=self.id))
+        # A round opened only by our child's bundle (leader -1) is one whose re-query we lack.
+        heard = max((i for i, r in st.rounds.items() if i == 0 or r.leader != -1), default=0)
+        self._send(st.chain[0], RecallMsg(episode=self._ep(), step=st.step, sender=self.id,
+                                          round=heard))
 
-    def _resend_bundle(self, st: StepState, rs: RoundState) -> None:
+    def _resend_bundle(self, st: StepState, rs: RoundState, repeat: int) -> None:
         par = chainlib.parent(st.chain, self.id, direct=self.direct_uplink)
         if par is None or (not rs.entries and self.direct_uplink):
             return  # (an empty bundle up the chain tells the parent not to wait for us)
@@ -362,7 +365,8 @@ class RobotNode:
         self.stats["bundles_resent"] += 1
         self._send(par, BundleMsg(episode=self._ep(), step=st.step, round=rs.index,
                                   sender=self.id, entries=tuple(e for _, e in sorted(
-                                      rs.entries.items())), hops=tuple(rs.hops)))
+                                      rs.entries.items())), hops=tuple(rs.hops),
+                                  repeat=repeat))
 
     def _chain(self, st: StepState) -> list[int]:
         members = [r for r in st.team if r not in self.gone]
@@ -486,6 +490,8 @@ class RobotNode:
                 self.keys.chain_sender(key, self.id) != msg.sender:
             self.codec.drop("sender")  # robot 1 may not speak for robot 2
             return
+        if isinstance(msg, RequeryMsg) and msg.fanout:
+            self.stats["requeries_recalled"] += 1  # on our own key: the answer to a recall
         self._on_chain_msg(msg)
 
     def _this_episode(self, msg: Any) -> bool:
@@ -525,8 +531,7 @@ class RobotNode:
 
     def _on_recall(self, st: StepState, msg: RecallMsg) -> None:
         """Send the robot what it may have lost of ours: the decision, or while we are still
-        deciding, the re-query of the round in flight (unless its entry for that round came:
-        then it had the re-query)."""
+        deciding, the re-query of the round in flight, if it is later than the robot's."""
         if st.decision is not None and msg.sender in st.decision.chain:
             self.stats["decisions_resent"] += 1
             hop = Hop("decision", 0, self.id, msg.sender, time.time())
@@ -535,8 +540,8 @@ class RobotNode:
         rs = st.rounds[max(st.rounds)] if st.leading and st.decision is None and st.rounds \
             else None
         req = None if rs is None else rs.requery
-        if req is None or msg.sender not in req.chain or msg.sender in rs.entries:
-            # Nothing they lack: no decision or re-query of ours yet, or their entry came.
+        if req is None or msg.sender not in req.chain or rs.index <= msg.round:
+            # Nothing they lack: no decision or re-query of ours yet, or they have it.
             self.stats["recalls_unanswered"] += 1
             return
         self.stats["requeries_resent"] += 1
@@ -553,6 +558,8 @@ class RobotNode:
                 rs.entries.get(e.robot) == e for e in msg.entries):
             self.stats["bundles_redundant"] += 1  # a re-send of one that came (idle repeat)
             return
+        if msg.repeat:
+            self.stats["bundles_recovered"] += 1  # the first copy was lost (or late)
         rs.senders.add(msg.sender)
         for e in msg.entries:
             if e.round != msg.round or e.robot not in st.team:

@@ -56,7 +56,7 @@ from samalm.sim.env import CrowdEnv
 from samalm.sim.records import read_record
 from samalm.state import Velocity
 from tests.faults.helpers import short_config
-from tests.helpers.llm_servers import fake_llm_server
+from tests.helpers.llm_servers import fake_llm_server, fake_stats
 
 pytestmark = pytest.mark.slow
 
@@ -383,14 +383,14 @@ async def test_a_robot_whose_decision_was_lost_recalls_it(router, tmp_path):
         got = await peers.next(RecallMsg)
         assert got is not None, robot.log_tail()
         again = [m for k, m in peers.got if isinstance(m, BundleMsg)]
-        assert again == [bundle, bundle], again
+        assert again == [bundle, msgspec.structs.replace(bundle, repeat=1)], again
         # No decision came, and the others commanded: the simulator asks robot 1 again.
         peers.send(peers.keys.obs(1), msgspec.structs.replace(
             first, repeat=2, step_deadline_s=18.0, team_commanded=True))
         got = await peers.next(RecallMsg)
         assert got is not None, robot.log_tail()
         assert got[0] == peers.keys.chain(0, 1)
-        assert (got[1].step, got[1].sender, got[1].episode) == (0, 1, SEED)
+        assert (got[1].step, got[1].sender, got[1].episode, got[1].round) == (0, 1, SEED, 0)
         decided = Velocity(0.3, 0.1)
         peers.send(peers.keys.chain(1, 0), DecisionMsg(
             episode=SEED, step=0, sender=0, leader=0, chain=(0, 1),
@@ -462,7 +462,7 @@ async def test_a_lost_bundle_or_requery_is_sent_again_on_an_idle_repeat(router, 
             first, repeat=1, step_deadline_s=19.0))
         got = await peers.next(BundleMsg)
         assert got is not None, robot.log_tail()
-        assert got == (peers.keys.chain(0, 1), up)
+        assert got == (peers.keys.chain(0, 1), msgspec.structs.replace(up, repeat=1))
         # Round 1: robot 2 had the re-query and answers; robot 1's copy was lost, so it
         # holds robot 2's entry (it may be asked to propose too) ...
         tail1 = Entry(robot=2, round=1, action=Velocity(0.2, 0.0))
@@ -475,6 +475,7 @@ async def test_a_lost_bundle_or_requery_is_sent_again_on_an_idle_repeat(router, 
             first, repeat=2, step_deadline_s=18.0))
         got = await peers.next(RecallMsg)
         assert got is not None, robot.log_tail()
+        assert got[1].round == 0  # the last re-query it had: none
         assert not [m for _, m in peers.got[n:] if isinstance(m, BundleMsg)]
         # The leader sends the re-query to robot 1 alone (only robot 2 is asked): robot 1
         # forwards robot 2's entry at once.
@@ -503,6 +504,7 @@ async def test_a_lost_bundle_or_requery_is_sent_again_on_an_idle_repeat(router, 
     stats = line["stats"]
     assert stats["bundles_resent"] == 1 and stats["recalls_sent"] == 2
     assert stats["bundles_redundant"] == 1 and stats["requeries_redundant"] == 1
+    assert stats["requeries_recalled"] == 2 and "bundles_recovered" not in stats
 
 
 async def test_a_leader_sends_a_recalled_requery_again(router, tmp_path):
@@ -517,7 +519,12 @@ async def test_a_leader_sends_a_recalled_requery_again(router, tmp_path):
         async with _real_robot(router, tmp_path, run, 0, conf, played=(1,)) as (peers, robot):
             peers.send(peers.keys.obs(0), ObsMsg(episode=SEED, step=0, obs=later[0],
                                                  team=team, step_deadline_s=20.0))
-            # A recall before any re-query: nothing to send again.
+            # Once the leader has the step (its own call reached the LLM), a recall before
+            # any re-query: nothing to send again. (Sooner, it is dropped as stale.)
+            end = time.monotonic() + 20.0
+            while (await asyncio.to_thread(fake_stats, url))["chat_requests"] < 1 and \
+                    time.monotonic() < end:
+                await asyncio.sleep(0.05)
             peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=0, sender=1))
             mine = Entry(robot=1, round=0, obs=later[1], action=Velocity(0.2, 0.0),
                          score=10.0, reason="too close")  # low: robot 1 is re-queried
@@ -536,7 +543,10 @@ async def test_a_leader_sends_a_recalled_requery_again(router, tmp_path):
             assert msgspec.structs.replace(again, hops=(), fanout=False) == \
                 msgspec.structs.replace(out, hops=(), fanout=False)
             assert again.fanout and [(h.src, h.dst) for h in again.hops] == [(0, 1)]
-            # Robot 1 answers round 1; a recall now has its entry: nothing to send again.
+            # A recall from a robot that has round 1's re-query: nothing to send again.
+            peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=0, sender=1,
+                                                         round=1))
+            # Robot 1 answers round 1.
             peers.send(peers.keys.chain(0, 1), BundleMsg(
                 episode=SEED, step=0, round=1, sender=1, hops=(),
                 entries=(Entry(robot=1, round=1, action=Velocity(0.1, 0.0)),)))
@@ -546,7 +556,7 @@ async def test_a_leader_sends_a_recalled_requery_again(router, tmp_path):
     line = _exit_line(tmp_path, 0)
     assert line["dropped"] == {}
     stats = line["stats"]
-    assert stats["requeries_resent"] == 1 and stats["recalls_unanswered"] == 1
+    assert stats["requeries_resent"] == 1 and stats["recalls_unanswered"] == 2
 
 
 class LossyRobot:
@@ -574,7 +584,7 @@ class LossyRobot:
         assert self.t is not None
         await self.t.close()
 
-    def _bundle(self, msg: ObsMsg, entries: tuple[Entry, ...]) -> None:
+    def _bundle(self, msg: ObsMsg, entries: tuple[Entry, ...], repeat: int = 0) -> None:
         order = chainlib.chain_order({m.id: (m.px, m.py) for m in msg.team},
                                      [m.id for m in msg.team])
         par = chainlib.parent(order, self.id)
@@ -582,7 +592,7 @@ class LossyRobot:
         assert self.t is not None
         self.t.publish(self.keys.chain(par, self.id), self.codec.encode(BundleMsg(
             episode=msg.episode, step=msg.step, round=0, sender=self.id, entries=entries,
-            hops=())))
+            hops=(), repeat=repeat)))
 
     def _on_obs(self, key: str, payload: bytes) -> None:
         msg = self.codec.decode(payload, (ObsMsg,))
@@ -595,7 +605,8 @@ class LossyRobot:
             return  # our own bundle "lost"
         me = msg.obs.me
         goal = Velocity(*goal_velocity(me.px, me.py, me.gx, me.gy, me.v_pref, msg.obs.dt))
-        self._bundle(msg, (Entry(robot=self.id, round=0, obs=msg.obs, action=goal),))
+        self._bundle(msg, (Entry(robot=self.id, round=0, obs=msg.obs, action=goal),),
+                     repeat=msg.repeat)
 
     def _on_decision(self, key: str, payload: bytes) -> None:
         msg = self.codec.decode(payload, (DecisionMsg, RequeryMsg, BundleMsg))
@@ -624,7 +635,8 @@ async def _run_team(router: list[str], tmp: Path, run: str, cfg: Config
     async with LossyRobot(router, run, 2) as tail:
         robots = [start_child(f"robot{r}", samalm_argv(
             "robot", "--config-json", str(conf), "--run", run, "--id", str(r)),
-            log_path=tmp / f"{run}-robot{r}.log") for r in (0, 1)]
+            log_path=tmp / f"{run}-robot{r}.log", env={"SAMALM_LOG_LEVEL": "info"})
+            for r in (0, 1)]
         sim = start_child("sim", samalm_argv("sim", "--config-json", str(conf), "--run", run,
                                              "--record", str(record)),
                           log_path=tmp / f"{run}-sim.log")
@@ -653,6 +665,15 @@ async def test_a_lost_bundle_costs_a_tenth_of_the_deadline_not_the_round(router,
         assert "2" in d["sim"]["obs_resent"]
         assert 0.9 <= d["sim"]["wait_s"] < 5.0, d["sim"]  # the collect would wait ~8 s
     assert all(not m.team_commanded for m in tail.seen if m.repeat > 0)
+    # Robot 2's parent took each repeat as a bundle it had lost.
+    recovered = 0
+    for r in (0, 1):
+        lines = [json.loads(x) for x in (tmp_path / f"fz-resend-bundle-e2e-robot{r}.log")
+                 .read_text().splitlines() if x.startswith("{")]
+        exits = [x for x in lines if x.get("event") == "robot_exit"]
+        assert exits and exits[0]["dropped"] == {}, exits
+        recovered += exits[0]["stats"].get("bundles_recovered", 0)
+    assert recovered == len(steps)
     figure("step wait with a lost bundle, deadline 10 s (s, max)",
            max(d["sim"]["wait_s"] for d in steps))
 
