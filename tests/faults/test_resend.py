@@ -27,6 +27,7 @@ import json
 import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import pytest
@@ -320,6 +321,18 @@ async def _real_robot(router: list[str], tmp: Path, run: str, rid: int, conf: Pa
             await stop_children([robot])
 
 
+async def _fanout_after_bundle(peers: ScriptedPeers, leader: Child, kind: type, mine: Entry
+                               ) -> Any:
+    """Robot 1's (scripted) bundle of round 0 with ``mine``; the real leader's next fanout
+    message of ``kind``, "lost" on its way to robot 1."""
+    peers.send(peers.keys.chain(0, 1), BundleMsg(
+        episode=SEED, step=0, round=0, sender=1, entries=(mine,), hops=()))
+    got = await peers.next(kind)
+    assert got is not None, leader.log_tail()
+    assert got[0] == peers.keys.chain_all(0)
+    return got[1]
+
+
 def _exit_line(tmp: Path, rid: int) -> dict:
     lines = [json.loads(x) for x in (tmp / f"robot{rid}.log").read_text().splitlines()
              if x.startswith("{")]
@@ -413,13 +426,8 @@ async def test_a_leader_sends_a_recalled_decision_again(router, tmp_path):
     async with _real_robot(router, tmp_path, run, 0, conf, played=(1,)) as (peers, robot):
         peers.send(peers.keys.obs(0), ObsMsg(episode=SEED, step=0, obs=obs[0], team=team,
                                              step_deadline_s=20.0))
-        mine = Entry(robot=1, round=0, obs=obs[1], action=Velocity(0.2, 0.0))
-        peers.send(peers.keys.chain(0, 1), BundleMsg(
-            episode=SEED, step=0, round=0, sender=1, entries=(mine,), hops=()))
-        got = await peers.next(DecisionMsg)
-        assert got is not None, robot.log_tail()
-        assert got[0] == peers.keys.chain_all(0)  # the fanout put, "lost" on its way
-        out = got[1]
+        out = await _fanout_after_bundle(peers, robot, DecisionMsg, Entry(
+            robot=1, round=0, obs=obs[1], action=Velocity(0.2, 0.0)))
         assert out.actions[1] == Velocity(0.2, 0.0)
         # A recall for a step the leader never had is dropped, and answers nothing.
         peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=7, sender=1))
@@ -526,14 +534,9 @@ async def test_a_leader_sends_a_recalled_requery_again(router, tmp_path):
                     time.monotonic() < end:
                 await asyncio.sleep(0.05)
             peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=0, sender=1))
-            mine = Entry(robot=1, round=0, obs=later[1], action=Velocity(0.2, 0.0),
-                         score=10.0, reason="too close")  # low: robot 1 is re-queried
-            peers.send(peers.keys.chain(0, 1), BundleMsg(
-                episode=SEED, step=0, round=0, sender=1, entries=(mine,), hops=()))
-            got = await peers.next(RequeryMsg)
-            assert got is not None, robot.log_tail()
-            assert got[0] == peers.keys.chain_all(0)  # the fanout put, "lost" on its way
-            out = got[1]
+            out = await _fanout_after_bundle(peers, robot, RequeryMsg, Entry(
+                robot=1, round=0, obs=later[1], action=Velocity(0.2, 0.0),
+                score=10.0, reason="too close"))  # low: robot 1 is re-queried
             assert out.round == 1 and 1 in out.requested
             peers.send(peers.keys.chain(0, 1), RecallMsg(episode=SEED, step=0, sender=1))
             got = await peers.next(RequeryMsg)
