@@ -189,9 +189,9 @@ class DecisionMsg(_Base, tag="decision"):
 
 
 class RecallMsg(_Base, tag="recall"):
-    """robot -> the leader of its chain: the simulator re-sent my observation of ``step`` and I
-    have nothing in flight; send again what I may have lost: the decision, or while you are
-    still deciding, the re-query of the round in flight."""
+    """robot -> the leader of its chain: the simulator re-sent my observation of ``step`` and
+    I am without the decision; send again what I may have lost: the decision, or while you
+    are still deciding, your latest re-query if it is later than ``round``."""
 
     episode: int
     step: int
