@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import signal
 import subprocess
 import sys
@@ -26,12 +27,14 @@ ECHO = textwrap.dedent("""
         t = await Transport.open(ZenohConfig(connect=[sys.argv[1]]))
         try:
             stop = asyncio.Event()
-            t.declare_token("samalm/t/alive/robot/7")
             def on_ping(key, payload):
                 if payload == b"quit":
                     stop.set()
                 t.publish("samalm/t/pong", payload[::-1])
             t.subscribe("samalm/t/ping", on_ping)
+            # The token last: it says the subscription is in place (the router has both, in
+            # this order, by the time a peer sees the token).
+            t.declare_token("samalm/t/alive/robot/7")
             await stop.wait()
         finally:
             await t.close()
@@ -57,9 +60,13 @@ async def test_pubsub_and_liveliness_between_processes(router_endpoint, tmp_path
         got: list[bytes] = []
         t.subscribe("samalm/t/pong", lambda k, p: got.append(p))
         await _wait_for(lambda: alive.get("samalm/t/alive/robot/7") is True, 20.0)
-        for i in range(200):  # more than the 256-sample default FIFO would hold undrained
-            t.publish("samalm/t/ping", f"m{i:03d}".encode())
-        await _wait_for(lambda: len(got) == 200)
+        sent = [f"m{i:03d}".encode() for i in range(200)]
+        for ping in sent:  # more than the 256-sample default FIFO would hold undrained
+            t.publish("samalm/t/ping", ping)
+        with contextlib.suppress(AssertionError):
+            await _wait_for(lambda: len(got) == 200)
+        missing = [p.decode() for p in sent if p[::-1] not in got]
+        assert not missing, f"{len(missing)} of 200 pongs missing: {missing[:20]}"
         assert got[0] == b"000m" and got[-1] == b"991m"
         echo.signal(signal.SIGKILL)
         await _wait_for(lambda: alive["samalm/t/alive/robot/7"] is False, 5.0)
