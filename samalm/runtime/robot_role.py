@@ -152,6 +152,9 @@ class StepState:
         self.cmd: CmdMsg | None = None  # as sent, to send again if the simulator asks
         self.decision: DecisionMsg | None = None  # leading: as decided, for a RecallMsg
 
+    def latest_round(self) -> RoundState | None:
+        return self.rounds[max(self.rounds)] if self.rounds else None
+
 
 class RobotNode:
     """Robot ``robot_id`` of run ``run`` on an open :class:`Transport`."""
@@ -339,7 +342,7 @@ class RobotNode:
         has nothing left to wait for below it, it sends its bundle again (its parent takes a
         copy it already has as redundant) and asks the leader for a re-query it may have
         missed."""
-        rs = st.rounds[max(st.rounds)] if st.rounds else None
+        rs = st.latest_round()
         if rs is None:
             return
         if rs.forwarded_to is not None:
@@ -537,8 +540,7 @@ class RobotNode:
             hop = Hop("decision", 0, self.id, msg.sender, time.time())
             self._send(msg.sender, msgspec.structs.replace(st.decision, hops=(hop,)))
             return
-        rs = st.rounds[max(st.rounds)] if st.leading and st.decision is None and st.rounds \
-            else None
+        rs = st.latest_round() if st.leading and st.decision is None else None
         req = None if rs is None else rs.requery
         if req is None or msg.sender not in req.chain or rs.index <= msg.round:
             # Nothing they lack: no decision or re-query of ours yet, or they have it.
