@@ -7,6 +7,7 @@ Kinds (see :mod:`samalm.benchmarks` for what each measures)::
     samalm bench latency --json
     samalm bench sweep --cases 2 --json
     samalm bench llm --json
+    samalm bench soak --robots 5 --episodes 10 --steps 300 --json
 
 The fake LLM server these start is the TEST DOUBLE ``samalm llm fake``. Figures from these
 shared 2-core VMs are noisy (10-60 ms stalls): run a benchmark a few times and quote medians
@@ -22,6 +23,7 @@ import math
 import signal
 import sys
 from collections.abc import Coroutine
+from pathlib import Path
 from typing import Any
 
 from samalm.errors import ConfigError
@@ -120,6 +122,21 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, help="keep the eval folders here (default: temp)")
     p.add_argument("--json", action="store_true")
 
+    p = sub.add_parser("soak", help="a long run: memory, files, threads and step time vs "
+                       "steps, through one set of long-lived processes")
+    _team_args(p, 5)
+    p.set_defaults(steps=300, episodes=10)
+    p.add_argument("--latency", type=_nonneg_float("--latency"), default=0.0,
+                   help="fake LLM seconds per answer (default 0: the framework's own pace)")
+    p.add_argument("--rounds", type=_positive_int("--rounds"), default=1,
+                   help="rounds forced per step (default 1)")
+    p.add_argument("--method", default="samalm",
+                   choices=["samalm", "ablation", "centralized", "goal", "orca"])
+    p.add_argument("--sample-s", type=_nonneg_float("--sample-s"), default=1.0,
+                   help="seconds between samples of every process (default 1)")
+    p.add_argument("--out", default=None,
+                   help="keep the episode records and logs here (default: a temp folder)")
+
     p = sub.add_parser("llm", help="seconds and tokens per decision with the embedded model")
     p.add_argument("--url", default=None, help="an already running server (default: start one)")
     p.add_argument("--calls", type=_positive_int("--calls"), default=6)
@@ -185,6 +202,14 @@ def run(args: argparse.Namespace) -> int:
         out = run_sweep(cases=args.cases, presets=_csv(args.presets), methods=_csv(args.methods),
                         parallel=args.parallel, batch=args.batch, out=args.out)
         _lines_sweep(out)
+    elif kind == "soak":
+        from samalm.benchmarks.soak import run_soak
+
+        out = _run_async(run_soak(robots=args.robots, steps=args.steps, episodes=args.episodes,
+                                  latency=args.latency, rounds=args.rounds, method=args.method,
+                                  preset=args.preset, extra=args.set, sample_s=args.sample_s,
+                                  out_dir=None if args.out is None else Path(args.out)))
+        _lines_soak(out)
     elif kind == "llm":
         from samalm.benchmarks.llm import run_llm
 
@@ -273,3 +298,22 @@ def _lines_llm(o: dict[str, Any]) -> None:
     _p(f"  without prefix reuse {o.get('decision_s_no_cache')} s "
        f"(speed-up {o.get('cache_speedup')}); prefill {o.get('prefill_s')} s vs "
        f"{o.get('prefill_s_no_cache')} s")
+
+
+def _lines_soak(o: dict[str, Any]) -> None:
+    _p(f"soak: {o['robots']} robots, method {o['method']}, latency {o['latency_s']} s, "
+       f"{len(o['episodes'])} episode(s) of up to {o['steps_per_episode']} steps through one "
+       f"set of processes: {o['steps_measured']} steps in {o['wall_s']} s "
+       f"({o['degraded_steps']} degraded)")
+    _p(f"  step p50 first tenth {o['step_ms_first_tenth']} ms, last tenth "
+       f"{o['step_ms_last_tenth']} ms (drift {o.get('step_drift')})")
+    if o.get("cpu_ms_per_step_first_tenth"):
+        _p(f"  CPU ms per step, first tenth {o['cpu_ms_per_step_first_tenth']}")
+        _p(f"  CPU ms per step, last tenth  {o['cpu_ms_per_step_last_tenth']}")
+    for role, a in o["processes"].items():
+        w = a["worst"]
+        _p(f"  {role:6} x{a['processes']}: resident {w['rss_mib'][0]} -> {w['rss_mib'][1]} MiB, "
+           f"{w['growth_kib_per_1k_steps']} KiB per 1000 steps (the fastest-growing one, "
+           f"steps {w['steps_seen'][0]}-{w['steps_seen'][1]}); open files "
+           f"{a['fds_max'][0]} -> {a['fds_max'][1]}, threads {a['threads_max'][0]} -> "
+           f"{a['threads_max'][1]}")

@@ -46,6 +46,14 @@ def _rss_kib(pid: int) -> int:
         return 0
 
 
+def _count(path: str) -> int:
+    """Entries of a /proc directory (a process's open files, or its threads)."""
+    try:
+        return len(os.listdir(path))
+    except OSError:
+        return 0
+
+
 def _argv(pid: int) -> list[str]:
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
@@ -129,11 +137,16 @@ class CpuSampler:
     resident sets read then); between, a sample only re-reads open files.
     """
 
-    def __init__(self, period_s: float = 0.02, refresh_s: float = 0.25) -> None:
+    def __init__(self, period_s: float = 0.02, refresh_s: float = 0.25,
+                 series: bool = False) -> None:
         self.period_s = period_s
         self.refresh_s = refresh_s
         self.roles: dict[int, str] = {}
         self.rss_kib: dict[int, int] = {}  # the largest resident set seen, per pid
+        # With ``series``, each refresh also appends (wall time, {pid: (rss KiB, open fds,
+        # threads)}): what a soak reads for growth (benchmarks.soak).
+        self.series: list[tuple[float, dict[int, tuple[int, int, int]]]] | None = (
+            [] if series else None)
         # (wall time, {pid: (cpu_ns, wait_ns)}); a pid missing from a sample has exited.
         self.samples: list[tuple[float, dict[int, tuple[int, int]]]] = []
         self._procs: dict[int, _ThreadStats] = {}
@@ -162,6 +175,7 @@ class CpuSampler:
         self._me.refresh()
         todo = self._me.children()
         seen: set[int] = set()
+        snap: dict[int, tuple[int, int, int]] = {}
         while todo:
             pid = todo.pop()
             seen.add(pid)
@@ -173,12 +187,16 @@ class CpuSampler:
             rss = _rss_kib(pid)
             if rss > self.rss_kib.get(pid, 0):
                 self.rss_kib[pid] = rss
+            if self.series is not None and rss:
+                snap[pid] = (rss, _count(f"/proc/{pid}/fd"), _count(f"/proc/{pid}/task"))
             if self.roles.get(pid, "other") == "other":
                 # Seen between fork and exec, a child still shows the parent's argv.
                 self.roles[pid] = role_of(_argv(pid))
             todo += stats.children()
         for pid in set(self._procs) - seen:  # exited (a pid is not reused that fast)
             self._procs.pop(pid).close()
+        if self.series is not None:
+            self.series.append((time.time(), snap))
 
     def _loop(self) -> None:
         next_refresh = 0.0

@@ -108,6 +108,11 @@ class SimNode:
         self.traces: dict[int, dict[str, Any]] = {}
         self.details: dict[int, dict[detail_merge.DetailKey, DetailMsg]] = {}  # by step
         self.step_info: dict[int, dict[str, Any]] = {}
+        # The record's decisions of the steps whose traces and details can no longer come
+        # (``_recent``), merged and encoded once. A long episode then holds each past step as
+        # its record bytes, not as the decoded traces and prompts: 35 KiB of Python objects
+        # per step at 5 robots against 8 KiB of bytes (``samalm bench soak``).
+        self.sealed: list[msgspec.Raw] = []
         self.changed = asyncio.Event()
         self.detail_came = asyncio.Event()  # apart from `changed`: no command-wait wake-ups
         self.stop = asyncio.Event()
@@ -123,6 +128,7 @@ class SimNode:
         self.failed = set()
         self.cmds, self.latest, self.last_action = {}, {}, {}
         self.traces, self.step_info, self.details = {}, {}, {}
+        self.sealed = []
         self.step_times = []
 
     def start(self) -> None:
@@ -444,6 +450,21 @@ class SimNode:
             robots=tuple(TeamMember(i, p[0], p[1]) for i, p in enumerate(st.robot_pos)),
             humans=tuple(TeamMember(i, p[0], p[1]) for i, p in enumerate(st.human_pos)),
             events=msgspec.to_builtins(events))))
+        self._seal_old_steps()
+
+    def _seal_old_steps(self) -> None:
+        """Merge and encode every step older than ``_recent``'s window: nothing of it can
+        come any more (a late trace or detail is dropped as stale), so its record entry is
+        final."""
+        from samalm.sim.records import encode_part
+
+        oldest = self.env.step_index - 1 - 2 * self.cfg.runtime.decision_period
+        for step in sorted(s for s in {*self.step_info, *self.traces, *self.details}
+                           if s < oldest):
+            self.sealed.append(encode_part(self._decision(step)))
+            self.step_info.pop(step, None)
+            self.traces.pop(step, None)
+            self.details.pop(step, None)
 
     async def finish_traces(self) -> None:
         """Wait briefly for the decision trace of the last decided step, then its details.
@@ -461,18 +482,21 @@ class SimNode:
         await _wait_until(lambda: expected <= self.details.get(last, {}).keys(),
                           self.detail_came, TRACE_WAIT_S)
 
-    def decisions(self) -> list[dict[str, Any]]:
-        out = []
-        for step in sorted(set(self.step_info) | set(self.traces) | set(self.details)):
-            d: dict[str, Any] = {"step": step}
-            details = [(r, n, s, m.detail) for (r, n, s), m in self.details.get(step, {}).items()]
-            trace, late = detail_merge.merge_trace(self.traces.get(step, {}), details)
-            d.update(trace)
-            if late:  # proposals that missed their round: kept, so no LLM call goes unrecorded
-                d["late_details"] = late
-            d.update(self.step_info.get(step, {}))
-            out.append(d)
-        return out
+    def decisions(self) -> list[Any]:
+        """The record's decisions in step order: the sealed steps' bytes (``msgspec.Raw``,
+        encoded inline as they are), then the recent steps' mappings."""
+        recent = sorted(set(self.step_info) | set(self.traces) | set(self.details))
+        return [*self.sealed, *(self._decision(step) for step in recent)]
+
+    def _decision(self, step: int) -> dict[str, Any]:
+        d: dict[str, Any] = {"step": step}
+        details = [(r, n, s, m.detail) for (r, n, s), m in self.details.get(step, {}).items()]
+        trace, late = detail_merge.merge_trace(self.traces.get(step, {}), details)
+        d.update(trace)
+        if late:  # proposals that missed their round: kept, so no LLM call goes unrecorded
+            d["late_details"] = late
+        d.update(self.step_info.get(step, {}))
+        return d
 
 
 async def _wait_until(done: Callable[[], bool], event: asyncio.Event, timeout_s: float) -> None:

@@ -309,14 +309,18 @@ class CrowdEnv:
 
     def record(
         self,
-        decisions: list[dict[str, Any]] | None = None,
+        decisions: list[Any] | None = None,
         status: str = "completed",
         *,
         name: str = "",
         config: dict[str, Any] | None = None,
         error: str = "",
     ) -> EpisodeRecord:
-        """The episode as an :class:`EpisodeRecord` (write it with ``write_record``)."""
+        """The episode as an :class:`EpisodeRecord` (write it with ``write_record``).
+
+        ``decisions``: one mapping per step, or its bytes from ``records.encode_part`` (the
+        simulator's finished steps), which the record's encoder writes as they are.
+        """
         if self.seed is None:
             raise RuntimeError("record(): call reset(seed) first")
         return EpisodeRecord(

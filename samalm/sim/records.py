@@ -29,6 +29,7 @@ __all__ = [
     "RecordError",
     "StepState",
     "decode_record",
+    "encode_part",
     "encode_record",
     "read_record",
     "recompute_metrics",
@@ -96,6 +97,12 @@ _version_decoder = msgspec.msgpack.Decoder(_VersionOnly)
 def encode_record(record: EpisodeRecord) -> bytes:
     """The exact bytes written to disk (deterministic for a given record)."""
     return _encoder.encode(record)
+
+
+def encode_part(obj: Any) -> msgspec.Raw:
+    """``obj`` encoded as :func:`encode_record` encodes it inside a record: a record holding
+    the ``Raw`` has the same bytes as one holding ``obj``."""
+    return msgspec.Raw(_encoder.encode(obj))
 
 
 def decode_record(data: bytes, *, source: str = "record") -> EpisodeRecord:

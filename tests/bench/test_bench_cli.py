@@ -7,6 +7,7 @@ the LLM latency it waits for, so ratio >= 1; the fake server saw the calls; coun
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -92,6 +93,36 @@ def test_latency_smoke():
     assert out["robots"] == 1 and out["method"] == "goal"
     assert 0 < out["p50_ms"] <= out["p90_ms"] <= out["p99_ms"]
     assert out["rtt_ms"]["n"] == 19  # steps 1..19
+
+
+def test_soak_smoke():
+    """Two episodes of 40 steps through one set of processes: every role sampled after the
+    warm-up, the steps placed, and the processes the same pids throughout (a batch)."""
+    rc, out, err = bench("soak", "--robots", "2", "--episodes", "2", "--steps", "40",
+                         "--sample-s", "0.2", "--json")
+    assert rc == 0, err
+    assert [e["status"] for e in out["episodes"]] == ["completed", "completed"]
+    assert [e["steps"] for e in out["episodes"]] == [40, 40]  # the arena outlasts the steps
+    assert out["steps_measured"] == 2 * 39 and out["warmup_steps"] == 8
+    procs = out["processes"]
+    assert sorted(procs) == ["llm", "robot", "router", "sim"], procs
+    assert procs["robot"]["processes"] == 2 and procs["sim"]["processes"] == 1
+    for role, a in procs.items():
+        w = a["worst"]
+        assert w["samples"] >= 2, (role, w)
+        assert 8 <= w["steps_seen"][0] <= w["steps_seen"][1] <= 78, (role, w)
+        assert all(x > 10 for x in w["rss_mib"]), (role, w)  # a Python process or zenohd
+        assert min(a["threads_max"]) >= 1 and min(a["fds_max"]) >= 3, (role, a)
+        assert math.isfinite(w["growth_kib_per_1k_steps"])
+    assert out["step_ms_first_tenth"] > 0 and out["step_ms_last_tenth"] > 0
+    assert out["step_drift"] == pytest.approx(out["step_ms_last_tenth"]
+                                              / out["step_ms_first_tenth"], rel=0.01)
+    assert "KiB per 1000 steps" in err
+    for args, needle in ((["--robots", "1"], "--robots"), (["--sample-s", "0"], "--sample-s")):
+        proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "soak", *args],
+                              capture_output=True, text=True, timeout=60, check=False)
+        assert proc.returncode == 2 and needle in proc.stderr, (args, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
 
 
 def test_bad_input_is_one_line():

@@ -7,7 +7,7 @@ import importlib
 
 import pytest
 
-MODULES = ["anatomy", "counter", "cpu", "llm", "setup", "stats", "step", "sweep"]
+MODULES = ["anatomy", "counter", "cpu", "llm", "setup", "soak", "stats", "step", "sweep"]
 
 
 @pytest.mark.parametrize("name", MODULES)

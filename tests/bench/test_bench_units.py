@@ -219,6 +219,80 @@ def test_cpu_sampler_reads_a_real_child_and_a_thread_it_started_late():
     assert len(os.listdir("/proc/self/fd")) == fds_before
 
 
+_FILE_OPENER = """
+import sys, tempfile, time
+held = []
+print(flush=True)
+for _ in range(8):
+    held.append(tempfile.TemporaryFile())
+    time.sleep(0.05)
+time.sleep(30)
+"""
+
+
+def test_cpu_sampler_series_sees_a_child_open_files():
+    """With ``series`` each refresh records every descendant's resident set, open files and
+    threads: a child that opens 8 files one by one must show them in the series."""
+    import subprocess
+    import sys
+    import time
+
+    from samalm.benchmarks.cpu import CpuSampler
+
+    child = subprocess.Popen([sys.executable, "-c", _FILE_OPENER], stdout=subprocess.PIPE,
+                             text=True)
+    try:
+        child.stdout.readline()
+        with CpuSampler(period_s=0.02, refresh_s=0.05, series=True) as sampler:
+            time.sleep(0.8)
+        mine = [snap[child.pid] for _, snap in sampler.series if child.pid in snap]
+    finally:
+        child.kill()
+        child.wait()
+        child.stdout.close()
+    assert len(mine) >= 5
+    assert mine[-1][1] - mine[0][1] >= 6  # open files grew by the files it opened
+    assert all(rss > 0 and threads >= 1 for rss, _, threads in mine)
+
+
+def test_soak_summary_finds_the_growing_process_and_the_drift():
+    from samalm.benchmarks.soak import summarize
+
+    walls = [1000.0 + 0.01 * i for i in range(1000)]  # 1 000 steps over 10 s
+    step_walls = [0.010] * 500 + [0.020] * 500
+    roles = {1: "robot", 2: "robot", 3: "sim", 99: "other"}
+    series = []
+    for k in range(41):  # every 0.25 s from t = 1000
+        t = 1000.0 + 0.25 * k
+        done = min(1000, int(25 * k) + 1)
+        series.append((t, {1: (50_000 + 2 * done, 30, 14),  # 2 KiB per step
+                           2: (60_000, 30 + (k > 20), 14),
+                           3: (80_000, 20, 12), 99: (1, 1, 1)}))
+    out = summarize(series, roles, walls, step_walls)
+    assert out["steps_measured"] == 1000 and out["warmup_steps"] == 100
+    robot = out["processes"]["robot"]
+    assert robot["processes"] == 2
+    assert robot["worst"]["pid"] == 1
+    assert robot["worst"]["growth_kib_per_1k_steps"] == pytest.approx(2000.0, rel=0.01)
+    assert robot["worst"]["steps_seen"][0] >= 100  # the warm-up tenth is left out
+    assert robot["fds_max"] == [30, 31] and robot["threads_max"] == [14, 14]
+    sim = out["processes"]["sim"]
+    assert sim["worst"]["growth_kib_per_1k_steps"] == 0.0 and sim["processes"] == 1
+    assert "other" not in out["processes"]
+    assert out["step_ms_first_tenth"] == 10.0 and out["step_ms_last_tenth"] == 20.0
+    assert out["step_drift"] == 2.0
+
+
+def test_soak_radius_outlasts_the_steps():
+    from samalm.benchmarks.soak import soak_radius
+    from samalm.config import ROBOT_TYPES
+
+    v = max(t.v_pref for t in ROBOT_TYPES.values())
+    for steps in (40, 300, 3000):
+        r = soak_radius(steps, dt=0.25, v_max=v)
+        assert 2 * r / (v * 0.25) > steps  # the fastest robot cannot cross in time
+
+
 def test_decision_walls_from_command_hops():
     from samalm.benchmarks.cpu import decision_walls
 

@@ -243,6 +243,40 @@ def test_sim_record_holds_the_merged_details_and_the_late_ones():
     assert d["commands"] == {}
 
 
+def test_sim_seals_finished_steps_into_the_same_record_bytes():
+    """Steps that fell out of the window in which their traces and details may still come
+    are merged and encoded as they go (a long episode holds bytes, not decoded prompts), and
+    the record is byte for byte the one built from every step at the end."""
+    from samalm.sim.policies import goal_policy
+    from samalm.sim.records import encode_record
+
+    node, unsealed = _sim(), _sim()
+    light, detail = split_entry(_entry(1), keep_text=False, seq=0)
+    for step in range(8):
+        for n in (node, unsealed):
+            n.traces[step] = {**_trace([light]), "step": step}
+            n.step_info[step] = {"commands": {}, "sim": {"wait_s": 0.01 * step}}
+            n._on_detail(n.keys.detail(1), _payload(n, step=step, detail=detail))
+        # After step k the window is k - 2 .. k + 1 (1 + 2 x decision_period steps back).
+        expected_sealed = max(0, step - 3)
+        assert len(node.sealed) == expected_sealed
+        assert sorted(node.traces) == list(range(expected_sealed, step + 1))
+        assert sorted(node.details) == list(range(expected_sealed, step + 1))
+        # One simulator step, as _step takes it (the unsealed node only keeps stepping).
+        for n in (node, unsealed):
+            n.obs, _, _ = n.env.step({r: goal_policy(o) for r, o in n.obs.items()})
+        node._seal_old_steps()
+    assert len(node.sealed) == 8 - 3 and not unsealed.sealed
+    # A detail of a sealed step is stale now, as it was before sealing existed.
+    node._on_detail(node.keys.detail(1), _payload(node, step=1, seq=1, detail=detail))
+    assert node.codec.dropped["stale"] == 1
+    got = node.env.record(node.decisions(), name="t")
+    want = unsealed.env.record(unsealed.decisions(), name="t")
+    assert encode_record(got) == encode_record(want)
+    assert [d["step"] for d in msgspec.msgpack.decode(encode_record(got)).get(
+        "decisions")] == list(range(8))
+
+
 @pytest.mark.parametrize("announced", [False, True])
 async def test_finish_traces_waits_for_announced_details_only(announced):
     node = _sim()
