@@ -305,6 +305,10 @@ def _lines_soak(o: dict[str, Any]) -> None:
        f"{len(o['episodes'])} episode(s) of up to {o['steps_per_episode']} steps through one "
        f"set of processes: {o['steps_measured']} steps in {o['wall_s']} s "
        f"({o['degraded_steps']} degraded)")
+    ends: dict[str, int] = {}
+    for e in o["episodes"]:
+        ends[e["ended"]] = ends.get(e["ended"], 0) + 1
+    _p(f"  episodes ended: {ends}")
     _p(f"  step p50 first tenth {o['step_ms_first_tenth']} ms, last tenth "
        f"{o['step_ms_last_tenth']} ms (drift {o.get('step_drift')})")
     if o.get("cpu_ms_per_step_first_tenth"):

@@ -132,6 +132,15 @@ def summarize(series: Series, roles: dict[int, str], walls: list[float],
     return out
 
 
+def _ending(m: Any) -> str:
+    """How an episode ended: a collision or every robot arriving ends one early."""
+    if m.collision_human:
+        return "collision (human)"
+    if m.collision_robot or m.collision:
+        return "collision (robots)"
+    return "timeout" if m.timeout else ("success" if m.success else "other")
+
+
 def _cpu_window(samples: list[Any], roles: dict[int, str], walls: list[float], lo: int,
                 hi: int) -> dict[str, Any] | None:
     """CPU per step between the first and the last sample taken during steps lo..hi-1, over
@@ -207,8 +216,8 @@ async def run_soak(*, robots: int = 5, steps: int = 300, episodes: int = 10,
     return {
         "bench": "soak", **describe(cfg), "latency_s": latency, "rounds": rounds,
         "steps_per_episode": steps, "circle_radius": cfg.sim.circle_radius,
-        "episodes": [{"seed": r.seed, "status": r.status, "steps": len(r.decisions)}
-                     for r in records],
+        "episodes": [{"seed": r.seed, "status": r.status, "steps": len(r.decisions),
+                      "ended": _ending(r.metrics)} for r in records],
         "wall_s": round(wall_s, 1), "sample_s": sample_s, "degraded_steps": degraded,
         **figures, "machine": machine(),
     }

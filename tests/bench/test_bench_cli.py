@@ -103,6 +103,7 @@ def test_soak_smoke():
     assert rc == 0, err
     assert [e["status"] for e in out["episodes"]] == ["completed", "completed"]
     assert [e["steps"] for e in out["episodes"]] == [40, 40]  # the arena outlasts the steps
+    assert [e["ended"] for e in out["episodes"]] == ["timeout", "timeout"]
     assert out["steps_measured"] == 2 * 39 and out["warmup_steps"] == 8
     procs = out["processes"]
     assert sorted(procs) == ["llm", "robot", "router", "sim"], procs
