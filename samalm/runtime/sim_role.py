@@ -65,6 +65,7 @@ from samalm.runtime.messages import (
     TraceMsg,
 )
 from samalm.runtime.transport import Transport
+from samalm.sim.spill import DecisionSpill, write_spilled_record
 from samalm.state import Observation, Velocity
 
 __all__ = ["SimNode", "configure_parser", "run"]
@@ -108,18 +109,19 @@ class SimNode:
         self.traces: dict[int, dict[str, Any]] = {}
         self.details: dict[int, dict[detail_merge.DetailKey, DetailMsg]] = {}  # by step
         self.step_info: dict[int, dict[str, Any]] = {}
-        # The record's decisions of the steps whose traces and details can no longer come
-        # (``_recent``), merged and encoded once. A long episode then holds each past step as
-        # its record bytes, not as the decoded traces and prompts: 35 KiB of Python objects
-        # per step at 5 robots against 8 KiB of bytes (``samalm bench soak``).
-        self.sealed: list[msgspec.Raw] = []
+        # The record entries of the steps whose traces and details can no longer come
+        # (``_recent``), merged, encoded and out of memory: a long episode's simulator would
+        # otherwise hold 35 MiB of decoded traces and prompts per 1 000 steps at 5 robots.
+        self.spill = DecisionSpill()
         self.changed = asyncio.Event()
         self.detail_came = asyncio.Event()  # apart from `changed`: no command-wait wake-ups
         self.stop = asyncio.Event()
         self.step_times: list[float] = []
 
-    def begin(self, seed: int) -> None:
-        """Start episode ``seed`` (a batch runs several in one process, robots stay)."""
+    def begin(self, seed: int, spill_dir: Path | None = None) -> None:
+        """Start episode ``seed`` (a batch runs several in one process, robots stay);
+        ``spill_dir``: where its finished steps wait for the record (the record's folder;
+        None: in memory)."""
         from samalm.sim.env import CrowdEnv
 
         self.seed = seed
@@ -128,7 +130,8 @@ class SimNode:
         self.failed = set()
         self.cmds, self.latest, self.last_action = {}, {}, {}
         self.traces, self.step_info, self.details = {}, {}, {}
-        self.sealed = []
+        self.spill.close()
+        self.spill = DecisionSpill(spill_dir)
         self.step_times = []
 
     def start(self) -> None:
@@ -453,15 +456,12 @@ class SimNode:
         self._seal_old_steps()
 
     def _seal_old_steps(self) -> None:
-        """Merge and encode every step older than ``_recent``'s window: nothing of it can
-        come any more (a late trace or detail is dropped as stale), so its record entry is
-        final."""
-        from samalm.sim.records import encode_part
-
+        """Spill every step older than ``_recent``'s window: nothing of it can come any
+        more (a late trace or detail is dropped as stale), so its record entry is final."""
         oldest = self.env.step_index - 1 - 2 * self.cfg.runtime.decision_period
         for step in sorted(s for s in {*self.step_info, *self.traces, *self.details}
                            if s < oldest):
-            self.sealed.append(encode_part(self._decision(step)))
+            self.spill.append(self._decision(step))
             self.step_info.pop(step, None)
             self.traces.pop(step, None)
             self.details.pop(step, None)
@@ -482,11 +482,18 @@ class SimNode:
         await _wait_until(lambda: expected <= self.details.get(last, {}).keys(),
                           self.detail_came, TRACE_WAIT_S)
 
-    def decisions(self) -> list[Any]:
-        """The record's decisions in step order: the sealed steps' bytes (``msgspec.Raw``,
-        encoded inline as they are), then the recent steps' mappings."""
+    def recent_decisions(self) -> list[dict[str, Any]]:
+        """The record entries of the steps not spilled yet, in step order."""
         recent = sorted(set(self.step_info) | set(self.traces) | set(self.details))
-        return [*self.sealed, *(self._decision(step) for step in recent)]
+        return [self._decision(step) for step in recent]
+
+    def write_record(self, path: Path, *, status: str, error: str) -> Any:
+        """Write this episode's record (the spilled steps, then the recent ones) atomically;
+        returns its metrics."""
+        record = self.env.record(self.recent_decisions(), status=status, name=self.cfg.name,
+                                 config=msgspec.to_builtins(self.cfg), error=error)
+        write_spilled_record(path, record, self.spill)
+        return record.metrics
 
     def _decision(self, step: int) -> dict[str, Any]:
         d: dict[str, Any] = {"step": step}
@@ -523,29 +530,27 @@ async def run_batch_process(cfg: Config, run_ns: str, seeds: list[int], paths: l
     one, so that robots exit then). A signal aborts the episode in flight and skips the rest.
     """
     from samalm.runtime.procs import install_stop_signals
-    from samalm.sim.records import write_record
 
     transport = await Transport.open(cfg.zenoh)
     all_ok = True
+    node: SimNode | None = None
     try:
         node = SimNode(cfg, run_ns, transport, seeds[0], failed_after_s=failed_after_s)
         install_stop_signals(asyncio.get_running_loop(), node.request_stop)
-        node.begin(seeds[0])
+        node.begin(seeds[0], spill_dir=paths[0].parent)
         node.start()
         for i, (seed, path) in enumerate(zip(seeds, paths, strict=True)):
             if node.stop.is_set():
                 all_ok = False
                 break
             if i:
-                node.begin(seed)
+                node.begin(seed, spill_dir=path.parent)
             # Later episodes wait only briefly: a robot missing by then has died meanwhile.
             status, error = await _one_episode(node, wait_robots_s if i == 0 else failed_after_s)
-            record = node.env.record(node.decisions(), status=status, name=cfg.name,
-                                     config=msgspec.to_builtins(cfg), error=error)
-            write_record(path, record)
+            metrics = node.write_record(path, status=status, error=error)
             last = i == len(seeds) - 1 or node.stop.is_set()
             node.t.publish(node.keys.result(seed), node.codec.encode(ResultMsg(
-                episode=seed, status=status, metrics=msgspec.to_builtins(record.metrics),
+                episode=seed, status=status, metrics=msgspec.to_builtins(metrics),
                 record=str(path), error=error, last=last)))
             # Dropped messages are worth a warning: someone sends what nobody asked for. So
             # are re-sends to a robot that lagged its team: a message was lost, or it was
@@ -558,6 +563,8 @@ async def run_batch_process(cfg: Config, run_ns: str, seeds: list[int], paths: l
         await asyncio.sleep(0.1)  # let the last result leave before the session closes
         return 0 if all_ok else 1
     finally:
+        if node is not None:
+            node.spill.close()
         await transport.close()
 
 

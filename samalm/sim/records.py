@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -99,10 +100,9 @@ def encode_record(record: EpisodeRecord) -> bytes:
     return _encoder.encode(record)
 
 
-def encode_part(obj: Any) -> msgspec.Raw:
-    """``obj`` encoded as :func:`encode_record` encodes it inside a record: a record holding
-    the ``Raw`` has the same bytes as one holding ``obj``."""
-    return msgspec.Raw(_encoder.encode(obj))
+def encode_part(obj: Any) -> bytes:
+    """``obj`` as :func:`encode_record` encodes it inside a record (``samalm.sim.spill``)."""
+    return _encoder.encode(obj)
 
 
 def decode_record(data: bytes, *, source: str = "record") -> EpisodeRecord:
@@ -163,13 +163,17 @@ def recompute_metrics(record: EpisodeRecord) -> EpisodeMetrics:
     )
 
 
-def write_atomic(target: Path, data: bytes) -> None:
-    """Temp file in the target's folder, fsync, ``os.replace``; the temp file never lingers."""
+def write_atomic(target: Path, data: bytes | Iterable[bytes]) -> None:
+    """Temp file in the target's folder, fsync, ``os.replace``; the temp file never lingers.
+
+    ``data``: the bytes, or chunks of them (a record too large to hold whole).
+    """
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
         os.fchmod(fd, 0o644)  # mkstemp makes 0600; records are meant to be shared
         with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+            for chunk in ([data] if isinstance(data, bytes | bytearray) else data):
+                fh.write(chunk)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)

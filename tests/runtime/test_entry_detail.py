@@ -237,44 +237,59 @@ def test_sim_record_holds_the_merged_details_and_the_late_ones():
     node.step_info[0] = {"commands": {}}
     node._on_detail(node.keys.detail(1), _payload(node, detail=detail))
     node._on_detail(node.keys.detail(1), _payload(node, round=1, seq=1, detail=detail))
-    [d] = node.decisions()
+    [d] = node.recent_decisions()
     assert d["rounds"][0]["entries"] == [entry_trace(full)]
     assert d["late_details"] == [{"robot": 1, "round": 1, **detail}]
     assert d["commands"] == {}
 
 
-def test_sim_seals_finished_steps_into_the_same_record_bytes():
+def test_sim_spills_finished_steps_and_writes_the_same_record_bytes(tmp_path):
     """Steps that fell out of the window in which their traces and details may still come
-    are merged and encoded as they go (a long episode holds bytes, not decoded prompts), and
+    go to the spill file as they finish (a long episode holds none of them in memory), and
     the record is byte for byte the one built from every step at the end."""
     from samalm.sim.policies import goal_policy
-    from samalm.sim.records import encode_record
+    from samalm.sim.records import encode_record, read_record
 
-    node, unsealed = _sim(), _sim()
+    # A wide arena, so that nobody arrives or collides within the 20 steps.
+    cfg = load_config("fov360_h5_r3", overrides=["method=samalm", "sim.circle_radius=30",
+                                                 "sim.time_limit=60"])
+    node, unspilled = (SimNode(cfg, "t-detail", transport=None, seed=5)  # type: ignore[arg-type]
+                       for _ in range(2))
+    node.begin(5, spill_dir=tmp_path)
+    unspilled.begin(5)
     light, detail = split_entry(_entry(1), keep_text=False, seq=0)
-    for step in range(8):
-        for n in (node, unsealed):
+    steps = 20  # past 15 entries: the spliced array needs a 3-byte header
+    for step in range(steps):
+        for n in (node, unspilled):
             n.traces[step] = {**_trace([light]), "step": step}
             n.step_info[step] = {"commands": {}, "sim": {"wait_s": 0.01 * step}}
             n._on_detail(n.keys.detail(1), _payload(n, step=step, detail=detail))
         # After step k the window is k - 2 .. k + 1 (1 + 2 x decision_period steps back).
-        expected_sealed = max(0, step - 3)
-        assert len(node.sealed) == expected_sealed
-        assert sorted(node.traces) == list(range(expected_sealed, step + 1))
-        assert sorted(node.details) == list(range(expected_sealed, step + 1))
-        # One simulator step, as _step takes it (the unsealed node only keeps stepping).
-        for n in (node, unsealed):
+        spilled = max(0, step - 3)
+        assert node.spill.count == spilled
+        assert sorted(node.traces) == sorted(node.details) == list(range(spilled, step + 1))
+        for n in (node, unspilled):
             n.obs, _, _ = n.env.step({r: goal_policy(o) for r, o in n.obs.items()})
-        node._seal_old_steps()
-    assert len(node.sealed) == 8 - 3 and not unsealed.sealed
-    # A detail of a sealed step is stale now, as it was before sealing existed.
+            if n.env.done:
+                pytest.fail(f"episode ended at step {step}")
+        node._seal_old_steps()  # what _step does after each physics step
+    assert node.spill.count == steps - 3 and unspilled.spill.count == 0
+    assert len(node.recent_decisions()) == 3
+    # A detail of a spilled step is stale now, as it was before spilling existed.
     node._on_detail(node.keys.detail(1), _payload(node, step=1, seq=1, detail=detail))
     assert node.codec.dropped["stale"] == 1
-    got = node.env.record(node.decisions(), name="t")
-    want = unsealed.env.record(unsealed.decisions(), name="t")
-    assert encode_record(got) == encode_record(want)
-    assert [d["step"] for d in msgspec.msgpack.decode(encode_record(got)).get(
-        "decisions")] == list(range(8))
+    want = encode_record(unspilled.env.record(unspilled.recent_decisions(), status="completed",
+                                              name=cfg.name, config=msgspec.to_builtins(cfg)))
+    for n, name in ((node, "spilled.msgpack"), (unspilled, "unspilled.msgpack")):
+        metrics = n.write_record(tmp_path / name, status="completed", error="")
+        assert (tmp_path / name).read_bytes() == want, name
+        assert metrics == read_record(tmp_path / name).metrics
+    rec = read_record(tmp_path / "spilled.msgpack")
+    assert [d["step"] for d in rec.decisions] == list(range(steps))
+    assert rec.decisions[4]["rounds"][0]["entries"][0]["actor"]["messages"]  # merged back
+    node.spill.close()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spilled.msgpack",
+                                                          "unspilled.msgpack"]
 
 
 @pytest.mark.parametrize("announced", [False, True])
