@@ -98,8 +98,14 @@ class Completion(msgspec.Struct, frozen=True):
     dialect: str = ""
 
 
+# Latencies kept for p50: the latest 1 000 to 2 000 successful calls. A robot calls its LLM
+# every step for as long as it runs (36 calls a second in `samalm bench soak` with the fake at
+# latency 0); one float per call kept forever was a robot process's only steady growth.
+LATENCY_WINDOW = 1000
+
+
 class LLMStats(msgspec.Struct):
-    """Counters of one client (one robot): what the runtime puts in the episode record."""
+    """Counters of one client (one robot), and the latencies of its latest calls."""
 
     calls: int = 0
     ok: int = 0
@@ -107,14 +113,19 @@ class LLMStats(msgspec.Struct):
     retries: int = 0
     prompt_tokens: int = 0
     completion_tokens: int = 0
-    latencies: list[float] = msgspec.field(default_factory=list)  # seconds, successful calls
+    latencies: list[float] = msgspec.field(default_factory=list)  # seconds, latest ok calls
     extracted: int = 0
     salvaged: int = 0
     dialect_switches: int = 0
 
+    def add_latency(self, seconds: float) -> None:
+        self.latencies.append(seconds)
+        if len(self.latencies) > 2 * LATENCY_WINDOW:
+            del self.latencies[:-LATENCY_WINDOW]  # once per 1 000 calls, not a shift per call
+
     @property
     def p50(self) -> float:
-        """Median latency of the successful calls (NaN when there is none)."""
+        """Median latency of the latest successful calls (NaN when there is none)."""
         if not self.latencies:
             return math.nan
         xs = sorted(self.latencies)
@@ -291,7 +302,7 @@ class LLMClient:
             log.warning("llm_call_failed", client=self.name, kind=exc.kind, error=str(exc))
             raise
         self.stats.ok += 1
-        self.stats.latencies.append(result.latency_s)
+        self.stats.add_latency(result.latency_s)
         if result.how == "extracted":
             self.stats.extracted += 1
         elif result.how == "salvaged":

@@ -77,6 +77,20 @@ async def test_valid_answer_copies_safer_velocity_and_counts_tokens(fresh_fake):
     assert stats.p50 == stats.latencies[0]
 
 
+def test_stats_keep_the_latest_latencies_only():
+    """A robot calls its LLM every step for as long as it runs: the latencies kept for p50
+    are the latest 1 000 to 2 000, not one float per call forever."""
+    from samalm.llm.client import LATENCY_WINDOW, LLMStats
+
+    stats = LLMStats()
+    for i in range(10 * LATENCY_WINDOW + 7):
+        stats.add_latency(float(i))
+    assert LATENCY_WINDOW <= len(stats.latencies) <= 2 * LATENCY_WINDOW
+    assert stats.latencies[-1] == 10 * LATENCY_WINDOW + 6  # the newest kept, in order
+    assert stats.latencies == sorted(stats.latencies)
+    assert stats.p50 > 8 * LATENCY_WINDOW  # the median of recent calls, not of all
+
+
 async def test_request_bodies_of_both_dialects(fresh_fake):
     await _call(fresh_fake, dialect="json_schema")
     rf = fake_stats(fresh_fake)["last_request"]["response_format"]
