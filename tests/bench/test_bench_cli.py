@@ -96,22 +96,22 @@ def test_latency_smoke():
 
 
 def test_soak_smoke():
-    """Two episodes of 40 steps through one set of processes: every role sampled after the
-    warm-up, the steps placed, and the processes the same pids throughout (a batch)."""
-    rc, out, err = bench("soak", "--robots", "2", "--episodes", "2", "--steps", "40",
-                         "--sample-s", "0.2", "--json")
+    """Two episodes of 100 steps through one set of processes: every role sampled after the
+    warm-up (a second of steps, 20 samples a second), the steps placed."""
+    rc, out, err = bench("soak", "--robots", "2", "--episodes", "2", "--steps", "100",
+                         "--sample-s", "0.05", "--json")
     assert rc == 0, err
     assert [e["status"] for e in out["episodes"]] == ["completed", "completed"]
-    assert [e["steps"] for e in out["episodes"]] == [40, 40]  # the arena outlasts the steps
+    assert [e["steps"] for e in out["episodes"]] == [100, 100]  # the arena outlasts them
     assert [e["ended"] for e in out["episodes"]] == ["timeout", "timeout"]
-    assert out["steps_measured"] == 2 * 39 and out["warmup_steps"] == 8
+    assert out["steps_measured"] == 2 * 99 and out["warmup_steps"] == 20
     procs = out["processes"]
     assert sorted(procs) == ["llm", "robot", "router", "sim"], procs
     assert procs["robot"]["processes"] == 2 and procs["sim"]["processes"] == 1
     for role, a in procs.items():
         w = a["worst"]
         assert w["samples"] >= 2, (role, w)
-        assert 8 <= w["steps_seen"][0] <= w["steps_seen"][1] <= 78, (role, w)
+        assert 20 <= w["steps_seen"][0] < w["steps_seen"][1] <= 198, (role, w)
         assert all(x > 10 for x in w["rss_mib"]), (role, w)  # a Python process or zenohd
         assert min(a["threads_max"]) >= 1 and min(a["fds_max"]) >= 3, (role, a)
         assert math.isfinite(w["growth_kib_per_1k_steps"])
@@ -124,6 +124,24 @@ def test_soak_smoke():
                               capture_output=True, text=True, timeout=60, check=False)
         assert proc.returncode == 2 and needle in proc.stderr, (args, proc.stderr)
         assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_tracemalloc_site_writes_robot_0s_growth(tmp_path):
+    """bench/tracemalloc_site: only robot 0 traces, and it writes samalm's lines that grew."""
+    import os
+
+    site = Path(__file__).resolve().parents[2] / "bench" / "tracemalloc_site"
+    env = {**os.environ, "PYTHONPATH": str(site), "SAMALM_TRACEMALLOC_DIR": str(tmp_path),
+           "SAMALM_TRACEMALLOC_AT": "2", "SAMALM_TRACEMALLOC_FOR": "1"}
+    proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "soak", "--robots", "2",
+                           "--episodes", "1", "--steps", "1500", "--json"], env=env,
+                          capture_output=True, text=True, timeout=240, check=False)
+    assert proc.returncode == 0, proc.stderr
+    [out] = list(tmp_path.iterdir())
+    assert out.name.startswith("robot0-")
+    lines = out.read_text().splitlines()
+    assert lines[0].startswith("samalm's live allocations grew by")
+    assert len(lines) > 1 and all("/samalm/" in line for line in lines[1:])
 
 
 def test_bad_input_is_one_line():
