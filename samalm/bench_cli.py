@@ -309,8 +309,11 @@ def _lines_soak(o: dict[str, Any]) -> None:
     for e in o["episodes"]:
         ends[e["ended"]] = ends.get(e["ended"], 0) + 1
     _p(f"  episodes ended: {ends}")
-    _p(f"  step p50 first tenth {o['step_ms_first_tenth']} ms, last tenth "
-       f"{o['step_ms_last_tenth']} ms (drift {o.get('step_drift')})")
+    if o["step_ms_first_tenth"] is None:
+        _p("  step time: none measured (in real time the period sets it)")
+    else:
+        _p(f"  step p50 first tenth {o['step_ms_first_tenth']} ms, last tenth "
+           f"{o['step_ms_last_tenth']} ms (drift {o.get('step_drift')})")
     if o.get("cpu_ms_per_step_first_tenth"):
         _p(f"  CPU ms per step, first tenth {o['cpu_ms_per_step_first_tenth']}")
         _p(f"  CPU ms per step, last tenth  {o['cpu_ms_per_step_last_tenth']}")

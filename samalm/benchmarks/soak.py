@@ -86,6 +86,9 @@ def summarize(series: Series, roles: dict[int, str], walls: list[float],
     """
     walls = sorted(walls)
     total = len(walls)
+    if total == 0:  # no step was decided (nothing to place the samples at)
+        return {"steps_measured": 0, "warmup_steps": 0, "step_ms_first_tenth": None,
+                "step_ms_last_tenth": None, "processes": {}}
     warm = math.ceil(WARMUP_SHARE * total)
     per_pid: dict[int, list[tuple[int, int, int, int]]] = {}  # (steps done, rss, fds, threads)
     for t, snap in series:
@@ -204,13 +207,13 @@ async def run_soak(*, robots: int = 5, steps: int = 300, episodes: int = 10,
     step_walls: list[float] = []
     degraded = 0
     for rec in records:
-        stamps = decision_walls(rec)
+        # Step 0 is a cold start in every episode. In real time the simulator's steps have
+        # no wait of their own (the period sets them): only the stamps place the samples.
+        walls += [w for step, w in decision_walls(rec).items() if step != 0]
         for s in step_timings(rec):
-            if s.step == 0 or s.step not in stamps:
-                continue  # step 0 is a cold start in every episode
-            walls.append(stamps[s.step])
-            step_walls.append(s.wall_s)
-            degraded += s.degraded
+            if s.step != 0:
+                step_walls.append(s.wall_s)
+                degraded += s.degraded
     figures = summarize(sampler.series or [], sampler.roles, walls, step_walls,
                         sampler.samples)
     return {

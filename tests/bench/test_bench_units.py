@@ -283,6 +283,14 @@ def test_soak_summary_finds_the_growing_process_and_the_drift():
     assert out["step_drift"] == 2.0
 
 
+def test_soak_summary_of_a_run_without_decided_steps_says_so():
+    from samalm.benchmarks.soak import summarize
+
+    out = summarize([(1.0, {1: (100, 3, 1)})], {1: "robot"}, [], [])
+    assert out["steps_measured"] == 0 and out["processes"] == {}
+    assert out["step_ms_first_tenth"] is None and "step_drift" not in out
+
+
 def test_soak_radius_outlasts_the_steps():
     from samalm.benchmarks.soak import soak_radius
     from samalm.config import ROBOT_TYPES
