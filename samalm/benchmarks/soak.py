@@ -108,14 +108,13 @@ def summarize(series: Series, roles: dict[int, str], walls: list[float],
                "rss_mib": [round(first[1] / 1024, 1), round(last[1] / 1024, 1)],
                "growth_kib_per_1k_steps": round(growth, 1),
                "fds": [first[2], last[2]], "threads": [first[3], last[3]]}
-        agg = processes.setdefault(role, {"processes": 0, "worst": None})
+        agg = processes.setdefault(role, {"processes": 0, "worst": one, "fds_max": [0, 0],
+                                          "threads_max": [0, 0]})
         agg["processes"] += 1
-        if agg["worst"] is None or growth > agg["worst"]["growth_kib_per_1k_steps"]:
+        if growth > agg["worst"]["growth_kib_per_1k_steps"]:
             agg["worst"] = one
-        agg["fds_max"] = [max(agg.get("fds_max", [0, 0])[0], first[2]),
-                          max(agg.get("fds_max", [0, 0])[1], last[2])]
-        agg["threads_max"] = [max(agg.get("threads_max", [0, 0])[0], first[3]),
-                              max(agg.get("threads_max", [0, 0])[1], last[3])]
+        for key, i in (("fds_max", 2), ("threads_max", 3)):
+            agg[key] = [max(agg[key][0], first[i]), max(agg[key][1], last[i])]
     early, late = _tenth(step_walls_s, False), _tenth(step_walls_s, True)
     out: dict[str, Any] = {
         "steps_measured": total, "warmup_steps": warm,

@@ -453,9 +453,9 @@ class SimNode:
             robots=tuple(TeamMember(i, p[0], p[1]) for i, p in enumerate(st.robot_pos)),
             humans=tuple(TeamMember(i, p[0], p[1]) for i, p in enumerate(st.human_pos)),
             events=msgspec.to_builtins(events))))
-        self._seal_old_steps()
+        self._spill_old_steps()
 
-    def _seal_old_steps(self) -> None:
+    def _spill_old_steps(self) -> None:
         """Spill every step older than ``_recent``'s window: nothing of it can come any
         more (a late trace or detail is dropped as stale), so its record entry is final."""
         oldest = self.env.step_index - 1 - 2 * self.cfg.runtime.decision_period

@@ -272,7 +272,7 @@ def test_sim_spills_finished_steps_and_writes_the_same_record_bytes(tmp_path):
             n.obs, _, _ = n.env.step({r: goal_policy(o) for r, o in n.obs.items()})
             if n.env.done:
                 pytest.fail(f"episode ended at step {step}")
-        node._seal_old_steps()  # what _step does after each physics step
+        node._spill_old_steps()  # what _step does after each physics step
     assert node.spill.count == steps - 3 and unspilled.spill.count == 0
     assert len(node.recent_decisions()) == 3
     # A detail of a spilled step is stale now, as it was before spilling existed.
