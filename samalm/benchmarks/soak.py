@@ -93,7 +93,7 @@ def summarize(series: Series, roles: dict[int, str], walls: list[float],
     per_pid: dict[int, list[tuple[int, int, int, int]]] = {}  # (steps done, rss, fds, threads)
     for t, snap in series:
         done = bisect.bisect_right(walls, t)
-        if done < max(1, warm) or t > walls[-1]:
+        if done < warm or t > walls[-1]:
             continue  # start-up, or the processes already leaving after the last step
         for pid, (rss, fds, threads) in snap.items():
             per_pid.setdefault(pid, []).append((done, rss, fds, threads))

@@ -366,10 +366,13 @@ class RobotNode:
         # Every entry we hold, with the hops as first sent: no new hop, so that the trace
         # and the step's anatomy keep the bundles' first sending.
         self.stats["bundles_resent"] += 1
-        self._send(par, BundleMsg(episode=self._ep(), step=st.step, round=rs.index,
-                                  sender=self.id, entries=tuple(e for _, e in sorted(
-                                      rs.entries.items())), hops=tuple(rs.hops),
-                                  repeat=repeat))
+        self._send(par, self._bundle(st, rs, [e for _, e in sorted(rs.entries.items())],
+                                     repeat=repeat))
+
+    def _bundle(self, st: StepState, rs: RoundState, entries: list[Entry],
+                repeat: int = 0) -> BundleMsg:
+        return BundleMsg(episode=self._ep(), step=st.step, round=rs.index, sender=self.id,
+                         entries=tuple(entries), hops=tuple(rs.hops), repeat=repeat)
 
     def _chain(self, st: StepState) -> list[int]:
         members = [r for r in st.team if r not in self.gone]
@@ -461,9 +464,7 @@ class RobotNode:
             return
         hop = Hop("bundle", rs.index, self.id, par, time.time())
         rs.add_hops([hop])
-        self._send(par, BundleMsg(episode=self._ep(), step=st.step, round=rs.index,
-                                  sender=self.id,
-                                  entries=tuple(new), hops=tuple(rs.hops)))
+        self._send(par, self._bundle(st, rs, new))
         rs.forwarded_to = par
         rs.sent.update(e.robot for e in new)
 
