@@ -13,7 +13,8 @@ settings alike: on these shared VMs only figures measured in one sitting are com
 process of the benchmark inherits it: ``--b-env 'ZENOH_RUNTIME=(rx: (worker_threads: 1))'``).
 Every JSON line goes to ``--out`` as it arrives. The figure compared is the benchmark's
 headline: ``ratio`` (step), ``ms_per_step`` (overhead), ``p50_ms``/``p90_ms`` (latency),
-``wall_s`` (sweep); plus the whole-system CPU per step where the benchmark reports it.
+``wall_s`` (sweep), ``join_s``/``moving_s`` (startup); plus the whole-system CPU per step
+where the benchmark reports it (``cpu_ms``), or by the joins (startup's ``cpu_ms_at_join``).
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from perf_report import bench
 
-HEADLINE = ("ratio", "ms_per_step", "p50_ms", "p90_ms", "wall_s")
+HEADLINE = ("ratio", "ms_per_step", "p50_ms", "p90_ms", "wall_s", "join_s", "moving_s",
+            "cpu_ms_at_join_total")
 
 
 def figures(out: dict[str, Any]) -> dict[str, float]:

@@ -8,6 +8,7 @@ Kinds (see :mod:`samalm.benchmarks` for what each measures)::
     samalm bench sweep --cases 2 --json
     samalm bench llm --json
     samalm bench soak --robots 5 --episodes 10 --steps 300 --json
+    samalm bench startup --robots 5 --repeat 3 --json
 
 The fake LLM server these start is the TEST DOUBLE ``samalm llm fake``. Figures from these
 shared 2-core VMs are noisy (10-60 ms stalls): run a benchmark a few times and quote medians
@@ -137,6 +138,20 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None,
                    help="keep the episode records and logs here (default: a temp folder)")
 
+    p = sub.add_parser("startup", help="launch to the team's first move: router, LLM, joins, "
+                       "first steps, exit, and each process's start-up CPU")
+    p.add_argument("--robots", type=_positive_int("--robots"), default=5,
+                   help="robots in the team (default 5)")
+    p.add_argument("--repeat", type=_positive_int("--repeat"), default=3,
+                   help="start-ups from nothing, one after another (default 3; medians)")
+    p.add_argument("--method", default="samalm", choices=["samalm", "ablation", "centralized"])
+    p.add_argument("--preset", default="default", help="base preset (default: default)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra configuration override (repeatable)")
+    p.add_argument("--out", default=None,
+                   help="keep each repeat's record and logs here (default: a temp folder)")
+    p.add_argument("--json", action="store_true", help="(always on) last line is JSON")
+
     p = sub.add_parser("llm", help="seconds and tokens per decision with the embedded model")
     p.add_argument("--url", default=None, help="an already running server (default: start one)")
     p.add_argument("--calls", type=_positive_int("--calls"), default=6)
@@ -210,6 +225,13 @@ def run(args: argparse.Namespace) -> int:
                                   preset=args.preset, extra=args.set, sample_s=args.sample_s,
                                   out_dir=None if args.out is None else Path(args.out)))
         _lines_soak(out)
+    elif kind == "startup":
+        from samalm.benchmarks.startup import run_startup
+
+        out = _run_async(run_startup(robots=args.robots, repeat=args.repeat, method=args.method,
+                                     preset=args.preset, extra=args.set,
+                                     out_dir=None if args.out is None else Path(args.out)))
+        _lines_startup(out)
     elif kind == "llm":
         from samalm.benchmarks.llm import run_llm
 
@@ -324,3 +346,16 @@ def _lines_soak(o: dict[str, Any]) -> None:
            f"steps {w['steps_seen'][0]}-{w['steps_seen'][1]}); open files "
            f"{a['fds_max'][0]} -> {a['fds_max'][1]}, threads {a['threads_max'][0]} -> "
            f"{a['threads_max'][1]}")
+
+
+def _lines_startup(o: dict[str, Any]) -> None:
+    _p(f"startup: {o['robots']} robots, method {o['method']}, fake LLM, medians of "
+       f"{o['repeat']} start-ups from nothing")
+    _p(f"  router and LLM listening  {o['stack_s']} s")
+    _p(f"  simulator and robots joined (step 0 published)  {o['join_s']} s later")
+    _p(f"  step 0 {_ms(o['first_step_s'])}, step 1 {_ms(o['second_step_s'])}; the team moves "
+       f"{o['moving_s']} s after launch; exit {o['exit_s']} s after the last step")
+    _p("  CPU ms by step 0's publish, per process (mean) and all together: "
+       + ", ".join(f"{r} {c['mean']:.0f} / {c['sum']:.0f}"
+                   for r, c in o["cpu_ms_at_join"].items())
+       + f"; total {o['cpu_ms_at_join_total']:.0f}")
