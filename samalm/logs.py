@@ -6,7 +6,10 @@ import logging
 import os
 import sys
 
-import structlog
+from samalm.lean_imports import hidden
+
+with hidden("rich"):  # structlog's rich tracebacks: samalm logs one line per error
+    import structlog
 
 __all__ = ["configure_logging", "get_logger"]
 

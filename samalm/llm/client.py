@@ -35,7 +35,10 @@ import os
 import time
 from typing import Any, Literal
 
-import httpx
+from samalm.lean_imports import hidden
+
+with hidden("click", "rich"):  # httpx's command-line client, which samalm never runs
+    import httpx
 import msgspec
 
 from samalm.config import LLMConfig

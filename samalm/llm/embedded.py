@@ -31,9 +31,11 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-import httpx
-
 from samalm.errors import ConfigError, LLMConnectError, LLMTimeout
+from samalm.lean_imports import hidden
+
+with hidden("click", "rich"):  # httpx's command-line client, which samalm never runs
+    import httpx
 
 __all__ = [
     "DEFAULT_MODEL_ALIAS",

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -121,6 +122,39 @@ def test_soak_smoke():
     assert "KiB per 1000 steps" in err
     for args, needle in ((["--robots", "1"], "--robots"), (["--sample-s", "0"], "--sample-s")):
         proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "soak", *args],
+                              capture_output=True, text=True, timeout=60, check=False)
+        assert proc.returncode == 2 and needle in proc.stderr, (args, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_startup_smoke(tmp_path):
+    """Two start-ups from nothing of a 2-robot team: every process seen with its start-up
+    CPU, the stamps in order, and each repeat's record and logs kept under --out."""
+    rc, out, err = bench("startup", "--robots", "2", "--repeat", "2", "--out", str(tmp_path),
+                         "--json")
+    assert rc == 0, err
+    assert out["robots"] == 2 and out["repeat"] == 2 and len(out["runs"]) == 2
+    for run in out["runs"]:
+        assert 0 < run["stack_s"] < run["moving_s"], run
+        # The team moves once router and LLM are up, every process has joined and step 0
+        # is done (each figure rounded to the millisecond).
+        assert run["moving_s"] == pytest.approx(
+            run["stack_s"] + run["join_s"] + run["first_step_s"], abs=2e-3)
+        assert run["join_s"] > 0 and run["first_step_s"] > 0 and run["second_step_s"] > 0
+        assert run["exit_s"] >= 0
+        procs = {role: c["processes"] for role, c in run["cpu_ms"].items()}
+        assert procs == {"llm": 1, "robot": 2, "router": 1, "sim": 1}, run["cpu_ms"]
+        for role, c in run["cpu_ms"].items():
+            # Every Python process has imported its role by then; zenohd's router too.
+            assert c["mean"] > 10 and c["sum"] == pytest.approx(c["mean"] * c["processes"],
+                                                                  abs=0.2), (role, c)
+    assert out["moving_s"] == pytest.approx(
+        statistics.median(r["moving_s"] for r in out["runs"]), abs=1e-3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["repeat_0", "repeat_1"]
+    assert (tmp_path / "repeat_1" / "episode_0.msgpack").is_file()
+    assert "the team moves" in err
+    for args, needle in ((["--repeat", "0"], "--repeat"), (["--method", "goal"], "--method")):
+        proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "startup", *args],
                               capture_output=True, text=True, timeout=60, check=False)
         assert proc.returncode == 2 and needle in proc.stderr, (args, proc.stderr)
         assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr

@@ -7,7 +7,8 @@ import importlib
 
 import pytest
 
-MODULES = ["anatomy", "counter", "cpu", "llm", "setup", "soak", "stats", "step", "sweep"]
+MODULES = ["anatomy", "counter", "cpu", "llm", "setup", "soak", "startup", "stats", "step",
+           "sweep"]
 
 
 @pytest.mark.parametrize("name", MODULES)
