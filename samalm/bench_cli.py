@@ -145,6 +145,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--repeat", type=_positive_int("--repeat"), default=3,
                    help="start-ups from nothing, one after another (default 3; medians)")
     p.add_argument("--method", default="samalm", choices=["samalm", "ablation", "centralized"])
+    p.add_argument("--llm", default="fake",
+                   help="'fake' (the test server, answering at once; default), 'embedded' "
+                        "(llama.cpp with SmolLM2, loaded at each start-up) or the base URL of "
+                        "a running server")
     p.add_argument("--preset", default="default", help="base preset (default: default)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="extra configuration override (repeatable)")
@@ -229,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
         from samalm.benchmarks.startup import run_startup
 
         out = _run_async(run_startup(robots=args.robots, repeat=args.repeat, method=args.method,
-                                     preset=args.preset, extra=args.set,
+                                     llm=args.llm, preset=args.preset, extra=args.set,
                                      out_dir=None if args.out is None else Path(args.out)))
         _lines_startup(out)
     elif kind == "llm":
@@ -349,7 +353,7 @@ def _lines_soak(o: dict[str, Any]) -> None:
 
 
 def _lines_startup(o: dict[str, Any]) -> None:
-    _p(f"startup: {o['robots']} robots, method {o['method']}, fake LLM, medians of "
+    _p(f"startup: {o['robots']} robots, method {o['method']}, LLM {o['llm']}, medians of "
        f"{o['repeat']} start-ups from nothing")
     _p(f"  router and LLM listening  {o['stack_s']} s")
     _p(f"  simulator and robots joined (step 0 published)  {o['join_s']} s later")

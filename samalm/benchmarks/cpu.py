@@ -17,6 +17,8 @@ each step (``decisions[i]["commands"][r]["hops"]``), available with 2 robots or 
 'robot'
 >>> role_of(["python", "-m", "samalm.cli", "llm", "fake", "--port", "1"])
 'llm'
+>>> role_of(["python", "-m", "samalm.llm.llama_serve", "--model", "m.gguf"])
+'llm'
 """
 
 from __future__ import annotations
@@ -29,12 +31,16 @@ from typing import Any
 __all__ = ["CpuSampler", "decision_walls", "merge_costs", "role_of", "window_cost"]
 
 ROLES = ("router", "sim", "robot", "llm")
+# The embedded model's server (samalm.llm.embedded.server_command) is a module, not a role word.
+_LLM_SERVERS = ("samalm.llm.llama_serve", "llama_cpp.server")
 
 
 def role_of(argv: list[str]) -> str:
     for word in argv:
         if word in ROLES:
             return word
+        if word in _LLM_SERVERS:
+            return "llm"
     return "other"
 
 

@@ -7,7 +7,9 @@ processes; the simulator publishes step 0 once every robot has joined (its livel
 token), and step 0 is done when every command is in. A two-step episode, then everything
 exits. Figures per repeat (``time.time()`` stamps; the record's ``published_wall``):
 
-* ``stack_s``: the router and the LLM server listening;
+* ``stack_s``: the router and the LLM server listening (``--llm embedded``: llama.cpp with
+  SmolLM2 loaded, on ``samalm up``'s CPU-sized budgets; ``--llm URL``: a server that is
+  already running, so the router alone);
 * ``join_s``: the simulator and robots launched -> step 0 published (every process has
   imported, opened its Zenoh session and declared itself);
 * ``first_step_s``: step 0 (the first world model, LLM call and chain, with the code each
@@ -56,7 +58,7 @@ def cpu_at(samples: Samples, roles: dict[int, str], t: float) -> dict[str, dict[
             for role, v in sorted(per.items())}
 
 
-async def _one(cfg: Any, out_dir: Path, period_s: float) -> dict[str, Any]:
+async def _one(cfg: Any, llm: str, out_dir: Path, period_s: float) -> dict[str, Any]:
     import asyncio
 
     from samalm.benchmarks.cpu import CpuSampler
@@ -64,7 +66,7 @@ async def _one(cfg: Any, out_dir: Path, period_s: float) -> dict[str, Any]:
 
     with CpuSampler(period_s=period_s, refresh_s=period_s) as sampler:
         t0 = time.time()
-        stack = LocalStack(cfg, "fake", log_dir=out_dir / "logs", fake_latency=0.0)
+        stack = LocalStack(cfg, llm, log_dir=out_dir / "logs", fake_latency=0.0)
         try:
             await asyncio.to_thread(stack.start)
             t1 = time.time()
@@ -89,12 +91,19 @@ async def _one(cfg: Any, out_dir: Path, period_s: float) -> dict[str, Any]:
 
 
 async def run_startup(*, robots: int = 5, repeat: int = 3, method: str = "samalm",
-                      preset: str = "default", extra: list[str] | None = None,
+                      llm: str = "fake", preset: str = "default", extra: list[str] | None = None,
                       out_dir: Path | None = None) -> dict[str, Any]:
     """The start-up figures (module docstring), each repeat from nothing; medians."""
     if method not in ("samalm", "ablation", "centralized"):
         raise ConfigError(f"--method: an LLM method (samalm, ablation, centralized), got "
                           f"{method!r}")
+    if llm not in ("fake", "embedded") and not llm.startswith(("http://", "https://")):
+        raise ConfigError(f"--llm: 'fake', 'embedded' or a base URL, got {llm!r}")
+    extra = list(extra or [])
+    if llm == "embedded":
+        from samalm.llm.embedded import embedded_budgets
+
+        extra = [*embedded_budgets(preset, None, [f"method={method}", *extra]), *extra]
     cfg = bench_config(robots=robots, steps=2, method=method, preset=preset, extra=extra)
     # The sampler reads every process's threads each period: coarse enough not to be
     # the start-up's own load, fine enough for a figure to the tens of milliseconds.
@@ -107,7 +116,7 @@ async def run_startup(*, robots: int = 5, repeat: int = 3, method: str = "samalm
             tmp = tempfile.TemporaryDirectory(prefix="samalm-startup-")
             where = Path(tmp.name)
         try:
-            runs.append(await _one(cfg, where, period_s))
+            runs.append(await _one(cfg, llm, where, period_s))
         finally:
             if tmp is not None:
                 tmp.cleanup()
@@ -115,7 +124,7 @@ async def run_startup(*, robots: int = 5, repeat: int = 3, method: str = "samalm
     roles = sorted({r for run in runs for r in run["cpu_ms"]})
     cpu = {r: {k: median([run["cpu_ms"][r][k] for run in runs if r in run["cpu_ms"]])
                for k in ("mean", "sum")} for r in roles}
-    return {"bench": "startup", **describe(cfg), "repeat": repeat,
+    return {"bench": "startup", **describe(cfg), "llm": llm, "repeat": repeat,
             **{k: round(median([run[k] for run in runs]), 3) for k in keys},
             "cpu_ms_at_join": cpu,
             "cpu_ms_at_join_total": round(sum(c["sum"] for c in cpu.values()), 1),

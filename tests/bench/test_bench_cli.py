@@ -153,11 +153,29 @@ def test_startup_smoke(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["repeat_0", "repeat_1"]
     assert (tmp_path / "repeat_1" / "episode_0.msgpack").is_file()
     assert "the team moves" in err
-    for args, needle in ((["--repeat", "0"], "--repeat"), (["--method", "goal"], "--method")):
+    for args, needle in ((["--repeat", "0"], "--repeat"), (["--method", "goal"], "--method"),
+                         (["--llm", "ftp://x"], "--llm")):
         proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "startup", *args],
                               capture_output=True, text=True, timeout=60, check=False)
         assert proc.returncode == 2 and needle in proc.stderr, (args, proc.stderr)
         assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.embedded
+def test_startup_on_the_embedded_model():
+    """--llm embedded: the stack loads the real llama.cpp server (its CPU counted as the LLM's)
+    and the episode runs on samalm up's CPU-sized budgets."""
+    rc, out, err = bench("startup", "--robots", "1", "--repeat", "1", "--llm", "embedded",
+                         "--json", timeout=280)
+    assert rc == 0, err
+    assert out["llm"] == "embedded"
+    [run] = out["runs"]
+    procs = {role: c["processes"] for role, c in run["cpu_ms"].items()}
+    assert procs == {"llm": 1, "robot": 1, "router": 1, "sim": 1}, run["cpu_ms"]
+    # Loading the model takes more CPU than a fake's start; a real call takes more than 0.
+    assert run["cpu_ms"]["llm"]["mean"] > out["cpu_ms_at_join"]["router"]["mean"]
+    assert run["first_step_s"] > 0.1
 
 
 def test_tracemalloc_site_writes_robot_0s_growth(tmp_path):
