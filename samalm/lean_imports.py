@@ -6,7 +6,9 @@ for eval's progress bars. In every robot, simulator and server process that is 7
 CPU spent at start, on the cores that all of a team's processes share while they start
 (``samalm bench startup``). While the library imports, :func:`hidden` makes those packages
 look absent, so its optional import takes the fallback it has for a machine without them;
-afterwards they import as usual.
+afterwards they import as usual. The window is process-wide: samalm uses it at module import
+time, where no other thread imports those names (another thread's ``import rich`` inside it
+would fail).
 
 >>> import sys
 >>> with hidden("samalm_no_such_extra"):
