@@ -28,7 +28,8 @@ import threading
 import time
 from typing import Any
 
-__all__ = ["CpuSampler", "decision_walls", "merge_costs", "role_of", "window_cost"]
+__all__ = ["CpuSampler", "decision_walls", "merge_costs", "role_of", "snapshot_at",
+           "window_cost"]
 
 ROLES = ("router", "sim", "robot", "llm")
 # The embedded model's server (samalm.llm.embedded.server_command) is a module, not a role word.
@@ -234,8 +235,9 @@ class CpuSampler:
         return dict(sorted(out.items()))
 
 
-def _nearest(samples: list[tuple[float, dict[int, tuple[int, int]]]], t: float
-             ) -> dict[int, tuple[int, int]] | None:
+def snapshot_at(samples: list[tuple[float, dict[int, tuple[int, int]]]], t: float
+                ) -> dict[int, tuple[int, int]] | None:
+    """The last sample at or before ``t`` (None before the first; pure)."""
     best = None
     for ts, snap in samples:
         if ts <= t:
@@ -254,7 +256,7 @@ def window_cost(samples: list[tuple[float, dict[int, tuple[int, int]]]], roles: 
     >>> window_cost(s, {1: "robot", 2: "sim"}, 0.0, 1.0, 2)["cpu_ms_per_step"]
     {'robot': 2.0, 'sim': 1.0, 'total': 3.0}
     """
-    a, b = _nearest(samples, t_from), _nearest(samples, t_to)
+    a, b = snapshot_at(samples, t_from), snapshot_at(samples, t_to)
     if a is None or b is None or steps <= 0 or a is b:
         return None
     cpu: dict[str, float] = {}

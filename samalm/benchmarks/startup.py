@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from samalm.benchmarks.cpu import CpuSampler, snapshot_at
 from samalm.benchmarks.setup import bench_config, describe
 from samalm.benchmarks.stats import machine, median
 from samalm.errors import ConfigError
@@ -45,13 +46,8 @@ Samples = list[tuple[float, dict[int, tuple[int, int]]]]
 def cpu_at(samples: Samples, roles: dict[int, str], t: float) -> dict[str, dict[str, Any]]:
     """Per role: processes, mean and summed CPU ms since each started, at the last sample at
     or before ``t`` (pure; a process started before the sampler counts its CPU since exec)."""
-    snap: dict[int, tuple[int, int]] = {}
-    for ts, s in samples:
-        if ts > t:
-            break
-        snap = s
     per: dict[str, list[float]] = {}
-    for pid, (cpu_ns, _wait) in snap.items():
+    for pid, (cpu_ns, _wait) in (snapshot_at(samples, t) or {}).items():
         per.setdefault(roles.get(pid, "other"), []).append(cpu_ns / 1e6)
     return {role: {"processes": len(v), "mean": round(sum(v) / len(v), 1),
                    "sum": round(sum(v), 1)}
@@ -61,7 +57,6 @@ def cpu_at(samples: Samples, roles: dict[int, str], t: float) -> dict[str, dict[
 async def _one(cfg: Any, llm: str, out_dir: Path, period_s: float) -> dict[str, Any]:
     import asyncio
 
-    from samalm.benchmarks.cpu import CpuSampler
     from samalm.runtime.launcher import LocalStack, run_episode
 
     with CpuSampler(period_s=period_s, refresh_s=period_s) as sampler:
