@@ -23,6 +23,15 @@ def bench(*args: str, timeout: float = 240.0) -> tuple[int, dict, str]:
     return proc.returncode, (json.loads(lines[-1]) if lines else {}), proc.stderr
 
 
+def assert_one_line_errors(kind: str, cases: tuple[tuple[list[str], str], ...]) -> None:
+    """Each bad ``samalm bench KIND ARGS``: exit 2 and one stderr line naming ``needle``."""
+    for args, needle in cases:
+        proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", kind, *args],
+                              capture_output=True, text=True, timeout=60, check=False)
+        assert proc.returncode == 2 and needle in proc.stderr, (args, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
 def test_step_smoke():
     rc, out, err = bench("step", "--robots", "2", "--latency", "0.05", "--rounds", "2",
                          "--steps", "4", "--seq-steps", "2", "--json")
@@ -64,14 +73,12 @@ def test_step_with_llms_of_different_speeds_takes_the_slowest_as_its_critical_pa
     assert out["sequential_step_s"] >= 0.2
     assert out["anatomy_ms"]["llm_ms"] >= 50.0  # the median robot's call
     assert "latencies [0.15, 0.05] s (slowest 0.15)" in err
-    for args, needle in ((["--latencies", "0.1,,0.2"], "--latencies"),
-                         (["--latencies", "0.1,-1"], "--latencies"),
-                         (["--robots", "2", "--latencies", "0.1,0.1,0.1"], "3 values for 2"),
-                         (["--method", "centralized", "--latencies", "0.1"], "centralized")):
-        proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "step", *args],
-                              capture_output=True, text=True, timeout=60, check=False)
-        assert proc.returncode == 2 and needle in proc.stderr, (args, proc.stderr)
-        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert_one_line_errors("step", ((["--latencies", "0.1,,0.2"], "--latencies"),
+                                    (["--latencies", "0.1,-1"], "--latencies"),
+                                    (["--robots", "2", "--latencies", "0.1,0.1,0.1"],
+                                     "3 values for 2"),
+                                    (["--method", "centralized", "--latencies", "0.1"],
+                                     "centralized")))
 
 
 def test_overhead_smoke():
@@ -120,11 +127,8 @@ def test_soak_smoke():
     assert out["step_drift"] == pytest.approx(out["step_ms_last_tenth"]
                                               / out["step_ms_first_tenth"], rel=0.01)
     assert "KiB per 1000 steps" in err
-    for args, needle in ((["--robots", "1"], "--robots"), (["--sample-s", "0"], "--sample-s")):
-        proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "soak", *args],
-                              capture_output=True, text=True, timeout=60, check=False)
-        assert proc.returncode == 2 and needle in proc.stderr, (args, proc.stderr)
-        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert_one_line_errors("soak", ((["--robots", "1"], "--robots"),
+                                    (["--sample-s", "0"], "--sample-s")))
 
 
 def test_startup_smoke(tmp_path):
@@ -153,12 +157,9 @@ def test_startup_smoke(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["repeat_0", "repeat_1"]
     assert (tmp_path / "repeat_1" / "episode_0.msgpack").is_file()
     assert "the team moves" in err
-    for args, needle in ((["--repeat", "0"], "--repeat"), (["--method", "goal"], "--method"),
-                         (["--llm", "ftp://x"], "--llm")):
-        proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "startup", *args],
-                              capture_output=True, text=True, timeout=60, check=False)
-        assert proc.returncode == 2 and needle in proc.stderr, (args, proc.stderr)
-        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert_one_line_errors("startup", ((["--repeat", "0"], "--repeat"),
+                                       (["--method", "goal"], "--method"),
+                                       (["--llm", "ftp://x"], "--llm")))
 
 
 @pytest.mark.slow
