@@ -9,6 +9,7 @@ Kinds (see :mod:`samalm.benchmarks` for what each measures)::
     samalm bench llm --json
     samalm bench soak --robots 5 --episodes 10 --steps 300 --json
     samalm bench startup --robots 5 --repeat 3 --json
+    samalm bench realtime --robots 5 --latency 0.1 --decision-period 1 --json
 
 The fake LLM server these start is the TEST DOUBLE ``samalm llm fake``. Figures from these
 shared 2-core VMs are noisy (10-60 ms stalls): run a benchmark a few times and quote medians
@@ -54,6 +55,17 @@ def _nonneg_float(name: str):
                                              ) from None
         if not math.isfinite(v) or v < 0:
             raise argparse.ArgumentTypeError(f"{name}: must be a finite number >= 0")
+        return v
+    return conv
+
+
+def _positive_float(name: str):
+    nonneg = _nonneg_float(name)
+
+    def conv(text: str) -> float:
+        v = nonneg(text)
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"{name}: must be > 0")
         return v
     return conv
 
@@ -156,6 +168,21 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                    help="keep each repeat's record and logs here (default: a temp folder)")
     p.add_argument("--json", action="store_true", help="(always on) last line is JSON")
 
+    p = sub.add_parser("realtime", help="real time: how old each executed command is, and "
+                       "how late the simulator's ticks run")
+    _team_args(p, 5)
+    p.set_defaults(steps=40)
+    p.add_argument("--latency", type=_nonneg_float("--latency"), default=0.1,
+                   help="fake LLM seconds per answer (default 0.1)")
+    p.add_argument("--rate", type=_positive_float("--rate"), default=1.0,
+                   help="wall seconds per simulated second (runtime.realtime_rate; default 1: "
+                        "a tick every sim.dt, 0.25 s)")
+    p.add_argument("--decision-period", type=_positive_int("--decision-period"), default=1,
+                   help="ticks per decision (runtime.decision_period; default 1)")
+    p.add_argument("--rounds", type=_positive_int("--rounds"), default=1,
+                   help="rounds forced per decision (default 1)")
+    p.add_argument("--method", default="samalm", choices=["samalm", "ablation", "centralized"])
+
     p = sub.add_parser("llm", help="seconds and tokens per decision with the embedded model")
     p.add_argument("--url", default=None, help="an already running server (default: start one)")
     p.add_argument("--calls", type=_positive_int("--calls"), default=6)
@@ -236,6 +263,14 @@ def run(args: argparse.Namespace) -> int:
                                      llm=args.llm, preset=args.preset, extra=args.set,
                                      out_dir=None if args.out is None else Path(args.out)))
         _lines_startup(out)
+    elif kind == "realtime":
+        from samalm.benchmarks.realtime import run_realtime
+
+        out = _run_async(run_realtime(
+            robots=args.robots, latency=args.latency, steps=args.steps, episodes=args.episodes,
+            rate=args.rate, decision_period=args.decision_period, rounds=args.rounds,
+            method=args.method, preset=args.preset, extra=args.set))
+        _lines_realtime(out)
     elif kind == "llm":
         from samalm.benchmarks.llm import run_llm
 
@@ -363,3 +398,19 @@ def _lines_startup(o: dict[str, Any]) -> None:
        + ", ".join(f"{r} {c['mean']:.0f} / {c['sum']:.0f}"
                    for r, c in o["cpu_ms_at_join"].items())
        + f"; total {o['cpu_ms_at_join_total']:.0f}")
+
+
+def _lines_realtime(o: dict[str, Any]) -> None:
+    _p(f"realtime: {o['robots']} robots, method {o['method']}, latency {o['latency_s']} s, a "
+       f"tick every {_ms(o['period_s'])}, a decision every {o['decision_period']} tick(s) "
+       f"(budget {_ms(o['decision_budget_s'])}); {o['ticks']} ticks after step 0")
+    late, age, delay = o["late_ms"], o["age_ticks"], o["delay_ms"]
+    _p(f"  tick late          p50 {late.get('p50')} ms  p90 {late.get('p90')} ms  max "
+       f"{late.get('max')} ms")
+    _p(f"  command age        p50 {age.get('p50')}  p90 {age.get('p90')}  max {age.get('max')} "
+       f"ticks (mean {o['age_ms_mean']} ms); share by age {o['age_share']}; model "
+       f"{o['model_ages']}")
+    _p(f"  observation -> command at the simulator  p50 {delay.get('p50')} ms  p90 "
+       f"{delay.get('p90')} ms; {o['decisions_per_s']} decisions per robot and second")
+    _p(f"  executed, robot-ticks by source  {o['sources']}")
+    _p(f"  proposals the LLM answered  {o['llm_share']} (by outcome {o['proposals']})")

@@ -9,7 +9,10 @@ One module per benchmark, each with a pure ``run_*`` coroutine/function returnin
 * :mod:`.overhead`  the same with latency 0: framework ms per step, Zenoh messages per step;
 * :mod:`.latency`   observation-to-command round trip over Zenoh with a zero-latency actor;
 * :mod:`.sweep`     wall time of the Table I sweep with the zero-latency fake LLM;
-* :mod:`.llm`       seconds and tokens per decision with the embedded model, prefix caching.
+* :mod:`.llm`       seconds and tokens per decision with the embedded model, prefix caching;
+* :mod:`.soak`      a long run through one set of processes: memory, files, threads, drift;
+* :mod:`.startup`   launch to the team's first move, and every process's start-up CPU;
+* :mod:`.realtime`  in real time: how old each executed command is, how late the ticks run.
 
 Shared pieces: :mod:`.stats` (percentiles, machine facts), :mod:`.setup` (configurations that
 force re-query rounds, scale the arena for big teams), :mod:`.episodes` (run episodes through

@@ -44,6 +44,7 @@ class EpisodeRun(msgspec.Struct):
     cpu: dict[str, Any] | None = None  # CPU / run-queue ms per step by role (benchmarks.cpu)
     error: str = ""
     anatomy: list[Any] = []  # benchmarks.anatomy.StepAnatomy, one per step
+    ticks: list[Any] = []  # real time: benchmarks.realtime.TickRow, one per tick
 
 
 def step_timings(record: Any) -> list[StepTiming]:
@@ -148,7 +149,10 @@ async def run_one(cfg: Config, seed: int, stack: Any, out_dir: Path, count: bool
         if len(marks) >= 2:
             cost = sampler.cost(walls[marks[0]], walls[marks[-1]], marks[-1] - marks[0])
     from samalm.benchmarks.anatomy import step_anatomy
+    from samalm.benchmarks.realtime import tick_rows
 
+    ticks = tick_rows(rec, cfg.runtime.decision_period) if cfg.runtime.mode == "realtime" \
+        else []
     return EpisodeRun(seed=seed, status=rec.status, steps=steps, wall_s=time.monotonic() - t0,
                       messages=counter.per_step(len(steps)) if counter is not None else None,
-                      cpu=cost, error=rec.error, anatomy=step_anatomy(rec))
+                      cpu=cost, error=rec.error, anatomy=step_anatomy(rec), ticks=ticks)

@@ -105,6 +105,10 @@ class SimNode:
         # Over the process: re-sends and their echoes, which are no drops (logged at the end).
         self.repeats: Counter[str] = Counter()
         self.latest: dict[int, CmdMsg] = {}  # real time: the newest command of each robot
+        # Real time: when each robot's newest command came, and when each recent step's
+        # observations went out (monotonic), so the record can say how late each command was.
+        self.latest_at: dict[int, float] = {}
+        self.tick_at: dict[int, float] = {}
         self.last_action: dict[int, Velocity] = {}
         self.traces: dict[int, dict[str, Any]] = {}
         self.details: dict[int, dict[detail_merge.DetailKey, DetailMsg]] = {}  # by step
@@ -129,6 +133,7 @@ class SimNode:
         self.obs = self.env.reset(seed)
         self.failed = set()
         self.cmds, self.latest, self.last_action = {}, {}, {}
+        self.latest_at, self.tick_at = {}, {}
         self.traces, self.step_info, self.details = {}, {}, {}
         self.spill.close()
         self.spill = DecisionSpill(spill_dir)
@@ -223,8 +228,11 @@ class SimNode:
                                           robot=msg.robot, seq=d.seq, detail=d.detail))
         if self.cfg.runtime.mode == "realtime":
             old = self.latest.get(msg.robot)
-            if old is None or msg.step >= old.step:
+            if old is None or msg.step > old.step:
                 self.latest[msg.robot] = msg
+                self.latest_at[msg.robot] = time.monotonic()
+            elif msg.step == old.step:
+                self.latest[msg.robot] = msg  # the same step again: keep when it first came
             return
         if msg.step != self.env.step_index:
             self.codec.drop("stale")
@@ -430,13 +438,29 @@ class SimNode:
         next_tick = time.monotonic()
         while not self.env.done and not self.stop.is_set():
             step = self.env.step_index
+            wall0, t0 = time.time(), time.monotonic()
+            self.tick_at[step] = t0
             self._publish_obs()
             next_tick += period
             if await wait_event(self.stop, next_tick - time.monotonic()):
                 break
             if self.env.done:
                 break
-            self._step(step, dict(self.latest), {"period_s": period})
+            # late_s: how far the tick slipped past its schedule (the event loop's delay);
+            # cmd_s: from the observations a command answers going out to that command coming,
+            # so a command's age at this tick is its staleness in steps and seconds
+            # (samalm.benchmarks.realtime).
+            cmds = dict(self.latest)
+            timing: dict[str, Any] = {
+                "period_s": period, "late_s": round(time.monotonic() - next_tick, 5),
+                "published_wall": wall0,
+                "cmd_s": {str(r): round(self.latest_at[r] - self.tick_at[c.step], 5)
+                          for r, c in sorted(cmds.items())
+                          if c.step in self.tick_at and r in self.latest_at}}
+            self._step(step, cmds, timing)
+            horizon = step - 64 * self.cfg.runtime.decision_period
+            for old in [s for s in self.tick_at if s < horizon]:
+                del self.tick_at[old]
 
     def _step(self, step: int, cmds: dict[int, CmdMsg], timing: dict[str, Any]) -> None:
         actions, info = self._actions(cmds)

@@ -197,6 +197,60 @@ def test_tracemalloc_site_writes_robot_0s_growth(tmp_path):
     assert len(lines) > 1 and all("/samalm/" in line for line in lines[1:])
 
 
+def test_realtime_smoke():
+    """A 100 ms LLM at the real-time default of 4 Hz: every tick runs a decision that came
+    within its own period (age 0); the simulator's ticks and the commands' delays are read
+    off its record."""
+    rc, out, err = bench("realtime", "--robots", "2", "--latency", "0.1", "--steps", "12",
+                         "--json")
+    assert rc == 0, err
+    assert out["period_s"] == 0.25 and out["decision_period"] == 1
+    n = out["ticks"]  # steps 1..11, unless a collision ends the episode earlier
+    assert 5 <= n <= 11 and [e["status"] for e in out["episodes"]] == ["completed"]
+    # Each robot's command of each tick after step 0; at most the odd one of a loaded VM
+    # comes after its tick's end, a tick older.
+    assert sum(out["sources"].values()) == 2 * n
+    assert out["sources"].get("decision", 0) >= 2 * n - 2, out["sources"]
+    assert out["age_share"]["0"] >= 0.8 and out["model_ages"] == [0]
+    assert out["age_ticks"]["min"] == 0
+    assert out["llm_share"] >= 0.8 and out["proposals"]["llm"] >= 2 * n - 2
+    # A command cannot come before its LLM answered: 100 ms after its observation at least.
+    assert 100.0 <= out["delay_ms"]["p50"] < 250.0 and out["delay_ms"]["n"] >= 2 * n - 2
+    assert out["late_ms"]["n"] == n and out["late_ms"]["min"] >= 0.0
+    assert 0 < out["decisions_per_s"] <= 4.0
+    assert "command age" in err and "tick late" in err
+
+
+def test_realtime_with_an_llm_slower_than_a_tick_decides_every_other_step():
+    """A 300 ms LLM at 4 Hz with a decision every 2 ticks (a 500 ms budget): a decision
+    comes in the tick after its own and runs for two, as the timing model says."""
+    rc, out, err = bench("realtime", "--robots", "2", "--latency", "0.3", "--steps", "13",
+                         "--decision-period", "2", "--json")
+    assert rc == 0, err
+    assert out["decision_budget_s"] == 0.5 and out["model_ages"] == [1, 2]
+    n = out["ticks"]
+    assert 5 <= n <= 12
+    assert out["delay_ms"]["p50"] >= 300.0 and out["llm_share"] >= 0.8
+    assert out["age_ticks"]["min"] >= 1  # never within its own tick
+    assert out["sources"].get("decision", 0) >= 2 * (n - 3), out["sources"]
+    assert "hold" not in out["sources"]  # still deciding at the odd steps: nothing to hold
+    assert 0.5 <= out["decisions_per_s"] <= 2.0  # one per 2 ticks of 0.25 s at most
+
+
+def test_realtime_with_a_budget_shorter_than_the_llm_falls_back_on_every_proposal():
+    """The same 300 ms LLM deciding at every tick (a 250 ms budget): the decisions are on
+    time, and every one of them is made of fallbacks; the benchmark says so."""
+    rc, out, err = bench("realtime", "--robots", "2", "--latency", "0.3", "--steps", "8",
+                         "--json")
+    assert rc == 0, err
+    assert out["decision_budget_s"] == 0.25 and out["ticks"] >= 4
+    assert out["llm_share"] == 0.0 and out["proposals"].get("timeout", 0) >= 2 * out["ticks"] - 2
+    assert out["delay_ms"]["p50"] < 250.0  # cut at the budget, not the LLM's 300 ms
+    assert_one_line_errors("realtime", ((["--rate", "0"], "--rate"),
+                                        (["--decision-period", "0"], "--decision-period"),
+                                        (["--latency", "nan"], "--latency")))
+
+
 def test_bad_input_is_one_line():
     proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "step", "--robots", "0"],
                           capture_output=True, text=True, timeout=60, check=False)

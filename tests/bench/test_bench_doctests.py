@@ -7,8 +7,8 @@ import importlib
 
 import pytest
 
-MODULES = ["anatomy", "counter", "cpu", "llm", "setup", "soak", "startup", "stats", "step",
-           "sweep"]
+MODULES = ["anatomy", "counter", "cpu", "llm", "realtime", "setup", "soak", "startup", "stats",
+           "step", "sweep"]
 
 
 @pytest.mark.parametrize("name", MODULES)
