@@ -101,6 +101,9 @@ __all__ = ["RobotNode", "configure_parser", "run"]
 log = get_logger("samalm.robot")
 
 PENDING_MAX = 256  # chain messages held per future step until its observation arrives
+# LLM calls in a row cut at their budget before the robot says so (once per such run): its
+# decisions are then on time and made of fallbacks, which no other figure shows.
+CUT_CALLS_WARN = 3
 
 
 class RoundState:
@@ -184,6 +187,7 @@ class RobotNode:
         self.result: ResultMsg | None = None
         self.episode: int | None = None  # from our first observation
         self.stats: dict[str, int] = defaultdict(int)
+        self.calls_cut = 0  # this robot's LLM calls in a row cut at their budget
         # Numbers this robot's details (unique over the process: a step may see two
         # proposals of one round, when a new leader re-opened the rounds).
         self._detail_seq = itertools.count()
@@ -415,6 +419,7 @@ class RobotNode:
             self.stats["propose_errors"] += 1
             entry = Entry(robot=self.id, round=rs.index, obs=st.obs if rs.index == 0 else None,
                           meta={"error": repr(exc)[:200]})
+        self._note_cut_call(st, entry.meta.get("actor") or {})
         # The chain carries the light entry; the prompt and answer go once, to the sim.
         seq = next(self._detail_seq)
         central = self.cfg.method == "centralized"  # its leader prompts with T_i and obs
@@ -426,6 +431,17 @@ class RobotNode:
             st.details.append(EntryDetail(round=rs.index, seq=seq, detail=detail))
             if st.decided:  # a proposal that finished after the command left
                 self._flush_details(st)
+
+    def _note_cut_call(self, st: StepState, actor: dict[str, Any]) -> None:
+        """Warn, with what to change, once the LLM has missed its budget CUT_CALLS_WARN times
+        in a row (again after it has answered in time once); ``actor``: the call's trace."""
+        if actor.get("error_kind") == "timeout":
+            self.calls_cut += 1
+            if self.calls_cut == CUT_CALLS_WARN:
+                log.warning("llm_calls_cut", robot=self.id, calls=self.calls_cut,
+                            budget_s=round(st.budget_s, 3), advice=cut_call_advice(self.cfg))
+        elif actor and not actor.get("fallback_used"):
+            self.calls_cut = 0
 
     def _take_details(self, st: StepState) -> tuple[EntryDetail, ...]:
         """The step's details not sent yet, counted as sent: the caller sends them now."""
@@ -908,6 +924,25 @@ async def _main(cfg: Config, rid: int, run_ns: str, startup_wait_s: float) -> in
         await transport.close()
         if client is not None:
             await client.aclose()
+
+
+def cut_call_advice(cfg: Config) -> str:
+    """What gives a decision more time, in this configuration's terms (pure).
+
+    >>> from samalm.config import load_config
+    >>> cut_call_advice(load_config("default", None, ["runtime.mode=realtime"]))[:55]
+    'every decision has 1 tick of 0.25 s: raise runtime.deci'
+    >>> cut_call_advice(load_config("default", None, ["runtime.step_deadline_s=2"]))[:51]
+    'every step has 2 s: raise runtime.step_deadline_s, '
+    """
+    rt = cfg.runtime
+    if rt.mode == "realtime":
+        period = cfg.sim.dt * rt.realtime_rate
+        ticks = "tick" if rt.decision_period == 1 else "ticks"
+        return (f"every decision has {rt.decision_period} {ticks} of {period:g} s: raise "
+                "runtime.decision_period or runtime.realtime_rate, or use a faster LLM")
+    return (f"every step has {rt.step_deadline_s:g} s: raise runtime.step_deadline_s, or use "
+            "a faster LLM")
 
 
 def _human_memory(cfg: Config) -> Any:

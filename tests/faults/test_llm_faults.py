@@ -89,6 +89,11 @@ async def test_llm_fault_costs_a_fallback_never_a_step(router, tmp_path, figure,
         assert sum(len(d["fallbacks"]) for d in rec.decisions) == calls
     if stats is not None:
         assert stats["chat_requests"] >= calls
+    # A robot whose every call is cut says so once, with what to change; no other fault
+    # is a budget problem.
+    logs = [(tmp_path / "logs" / f"fz-llm-{fault}-robot{r}.log").read_text() for r in range(3)]
+    warned = [r for r, text in enumerate(logs) if "llm_calls_cut" in text]
+    assert warned == ([0, 1, 2] if fault == "slow" else []), warned
     figure(f"{fault}: actor calls / fallbacks by kind", f"{calls} / {dict(kinds)}")
     figure(f"{fault}: proposals that missed the leader's round", missed)
     figure(f"{fault}: command sources", dict(sources))
