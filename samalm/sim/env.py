@@ -35,6 +35,7 @@ import numpy as np
 from samalm.config import ROBOT_TYPES, SimConfig
 from samalm.sim.events import Event
 from samalm.sim.geometry import close_pairs, fov_mask, segment_point_min, swept_min_distance
+from samalm.sim.history import StateHistory
 from samalm.sim.metrics import ARRIVED, FAILED, NAVIGATING, EpisodeMetrics, compute_metrics
 from samalm.sim.pedestrians import Crowd
 from samalm.sim.records import EpisodeRecord, StepState
@@ -108,9 +109,10 @@ class CrowdEnv:
         self._events = []
         self._metrics = None
         self.dropped_actions = 0  # actions for unknown or non-navigating robots
-        self._hist: dict[str, list[np.ndarray]] = {
-            k: [] for k in ("rpos", "rvel", "heading", "status", "hpos", "hvel")
-        }
+        self._hist = StateHistory({
+            "rpos": ((R, 2), "float64"), "rvel": ((R, 2), "float64"), "heading": ((R,), "float64"),
+            "status": ((R,), "int8"), "hpos": ((H, 2), "float64"), "hvel": ((H, 2), "float64"),
+        })
         self._push_history()
         return self.observe()
 
@@ -238,8 +240,8 @@ class CrowdEnv:
         self._status[robot_id] = FAILED
         self._rvel[robot_id] = 0.0
         # The current state already shows it failed, so it does not navigate from here on.
-        self._hist["status"][-1] = self._status.copy()
-        self._hist["rvel"][-1] = self._rvel.copy()
+        self._hist.set_last("status", self._status)
+        self._hist.set_last("rvel", self._rvel)
         self._events.append(Event(self._step, self.time, "robot_failed", robot_id,
                                   detail=" ".join(str(reason).split())[:200]))
         if not (self._status == NAVIGATING).any():
@@ -285,7 +287,7 @@ class CrowdEnv:
 
     def state(self) -> StepState:
         """The full ground truth now (for viewers and recorders)."""
-        return self._state_at(len(self._hist["rpos"]) - 1)
+        return self._state_at(len(self._hist) - 1)
 
     def metrics(self) -> EpisodeMetrics:
         """Metrics of the episode so far (final once ``done``)."""
@@ -293,9 +295,9 @@ class CrowdEnv:
             return self._metrics
         h = self._hist
         m = compute_metrics(
-            robot_pos=np.stack(h["rpos"]),
-            human_pos=np.stack(h["hpos"]),
-            robot_status=np.stack(h["status"]),
+            robot_pos=h.array("rpos"),
+            human_pos=h.array("hpos"),
+            robot_status=h.array("status"),
             robot_goals=self._goals,
             robot_types=self._types,
             events=self._events,
@@ -329,7 +331,7 @@ class CrowdEnv:
             sim=self.cfg,
             config=dict(config or {}),
             robot_types=list(self._types),
-            steps=[self._state_at(k) for k in range(len(self._hist["rpos"]))],
+            steps=[self._state_at(k) for k in range(len(self._hist))],
             events=list(self._events),
             metrics=self.metrics(),
             decisions=list(decisions or []),
@@ -341,26 +343,21 @@ class CrowdEnv:
     # private helpers
 
     def _push_history(self) -> None:
-        h = self._hist
-        h["rpos"].append(self._rpos.copy())
-        h["rvel"].append(self._rvel.copy())
-        h["heading"].append(self._heading.copy())
-        h["status"].append(self._status.copy())
-        h["hpos"].append(self._hpos.copy())
-        h["hvel"].append(self._hvel.copy())
+        self._hist.append(rpos=self._rpos, rvel=self._rvel, heading=self._heading,
+                          status=self._status, hpos=self._hpos, hvel=self._hvel)
 
     def _state_at(self, k: int) -> StepState:
         h = self._hist
         return StepState(
             step=k,
             time=k * self.cfg.dt,
-            robot_pos=h["rpos"][k].tolist(),
-            robot_vel=h["rvel"][k].tolist(),
-            robot_heading=h["heading"][k].tolist(),
+            robot_pos=h.row("rpos", k).tolist(),
+            robot_vel=h.row("rvel", k).tolist(),
+            robot_heading=h.row("heading", k).tolist(),
             robot_goal=self._goals.tolist(),
-            robot_status=h["status"][k].astype(int).tolist(),
-            human_pos=h["hpos"][k].tolist(),
-            human_vel=h["hvel"][k].tolist(),
+            robot_status=h.row("status", k).astype(int).tolist(),
+            human_pos=h.row("hpos", k).tolist(),
+            human_vel=h.row("hvel", k).tolist(),
         )
 
     def _human_pref(self) -> np.ndarray:
