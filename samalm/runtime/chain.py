@@ -84,22 +84,30 @@ def below(order: list[int], robot: int) -> list[int]:
     return order[order.index(robot):] if robot in order else []
 
 
-def margins(step_deadline_s: float, n: int) -> tuple[float, float]:
+def margins(step_deadline_s: float, n: int, *, fanout: bool = False) -> tuple[float, float]:
     """``(hop, commit)`` time margins of a chain of ``n`` robots, in seconds.
 
     Each hop up the chain stops waiting for its child ``hop`` seconds before its parent does,
     so a dead or slow robot costs the round one deadline, not one per hop. The leader commits
-    ``commit`` seconds before the step deadline, leaving the decision time to travel down.
-    Both shrink for long chains or short deadlines, so that together they never take more
-    than a quarter of the step.
+    ``commit`` seconds before the step deadline, leaving the decision time to travel down:
+    one hop with the ``fanout`` downlink (one put that every robot receives), ``n`` down the
+    chain. Both shrink for long chains or short deadlines, so that the hops of the longest
+    path take at most an eighth of the step and the commit margin at most a quarter.
+
+    Every second the commit margin keeps is a second the deepest robot's LLM call does not
+    get: with the chain's margins on a fanout downlink, a 20-robot team deciding every 1.25 s
+    in real time cut the calls of its deeper 15 robots short of a 1 s LLM.
 
     >>> margins(60.0, 3)
     (0.02, 0.11)
     >>> hop, commit = margins(0.8, 50); round(hop, 4), round(commit, 3)
     (0.002, 0.15)
+    >>> [round(x, 4) for x in margins(1.25, 20)], [round(x, 4) for x in margins(1.25, 20,
+    ...                                                                        fanout=True)]
+    ([0.0078, 0.2062], [0.0078, 0.0578])
     """
     n = max(1, n)
     budget = 0.25 * step_deadline_s
     hop = min(0.02, budget / (2 * n))
-    commit = min(0.05 + hop * n, budget)
+    commit = min(0.05 + hop * (1 if fanout else n), budget)
     return hop, commit

@@ -65,7 +65,7 @@ async def lead_step(node: RobotNode, st: StepState) -> tuple[dict[int, Velocity]
     cfg = node.cfg
     t0 = time.monotonic()
     # Commit early enough for the decision to travel down the chain before the step ends.
-    _, commit = margins(st.budget_s, len(st.chain))
+    _, commit = margins(st.budget_s, len(st.chain), fanout=cfg.runtime.downlink == "fanout")
     commit_by = Deadline(st.deadline.at - commit)
     rs0 = st.rounds[0]
     rs0.requested_ids = None

@@ -404,7 +404,8 @@ class RobotNode:
         # collect sometimes won and the leader missed its own entry
         # (tests/faults/test_llm_faults.py, "slow": 2 runs in 10).
         d = max(1, chainlib.depth(st.chain, self.id, direct=self.direct_uplink))
-        hop, commit = chainlib.margins(st.budget_s, len(st.chain))
+        hop, commit = chainlib.margins(st.budget_s, len(st.chain),
+                                       fanout=self.cfg.runtime.downlink == "fanout")
         rs.hop_deadline = Deadline(min(rs.deadline.at, st.deadline.at - commit) - hop * d)
         st.timers.append(asyncio.get_running_loop().call_at(
             _loop_time(rs.hop_deadline), self._pump, st, rs))

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import doctest
+
 import pytest
 
+import samalm.runtime.chain
 from samalm.errors import ConfigError
-from samalm.runtime.chain import below, chain_order, child, depth, leader_of, parent
+from samalm.runtime.chain import below, chain_order, child, depth, leader_of, margins, parent
 from samalm.runtime.keys import Keys, validate_run
 
 POS = {0: (0.0, 0.0), 1: (4.0, 0.0), 2: (1.0, 0.0), 3: (1.0, 2.5), 4: (-3.0, 0.0)}
@@ -67,3 +70,18 @@ def test_keys_of_a_run_namespace():
 def test_bad_run_names_are_config_errors(bad):
     with pytest.raises(ConfigError, match="--run"):
         validate_run(bad)
+
+
+def test_margins_keep_a_quarter_at_most_and_one_hop_down_with_the_fanout():
+    for budget in (0.1, 0.25, 1.25, 2.0, 60.0):
+        for n in (1, 3, 20, 50):
+            hop, commit = margins(budget, n)
+            f_hop, f_commit = margins(budget, n, fanout=True)
+            assert f_hop == hop and f_commit <= commit  # the uplink's hops are the same
+            assert hop * (n - 1) <= budget / 8 and commit <= budget / 4, (budget, n)
+            assert f_commit == min(0.05 + hop, 0.25 * budget)
+
+
+def test_docstring_examples():
+    result = doctest.testmod(samalm.runtime.chain)
+    assert result.attempted > 0 and result.failed == 0
