@@ -179,6 +179,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         "a tick every sim.dt, 0.25 s)")
     p.add_argument("--decision-period", type=_positive_int("--decision-period"), default=1,
                    help="ticks per decision (runtime.decision_period; default 1)")
+    p.add_argument("--llm", default="fake",
+                   help="'fake' (the test server, answering after --latency; default), "
+                        "'embedded' (llama.cpp with SmolLM2) or the base URL of a running server")
     p.add_argument("--rounds", type=_positive_int("--rounds"), default=1,
                    help="rounds forced per decision (default 1)")
     p.add_argument("--method", default="samalm", choices=["samalm", "ablation", "centralized"])
@@ -269,7 +272,7 @@ def run(args: argparse.Namespace) -> int:
         out = _run_async(run_realtime(
             robots=args.robots, latency=args.latency, steps=args.steps, episodes=args.episodes,
             rate=args.rate, decision_period=args.decision_period, rounds=args.rounds,
-            method=args.method, preset=args.preset, extra=args.set))
+            method=args.method, preset=args.preset, llm=args.llm, extra=args.set))
         _lines_realtime(out)
     elif kind == "llm":
         from samalm.benchmarks.llm import run_llm
@@ -401,7 +404,8 @@ def _lines_startup(o: dict[str, Any]) -> None:
 
 
 def _lines_realtime(o: dict[str, Any]) -> None:
-    _p(f"realtime: {o['robots']} robots, method {o['method']}, latency {o['latency_s']} s, a "
+    llm = f"latency {o['latency_s']} s" if o["llm"] == "fake" else f"LLM {o['llm']}"
+    _p(f"realtime: {o['robots']} robots, method {o['method']}, {llm}, a "
        f"tick every {_ms(o['period_s'])}, a decision every {o['decision_period']} tick(s) "
        f"(budget {_ms(o['decision_budget_s'])}); {o['ticks']} ticks after step 0")
     late, age, delay = o["late_ms"], o["age_ticks"], o["delay_ms"]

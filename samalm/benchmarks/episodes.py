@@ -81,11 +81,12 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
                       ) -> tuple[list[EpisodeRun], dict[str, Any]]:
     """Run ``seeds`` one after another through the runtime; returns the runs and fake stats.
 
-    ``llm``: "fake" (the TEST DOUBLE with ``latency`` seconds per answer) or "none" (for the
-    non-LLM methods). ``latencies``: robot i's LLM answers after ``latencies[i]`` instead
-    (the last value repeats; ``benchmarks.setup.with_robot_latencies``). ``count_after``: seeds
-    run once more on the same stack afterwards, with the message counter and without CPU
-    sampling; their runs follow those of ``seeds``.
+    ``llm``: "fake" (the TEST DOUBLE with ``latency`` seconds per answer), "none" (for the
+    non-LLM methods), or what ``LocalStack`` takes besides ("embedded", a base URL).
+    ``latencies``: robot i's LLM answers after ``latencies[i]`` instead (the last value
+    repeats; ``benchmarks.setup.with_robot_latencies``). ``count_after``: seeds run once more
+    on the same stack afterwards, with the message counter and without CPU sampling; their
+    runs follow those of ``seeds``.
     """
     from samalm.runtime.launcher import LocalStack
 
@@ -106,7 +107,7 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
                 cfg = with_robot_latencies(cfg, stack.llm_url, latencies)
             for seed in seeds:
                 runs.append(await run_one(cfg, seed, stack, out_dir, count_messages, cpu))
-            if stack.llm_url:  # before count_after: the counts are of the timed runs
+            if stack.llm_url and llm == "fake":  # before count_after: the timed runs' counts
                 stats = await asyncio.to_thread(fake_server_stats, stack.llm_url)
             for seed in count_after or []:
                 runs.append(await run_one(cfg, seed, stack, out_dir, True, False))

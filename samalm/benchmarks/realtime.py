@@ -35,7 +35,9 @@ import msgspec
 
 from samalm.benchmarks.episodes import run_runtime
 from samalm.benchmarks.setup import bench_config, describe, pick_seeds
+from samalm.benchmarks.soak import soak_radius
 from samalm.benchmarks.stats import machine, summary
+from samalm.config import ROBOT_TYPES, load_config
 from samalm.errors import ConfigError
 
 __all__ = ["TickRow", "aggregate", "model_ages", "run_realtime", "tick_rows"]
@@ -157,28 +159,45 @@ def aggregate(rows: list[TickRow], period_s: float, robots: int) -> dict[str, An
 async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40,
                        episodes: int = 1, rate: float = 1.0, decision_period: int = 1,
                        rounds: int = 1, method: str = "samalm", preset: str = "default",
-                       extra: list[str] | None = None) -> dict[str, Any]:
+                       llm: str = "fake", extra: list[str] | None = None) -> dict[str, Any]:
+    """The figures of the module docstring. ``llm``: "fake" (the TEST DOUBLE answering after
+    ``latency`` seconds), "embedded" (llama.cpp with SmolLM2, on ``samalm up``'s CPU-sized
+    budgets) or the base URL of a running server."""
     if not (math.isfinite(rate) and rate > 0):
         raise ConfigError(f"--rate: must be a number > 0, got {rate}")
     if decision_period < 1:
         raise ConfigError(f"--decision-period: must be >= 1, got {decision_period}")
     if latency < 0:
         raise ConfigError(f"--latency: must be >= 0, got {latency}")
+    if llm not in ("fake", "embedded") and not llm.startswith(("http://", "https://")):
+        raise ConfigError(f"--llm: 'fake', 'embedded' or a base URL, got {llm!r}")
+    extra = list(extra or [])
+    if llm == "embedded":
+        from samalm.llm.embedded import embedded_budgets
+
+        extra = [*embedded_budgets(preset, None, [f"method={method}", *extra]), *extra]
+    # Robots start on the circle with their goal opposite and the fake's actor heads for it:
+    # a circle they cannot reach the middle of within the episode, so that no collision there
+    # cuts it short (the caller's own circle_radius comes later and wins).
+    v_max = max(t.v_pref for t in ROBOT_TYPES.values())
+    dt = load_config(preset).sim.dt
     over = ["runtime.mode=realtime", f"runtime.realtime_rate={rate!r}",
-            f"runtime.decision_period={decision_period}", *(extra or [])]
+            f"runtime.decision_period={decision_period}",
+            f"sim.circle_radius={soak_radius(2 * steps, dt=dt, v_max=v_max)}", *extra]
     cfg = bench_config(robots=robots, rounds=rounds, steps=steps, method=method, preset=preset,
                        extra=over)
     period = cfg.sim.dt * cfg.runtime.realtime_rate
     seeds = pick_seeds(cfg, episodes, steps)  # episodes not cut short by a collision
-    runs, fake = await run_runtime(cfg, seeds, latency=latency, cpu=False)
+    runs, fake = await run_runtime(cfg, seeds, latency=latency, cpu=False, llm=llm)
     rows = [t for r in runs for t in r.ticks]
     out: dict[str, Any] = {
-        "bench": "realtime", "robots": robots, "latency_s": latency, "rounds": rounds,
+        "bench": "realtime", "robots": robots, "llm": llm,
+        "latency_s": latency if llm == "fake" else None, "rounds": rounds,
         "period_s": round(period, 6), "decision_period": cfg.runtime.decision_period,
         "decision_budget_s": round(min(cfg.runtime.step_deadline_s,
                                        cfg.runtime.decision_period * period), 6),
         **describe(cfg), **aggregate(rows, period, robots),
-        "fake_requests": fake.get("chat_requests"),
+        "fake_requests": fake.get("chat_requests") if llm == "fake" else None,
         "episodes": [{"seed": r.seed, "status": r.status, "ticks": len(r.ticks),
                       "wall_s": round(r.wall_s, 2), **({"error": r.error} if r.error else {})}
                      for r in runs],
