@@ -411,9 +411,12 @@ def _lines_realtime(o: dict[str, Any]) -> None:
     late, age, delay = o["late_ms"], o["age_ticks"], o["delay_ms"]
     _p(f"  tick late          p50 {late.get('p50')} ms  p90 {late.get('p90')} ms  max "
        f"{late.get('max')} ms")
+    shares = o["age_share"] if len(o["age_share"]) <= 10 else f"{len(o['age_share'])} ages"
+    model = o["model_ages"]
+    if model is not None and len(model) > 10:
+        model = f"{model[0]} to {model[-1]}"
     _p(f"  command age        p50 {age.get('p50')}  p90 {age.get('p90')}  max {age.get('max')} "
-       f"ticks (mean {o['age_ms_mean']} ms); share by age {o['age_share']}; model "
-       f"{o['model_ages']}")
+       f"ticks (mean {o['age_ms_mean']} ms); share by age {shares}; model {model}")
     _p(f"  observation -> command at the simulator  p50 {delay.get('p50')} ms  p90 "
        f"{delay.get('p90')} ms; {o['decisions_per_s']} decisions per robot and second")
     _p(f"  executed, robot-ticks by source  {o['sources']}")

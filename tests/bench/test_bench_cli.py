@@ -251,6 +251,28 @@ def test_realtime_with_a_budget_shorter_than_the_llm_falls_back_on_every_proposa
                                         (["--latency", "nan"], "--latency")))
 
 
+@pytest.mark.slow
+@pytest.mark.embedded
+@pytest.mark.timeout(600)
+def test_realtime_on_the_embedded_model():
+    """Two robots on the real SmolLM2 server, a decision every 10 s: the calls fit their
+    budget, and every command executed is seconds old, as the timing model says (the two
+    robots' calls queue at the one server, so each robot has its own delay)."""
+    rc, out, err = bench("realtime", "--llm", "embedded", "--robots", "2", "--decision-period",
+                         "40", "--steps", "90", "--json", timeout=540)
+    assert rc == 0, err
+    assert out["llm"] == "embedded" and out["latency_s"] is None and out["fake_requests"] is None
+    assert out["decision_budget_s"] == 10.0 and out["llm_share"] == 1.0, out["proposals"]
+    delay_s = out["delay_ms"]["p50"] / 1000.0
+    assert 0.25 < delay_s < 10.0
+    assert out["model_ages"][0] == math.ceil(delay_s / 0.25) - 1
+    # No command runs before it came: the earliest is ceil(delay / tick) - 1 ticks old.
+    earliest = math.ceil(out["delay_ms"]["min"] / 250.0) - 1
+    assert out["age_ticks"]["min"] >= earliest - 1, (out["age_ticks"], out["delay_ms"])
+    assert out["sources"].get("decision", 0) > 0 and out["sources"].get("sim_fallback", 0) > 0
+    assert "LLM embedded" in err
+
+
 def test_bad_input_is_one_line():
     proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", "step", "--robots", "0"],
                           capture_output=True, text=True, timeout=60, check=False)
