@@ -227,6 +227,11 @@ class SimNode:
             self._accept_detail(DetailMsg(episode=msg.episode, step=msg.step, round=d.round,
                                           robot=msg.robot, seq=d.seq, detail=d.detail))
         if self.cfg.runtime.mode == "realtime":
+            if msg.step > self.env.step_index:
+                # Nobody has observed that step yet; kept as the newest, it would shadow every
+                # real command until the episode caught up with it.
+                self.codec.drop("future")
+                return
             old = self.latest.get(msg.robot)
             if old is None or msg.step > old.step:
                 self.latest[msg.robot] = msg
