@@ -70,6 +70,11 @@ def _positive_float(name: str):
     return conv
 
 
+def _decision_period(text: str) -> int | str:
+    """``--decision-period``: an integer >= 1, or ``auto`` (runtime.pacing)."""
+    return "auto" if text == "auto" else _positive_int("--decision-period")(text)
+
+
 def _latency_list(text: str) -> list[float]:
     """``--latencies 0.3,0.1``: robot i's fake-LLM seconds (checked against the team later)."""
     conv = _nonneg_float("--latencies")
@@ -177,8 +182,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=_positive_float("--rate"), default=1.0,
                    help="wall seconds per simulated second (runtime.realtime_rate; default 1: "
                         "a tick every sim.dt, 0.25 s)")
-    p.add_argument("--decision-period", type=_positive_int("--decision-period"), default=1,
-                   help="ticks per decision (runtime.decision_period; default 1)")
+    p.add_argument("--decision-period", type=_decision_period, default=1,
+                   help="ticks per decision (runtime.decision_period; default 1), or 'auto': "
+                        "the next decision at the first tick after the team answered the last")
     p.add_argument("--llm", default="fake",
                    help="'fake' (the test server, answering after --latency; default), "
                         "'embedded' (llama.cpp with SmolLM2) or the base URL of a running server")
@@ -407,6 +413,7 @@ def _lines_realtime(o: dict[str, Any]) -> None:
     llm = f"latency {o['latency_s']} s" if o["llm"] == "fake" else f"LLM {o['llm']}"
     _p(f"realtime: {o['robots']} robots, method {o['method']}, {llm}, a "
        f"tick every {_ms(o['period_s'])}, a decision every {o['decision_period']} tick(s) "
+       f"(decisions started on {o['decision_ticks']} ticks) "
        f"(budget {_ms(o['decision_budget_s'])}); {o['ticks']} ticks after step 0")
     late, age, delay = o["late_ms"], o["age_ticks"], o["delay_ms"]
     _p(f"  tick late          p50 {late.get('p50')} ms  p90 {late.get('p90')} ms  max "

@@ -202,7 +202,9 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     mode: Literal["lockstep", "realtime"] = "lockstep"
     step_deadline_s: float = 60.0  # the whole decision of one step (all rounds)
     round_deadline_s: float = 30.0  # one proposal/critique round
-    decision_period: int = 1  # simulator steps per LLM decision
+    # Simulator steps per LLM decision; "auto" (real time only): the next decision starts at
+    # the first tick after the team answered the last one (samalm.runtime.pacing).
+    decision_period: int | Literal["auto"] = 1
     fallback: Fallback = "safe_heading"
     realtime_rate: float = 1.0  # realtime mode: wall seconds per sim second
     sim_wait_s: float = 10.0  # robots exit when the simulator is gone this long
@@ -229,7 +231,11 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
         _require(self.resend_s == 0 or self.resend_s >= 0.05, "runtime.resend_s",
                  "must be 0 (off) or >= 0.05")
         _require(self.round_deadline_s > 0, "runtime.round_deadline_s", "must be > 0")
-        _require(self.decision_period >= 1, "runtime.decision_period", "must be >= 1")
+        _require(self.decision_period == "auto" or self.decision_period >= 1,
+                 "runtime.decision_period", "must be an integer >= 1 or \"auto\"")
+        _require(self.decision_period != "auto" or self.mode == "realtime",
+                 "runtime.decision_period", "\"auto\" needs runtime.mode = \"realtime\" (in lock "
+                 "step every decision already gets its time)")
         _require(self.realtime_rate > 0, "runtime.realtime_rate", "must be > 0")
         _require(self.sim_wait_s >= 0, "runtime.sim_wait_s", "must be >= 0")
 

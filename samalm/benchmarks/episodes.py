@@ -152,7 +152,7 @@ async def run_one(cfg: Config, seed: int, stack: Any, out_dir: Path, count: bool
     from samalm.benchmarks.anatomy import step_anatomy
     from samalm.benchmarks.realtime import tick_rows
 
-    ticks = tick_rows(rec, cfg.runtime.decision_period) if cfg.runtime.mode == "realtime" \
+    ticks = tick_rows(rec) if cfg.runtime.mode == "realtime" \
         else []
     return EpisodeRun(seed=seed, status=rec.status, steps=steps, wall_s=time.monotonic() - t0,
                       messages=counter.per_step(len(steps)) if counter is not None else None,

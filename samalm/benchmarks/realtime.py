@@ -3,10 +3,12 @@
 In real time (``runtime.mode = "realtime"``) the simulator does not wait for anyone: every
 period P (``sim.dt x runtime.realtime_rate``) it publishes the observations, and at the
 period's end it steps with each robot's newest command, or its fallback while it has none. A
-decision is given the budget of ``runtime.decision_period`` periods; between decisions a robot
-holds its last one (``hold``), and one still deciding skips the observations that come
-meanwhile. So in real time an LLM's latency costs staleness, not step time, and this
-benchmark measures it, per tick after step 0, from the simulator's record:
+decision is given the budget of ``runtime.decision_period`` periods (with ``"auto"``, the
+whole ``runtime.step_deadline_s``, the next decision starting at the first tick after the team
+answered: samalm.runtime.pacing); between decisions a robot holds its last one (``hold``), and
+one still deciding skips the observations that come meanwhile. So in real time an LLM's
+latency costs staleness, not step time, and this benchmark measures it, per tick after step 0,
+from the simulator's record:
 
 * ``late_ms``: how far each tick slipped past its schedule (the event loop's delay);
 * ``age_ticks``: ticks between the observation a robot's command (or the decision it holds)
@@ -17,6 +19,7 @@ benchmark measures it, per tick after step 0, from the simulator's record:
   robot's own proposal or fallback, or the simulator's fallback (``sim_fallback``: no
   command at all yet);
 * ``decisions_per_s``: commands that answered an observation (not holds), per robot and second;
+  ``decision_ticks``: the ticks whose observation started a team decision;
 * ``proposals`` and ``llm_share``: of the proposals the decisions were made of, those the
   actor's LLM answered, and those it fell back on, by error: a decision can be on time
   because every actor call was cut at its budget (``timeout``) and fell back.
@@ -39,6 +42,7 @@ from samalm.benchmarks.soak import soak_radius
 from samalm.benchmarks.stats import machine, summary
 from samalm.config import ROBOT_TYPES, load_config
 from samalm.errors import ConfigError
+from samalm.runtime.pacing import decision_budget_s
 
 __all__ = ["TickRow", "aggregate", "model_ages", "run_realtime", "tick_rows"]
 
@@ -52,9 +56,11 @@ class TickRow(msgspec.Struct, frozen=True):
     # This step's own proposals (not the ones executed at it): "llm" when the actor's LLM
     # answered, else the error that made the robot fall back ("timeout": cut at its budget).
     proposals: dict[str, int] = {}
+    decide: bool = True  # this tick's observation started a team decision
 
 
-def model_ages(delay_s: float, period_s: float, decision_period: int = 1) -> list[int]:
+def model_ages(delay_s: float, period_s: float,
+               decision_period: int | str = 1) -> list[int]:
     """The ages, in ticks, of the commands a robot executes over one decision cycle, when each
     decision comes ``delay_s`` after its observation and fits its budget (pure).
 
@@ -68,8 +74,15 @@ def model_ages(delay_s: float, period_s: float, decision_period: int = 1) -> lis
     [0, 1, 2, 3]
     >>> model_ages(1.05, 0.25, 5)         # a 1 s LLM at 4 Hz, deciding every 5th step
     [4, 5, 6, 7, 8]
+    >>> model_ages(1.05, 0.25, "auto")    # the same LLM, the next decision once it answered
+    [4, 5, 6, 7, 8]
+    >>> model_ages(0.4, 0.25, "auto")
+    [1, 2]
     """
-    if period_s <= 0 or delay_s < 0 or decision_period < 1:
+    if decision_period == "auto":
+        decision_period = 1  # never cut: a cycle of ceil(delay / P) ticks
+    if period_s <= 0 or delay_s < 0 or not isinstance(decision_period, int) \
+            or decision_period < 1:
         raise ValueError("model_ages: period > 0, delay >= 0, decision_period >= 1")
     ticks = max(1, math.ceil(delay_s / period_s - 1e-9))
     first = ticks - 1
@@ -77,15 +90,16 @@ def model_ages(delay_s: float, period_s: float, decision_period: int = 1) -> lis
     return list(range(first, first + cycle))
 
 
-def tick_rows(record: Any, decision_period: int = 1) -> list[TickRow]:
+def tick_rows(record: Any) -> list[TickRow]:
     """One row per real-time tick of ``record`` (the ticks without ``late_s`` left out).
 
-    A held command carries the step it was held at; its age counts from the decision step it
-    holds (the last multiple of ``decision_period``), since that observation is what it
-    answered.
+    A held command carries the step it was held at; its age counts from the step of the
+    robot's last command that was not a hold (the decision it holds), since that observation
+    is what it answered.
     """
     out: list[TickRow] = []
     seen: set[tuple[int, int]] = set()
+    answered_by: dict[int, int] = {}  # robot -> the step its last non-hold command answered
     for d in record.decisions:
         sim = d.get("sim") or {}
         if "late_s" not in sim:
@@ -99,7 +113,9 @@ def tick_rows(record: Any, decision_period: int = 1) -> list[TickRow]:
             rid, src, cstep = int(r), str(c.get("source", "")), int(c.get("step", step))
             kind = src.split("+")[0]
             sources[rid] = kind
-            answered = cstep - cstep % decision_period if kind == "hold" else cstep
+            if kind != "hold":
+                answered_by[rid] = cstep
+            answered = answered_by.get(rid, cstep) if kind == "hold" else cstep
             ages[rid] = step - answered
             if kind != "hold" and (rid, cstep) not in seen and r in cmd_s:
                 seen.add((rid, cstep))
@@ -107,7 +123,8 @@ def tick_rows(record: Any, decision_period: int = 1) -> list[TickRow]:
         for r in d.get("sim_fallback") or []:
             sources[int(r)] = "sim_fallback"
         out.append(TickRow(step=step, late_s=float(sim["late_s"]), ages=ages, sources=sources,
-                           delays_s=delays, proposals=_proposal_outcomes(d)))
+                           delays_s=delays, proposals=_proposal_outcomes(d),
+                           decide=bool(sim.get("decide", True))))
     return out
 
 
@@ -153,11 +170,12 @@ def aggregate(rows: list[TickRow], period_s: float, robots: int) -> dict[str, An
         "proposals": dict(sorted(proposals.items())),
         "llm_share": round(proposals["llm"] / asked, 3) if asked else None,
         "decisions_per_s": round(len(delays) / (robots * seconds), 3) if seconds else None,
+        "decision_ticks": sum(r.decide for r in rows),
     }
 
 
 async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40,
-                       episodes: int = 1, rate: float = 1.0, decision_period: int = 1,
+                       episodes: int = 1, rate: float = 1.0, decision_period: int | str = 1,
                        rounds: int = 1, method: str = "samalm", preset: str = "default",
                        llm: str = "fake", extra: list[str] | None = None) -> dict[str, Any]:
     """The figures of the module docstring. ``llm``: "fake" (the TEST DOUBLE answering after
@@ -165,8 +183,9 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
     budgets) or the base URL of a running server."""
     if not (math.isfinite(rate) and rate > 0):
         raise ConfigError(f"--rate: must be a number > 0, got {rate}")
-    if decision_period < 1:
-        raise ConfigError(f"--decision-period: must be >= 1, got {decision_period}")
+    if decision_period != "auto" and not (isinstance(decision_period, int)
+                                          and decision_period >= 1):
+        raise ConfigError(f"--decision-period: an integer >= 1 or 'auto', got {decision_period!r}")
     if latency < 0:
         raise ConfigError(f"--latency: must be >= 0, got {latency}")
     if llm not in ("fake", "embedded") and not llm.startswith(("http://", "https://")):
@@ -194,8 +213,7 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
         "bench": "realtime", "robots": robots, "llm": llm,
         "latency_s": latency if llm == "fake" else None, "rounds": rounds,
         "period_s": round(period, 6), "decision_period": cfg.runtime.decision_period,
-        "decision_budget_s": round(min(cfg.runtime.step_deadline_s,
-                                       cfg.runtime.decision_period * period), 6),
+        "decision_budget_s": round(decision_budget_s(cfg), 6),
         **describe(cfg), **aggregate(rows, period, robots),
         "fake_requests": fake.get("chat_requests") if llm == "fake" else None,
         "episodes": [{"seed": r.seed, "status": r.status, "ticks": len(r.ticks),

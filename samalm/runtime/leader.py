@@ -110,6 +110,8 @@ async def lead_step(node: RobotNode, st: StepState) -> tuple[dict[int, Velocity]
                     "fallbacks": {str(r): res.fallback_used for r, res in results.items()
                                   if res.fallback_used},
                 }
+                if first is not None:  # the team's one call: cut at its budget, it warns
+                    node._note_cut_call(st, trace["central"]["actor"])
         else:  # ablation, orca, goal: the first proposal is executed
             actions = {r: e.action for r, e in entries.items() if e.action is not None}
     trace["rounds"] = rounds_out

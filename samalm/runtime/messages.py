@@ -51,8 +51,9 @@ __all__ = [
 ]
 
 # 2: the re-sends (ObsMsg.repeat and .team_commanded, CmdMsg.repeat, RecallMsg);
-# 3: the re-sends of bundles and re-queries (BundleMsg.repeat, RecallMsg.round)
-VERSION = 3
+# 3: the re-sends of bundles and re-queries (BundleMsg.repeat, RecallMsg.round);
+# 4: the simulator says which steps the team decides (ObsMsg.decide)
+VERSION = 4
 MAX_BYTES = 4 * 1024 * 1024  # a bundle of 50 robots stays far below this
 
 
@@ -76,6 +77,9 @@ class ObsMsg(_Base, tag="obs"):
     obs: Observation
     team: tuple[TeamMember, ...]
     step_deadline_s: float  # the time budget of this step, measured from receipt
+    # Does the team decide this step? False: a robot with a committed command holds it
+    # (samalm.runtime.pacing: the simulator is the one clock every robot's steps follow).
+    decide: bool = True
     # 0: the step's first send; n: the simulator's n-th re-send to a robot whose command it
     # still lacks (runtime.resend_s). A robot that has commanded this step sends it again.
     repeat: int = 0

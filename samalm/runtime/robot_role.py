@@ -301,8 +301,9 @@ class RobotNode:
             del self.steps[old]
         for old in [s for s in self.pending if s < st.step]:
             del self.pending[old]
-        if st.step % self.cfg.runtime.decision_period != 0 and self.committed is not None:
-            # Between decisions a robot holds its committed command (no chain traffic).
+        if not msg.decide and self.committed is not None:
+            # Between decisions a robot holds its committed command (no chain traffic); the
+            # simulator says which steps are decisions, so that the team's steps agree.
             self._execute(st, self.committed, "hold", leader=-1, hops=())
             return
         st.chain = self._chain(st)
@@ -933,10 +934,16 @@ def cut_call_advice(cfg: Config) -> str:
     >>> from samalm.config import load_config
     >>> cut_call_advice(load_config("default", None, ["runtime.mode=realtime"]))[:55]
     'every decision has 1 tick of 0.25 s: raise runtime.deci'
+    >>> cut_call_advice(load_config("default", None, ["runtime.mode=realtime",
+    ...                                               "runtime.decision_period=auto"]))[:59]
+    'every decision has runtime.step_deadline_s = 60 s: raise it'
     >>> cut_call_advice(load_config("default", None, ["runtime.step_deadline_s=2"]))[:51]
     'every step has 2 s: raise runtime.step_deadline_s, '
     """
     rt = cfg.runtime
+    if rt.mode == "realtime" and rt.decision_period == "auto":
+        return (f"every decision has runtime.step_deadline_s = {rt.step_deadline_s:g} s: raise "
+                "it, or use a faster LLM")
     if rt.mode == "realtime":
         period = cfg.sim.dt * rt.realtime_rate
         ticks = "tick" if rt.decision_period == 1 else "ticks"

@@ -22,6 +22,10 @@ Lock-step mode (evaluation; ``runtime.mode = "lockstep"``), per step:
 Real-time mode: the sim steps at a fixed wall-clock rate (``sim.dt * runtime.realtime_rate``
 seconds per step) with the latest command of each robot (or its fallback when it has none).
 
+Each observation says whether the team decides that step (``ObsMsg.decide``, from
+:mod:`samalm.runtime.pacing`): every ``runtime.decision_period``-th step, or, with
+``"auto"`` in real time, the first tick after the team answered the decision in flight.
+
 At the end it writes the episode record atomically (with the decision traces the leader sent
 on ``sim/trace/<leader>``, the prompts and answers each robot sent with its command or on
 ``robot/<id>/detail`` merged back into them, and the commands as they arrived, including
@@ -64,6 +68,7 @@ from samalm.runtime.messages import (
     TeamMember,
     TraceMsg,
 )
+from samalm.runtime.pacing import DecisionPacer, decision_budget_s
 from samalm.runtime.transport import Transport
 from samalm.sim.spill import DecisionSpill, write_spilled_record
 from samalm.state import Observation, Velocity
@@ -100,6 +105,7 @@ class SimNode:
         self.cmds: dict[int, CmdMsg] = {}  # this step's commands
         self.cmd_at: dict[int, float] = {}  # when each of them came (monotonic)
         self.step_obs: dict[int, ObsMsg] = {}  # this step's observations, for re-sending
+        self.decide = True  # does this step start a decision (the pacer's word)
         self.resent: dict[int, int] = {}  # this step: observations re-sent, by robot
         self.resent_late = False  # this step: some went after the first command came
         # Over the process: re-sends and their echoes, which are no drops (logged at the end).
@@ -121,6 +127,12 @@ class SimNode:
         self.detail_came = asyncio.Event()  # apart from `changed`: no command-wait wake-ups
         self.stop = asyncio.Event()
         self.step_times: list[float] = []
+        self.pacer = self._new_pacer()
+
+    def _new_pacer(self) -> DecisionPacer:
+        rt = self.cfg.runtime
+        return DecisionPacer(rt.decision_period, rt.step_deadline_s,
+                             GRACE_S + 0.05 * rt.step_deadline_s)
 
     def begin(self, seed: int, spill_dir: Path | None = None) -> None:
         """Start episode ``seed`` (a batch runs several in one process, robots stay);
@@ -138,6 +150,7 @@ class SimNode:
         self.spill.close()
         self.spill = DecisionSpill(spill_dir)
         self.step_times = []
+        self.pacer = self._new_pacer()
 
     def start(self) -> None:
         k = self.keys
@@ -269,7 +282,7 @@ class SimNode:
 
     def _recent(self, step: int) -> bool:
         """Is ``step`` one whose trace (or details) may still come?"""
-        oldest = self.env.step_index - 1 - 2 * self.cfg.runtime.decision_period
+        oldest = self.env.step_index - 1 - 2 * self.pacer.window(self.env.step_index)
         return oldest <= step <= self.env.step_index
 
     def _on_detail(self, key: str, payload: bytes) -> None:
@@ -327,15 +340,20 @@ class SimNode:
         agents = self.env.agents
         team = tuple(TeamMember(r, self.obs[r].me.px, self.obs[r].me.py) for r in agents)
         step = self.env.step_index
-        rt = self.cfg.runtime
-        budget = rt.step_deadline_s
-        if rt.mode == "realtime":
-            # A decision must not outlive the wall-clock window it was made for.
-            budget = min(budget, rt.decision_period * self.cfg.sim.dt * rt.realtime_rate)
+        budget = decision_budget_s(self.cfg)
+        self.decide = self.pacer.decides(step, time.monotonic(), self._answered)
         self.step_obs = {r: ObsMsg(episode=self.seed, step=step, obs=self.obs[r], team=team,
-                                   step_deadline_s=budget) for r in agents}
+                                   step_deadline_s=budget, decide=self.decide)
+                         for r in agents}
         for r, msg in self.step_obs.items():
             self.t.publish(self.keys.obs(r), self.codec.encode(msg))
+
+    def _answered(self, step: int) -> bool:
+        """Real time: has every robot that can still answer commanded ``step`` or later? (A
+        robot whose token is gone cannot; one that missed the step's observation holds and
+        commands a later one.)"""
+        return all((c := self.latest.get(r)) is not None and c.step >= step
+                   for r in self.env.agents if r in self.alive)
 
     def _resend_obs(self, robots: list[int], elapsed_s: float, *, late: bool) -> None:
         """Send this step's observation again to ``robots``, with the budget left of it
@@ -458,12 +476,12 @@ class SimNode:
             cmds = dict(self.latest)
             timing: dict[str, Any] = {
                 "period_s": period, "late_s": round(time.monotonic() - next_tick, 5),
-                "published_wall": wall0,
+                "published_wall": wall0, "decide": self.decide,
                 "cmd_s": {str(r): round(self.latest_at[r] - self.tick_at[c.step], 5)
                           for r, c in sorted(cmds.items())
                           if c.step in self.tick_at and r in self.latest_at}}
             self._step(step, cmds, timing)
-            horizon = step - 64 * self.cfg.runtime.decision_period
+            horizon = step - 64 * self.pacer.window(step)
             for old in [s for s in self.tick_at if s < horizon]:
                 del self.tick_at[old]
 
@@ -487,7 +505,7 @@ class SimNode:
     def _spill_old_steps(self) -> None:
         """Spill every step older than ``_recent``'s window: nothing of it can come any
         more (a late trace or detail is dropped as stale), so its record entry is final."""
-        oldest = self.env.step_index - 1 - 2 * self.cfg.runtime.decision_period
+        oldest = self.env.step_index - 1 - 2 * self.pacer.window(self.env.step_index)
         for step in sorted(s for s in {*self.step_info, *self.traces, *self.details}
                            if s < oldest):
             self.spill.append(self._decision(step))

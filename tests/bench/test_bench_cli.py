@@ -248,7 +248,35 @@ def test_realtime_with_a_budget_shorter_than_the_llm_falls_back_on_every_proposa
     assert out["delay_ms"]["p50"] < 250.0  # cut at the budget, not the LLM's 300 ms
     assert_one_line_errors("realtime", ((["--rate", "0"], "--rate"),
                                         (["--decision-period", "0"], "--decision-period"),
+                                        (["--decision-period", "often"], "--decision-period"),
                                         (["--latency", "nan"], "--latency")))
+
+
+def test_realtime_auto_pacing_gives_a_slow_llm_its_time():
+    """The same 300 ms LLM with ``--decision-period auto``: the simulator starts the next
+    decision once the team answered, so the LLM answers the proposals (the fixed period of one
+    tick cut every one of them, above) and each decision runs for the two ticks it took."""
+    rc, out, err = bench("realtime", "--robots", "2", "--latency", "0.3", "--steps", "13",
+                         "--decision-period", "auto", "--json")
+    assert rc == 0, err
+    assert out["decision_period"] == "auto" and out["decision_budget_s"] == 60.0
+    n = out["ticks"]
+    assert 5 <= n <= 12
+    assert out["llm_share"] >= 0.8 and out["proposals"]["llm"] >= n - 2, out["proposals"]
+    assert out["delay_ms"]["p50"] >= 300.0 and out["model_ages"] == [1, 2]
+    assert out["age_ticks"]["min"] >= 1 and out["age_ticks"]["max"] <= 3, out["age_share"]
+    # A decision every other tick (one every third at most, when an answer misses a tick).
+    assert n // 3 <= out["decision_ticks"] <= n // 2 + 1, out["decision_ticks"]
+    assert "decisions started on" in err
+
+
+def test_realtime_auto_pacing_with_a_fast_llm_decides_every_tick():
+    rc, out, err = bench("realtime", "--robots", "2", "--latency", "0.05", "--steps", "10",
+                         "--decision-period", "auto", "--json")
+    assert rc == 0, err
+    n = out["ticks"]
+    assert out["decision_ticks"] >= n - 2 and out["age_share"]["0"] >= 0.8, out["age_share"]
+    assert out["llm_share"] >= 0.8
 
 
 @pytest.mark.slow

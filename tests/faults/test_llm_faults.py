@@ -116,4 +116,9 @@ async def test_centralized_llm_fault_falls_back_for_the_whole_team(router, tmp_p
         assert d["sim"]["wait_s"] < DEADLINE + 0.3
         assert d["central"]["actor"]["error_kind"] == kind
         assert sorted(d["central"]["fallbacks"]) == ["0", "1", "2"]
+    # The leader's one call for the team was cut at every step: it warns, nobody else calls.
+    logs = [(tmp_path / "logs" / f"fz-central-{fault}-robot{r}.log").read_text()
+            for r in range(3)]
+    warned = [r for r, text in enumerate(logs) if "llm_calls_cut" in text]
+    assert warned == ([0] if fault == "slow" else []), warned
     figure(f"centralized {fault}: max sim wait per step (s)", max(waits))
