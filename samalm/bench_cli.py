@@ -409,10 +409,16 @@ def _lines_startup(o: dict[str, Any]) -> None:
        + f"; total {o['cpu_ms_at_join_total']:.0f}")
 
 
+def _pacing(period: int | str) -> str:
+    if period == "auto":
+        return "the next decision once the team answered (auto)"
+    return f"a decision every {period} tick(s)"
+
+
 def _lines_realtime(o: dict[str, Any]) -> None:
     llm = f"latency {o['latency_s']} s" if o["llm"] == "fake" else f"LLM {o['llm']}"
     _p(f"realtime: {o['robots']} robots, method {o['method']}, {llm}, a "
-       f"tick every {_ms(o['period_s'])}, a decision every {o['decision_period']} tick(s) "
+       f"tick every {_ms(o['period_s'])}, {_pacing(o['decision_period'])} "
        f"(decisions started on {o['decision_ticks']} ticks) "
        f"(budget {_ms(o['decision_budget_s'])}); {o['ticks']} ticks after step 0")
     late, age, delay = o["late_ms"], o["age_ticks"], o["delay_ms"]

@@ -14,6 +14,7 @@ import msgspec
 from samalm.config import load_config
 from samalm.runtime.launcher import run_episode, write_config_json
 from samalm.runtime.procs import samalm_argv, start_child, stop_children
+from samalm.sim.records import read_record
 from tests.helpers.llm_servers import fake_llm_server, fake_stats
 from tests.integration.helpers import wait_state_step
 
@@ -46,6 +47,44 @@ async def test_decision_period_holds_the_committed_command(router, tmp_path):
                     f"{decision.get('sim_fallback')}, missing {decision.get('missing')}, "
                     f"sim {decision.get('sim')}, commands {sorted(held)}")
                 assert c["action"] == held[rid]["action"]
+
+
+async def test_robots_take_their_decision_steps_from_the_simulator(router, tmp_path):
+    """The simulator decides every 3rd step while the robots' own configuration says every
+    step: they hold at the simulator's word (``ObsMsg.decide``), so a team whose hosts
+    disagree still decides together, at the simulator's steps."""
+    base = ["method=ablation", "sim.time_limit=1.5", "runtime.step_deadline_s=5.0"]
+    run = "it-decide"
+
+    def conf(period: int, name: str) -> str:
+        cfg = load_config("fov360_h5_r3", overrides=[*base, f"runtime.decision_period={period}"])
+        cfg = msgspec.structs.replace(cfg, zenoh=msgspec.structs.replace(cfg.zenoh,
+                                                                         connect=router))
+        return str(write_config_json(cfg, tmp_path / name))
+
+    record = tmp_path / "e.msgpack"
+    with fake_llm_server(latency=0.0) as url:
+        sim = start_child("sim", samalm_argv("sim", "--config-json", conf(3, "sim.json"),
+                                             "--run", run, "--record", str(record)),
+                          log_path=tmp_path / "sim.log")
+        robot_conf = conf(1, "robot.json")
+        robots = [start_child(f"r{i}", samalm_argv("robot", "--config-json", robot_conf,
+                                                   "--run", run, "--id", str(i), "--llm", url),
+                              log_path=tmp_path / f"r{i}.log") for i in range(3)]
+        try:
+            assert await sim.wait(90.0) == 0, sim.log_tail()
+            for r in robots:
+                assert await r.wait(15.0) == 0, r.log_tail()
+        finally:
+            await stop_children([sim, *robots])
+        calls = fake_stats(url)["chat_requests"]
+    rec = read_record(record)
+    assert rec.status == "completed" and rec.metrics.steps == 6, rec.error
+    assert [d["step"] for d in rec.decisions if "leader" in d] == [0, 3]
+    assert calls == 3 * 2  # 3 robots, 2 decisions
+    for d in rec.decisions:
+        want = "hold" if d["step"] % 3 else "decision"
+        assert {c["source"] for c in d["commands"].values()} == {want}, d["commands"]
 
 
 async def test_realtime_mode_steps_at_a_fixed_rate(router, tmp_path):
