@@ -253,7 +253,7 @@ class SimNode:
                 self.latest[msg.robot] = msg  # the same step again: keep when it first came
             return
         if msg.step != self.env.step_index:
-            self.codec.drop("stale")
+            self.codec.drop("future" if msg.step > self.env.step_index else "stale")
             return
         if msg.robot not in self.cmds:
             self.cmds[msg.robot] = msg

@@ -1,4 +1,5 @@
-"""The real-time simulator's newest-command bookkeeping (no transport: its handler directly)."""
+"""The simulator's command bookkeeping, real time and lock step (no transport: its handler
+directly)."""
 
 from samalm.config import load_config
 from samalm.runtime.messages import CmdMsg
@@ -42,3 +43,15 @@ def test_the_newest_command_wins_and_keeps_when_its_step_first_came():
     _cmd(node, 2, 0.4)
     assert node.latest[1].step == 2 and node.latest_at[1] >= first
     assert not node.codec.dropped
+
+
+def test_lock_step_drops_another_steps_command_by_its_reason():
+    node = SimNode(load_config("fov360_h5_r3", overrides=["method=samalm"]), "t-ls",
+                   transport=None, seed=5)  # type: ignore[arg-type]
+    node.begin(5)
+    node.env.step({r: Velocity(0.0, 0.0) for r in node.env.agents})
+    _cmd(node, 0, 0.1)  # a step done
+    _cmd(node, 4, 0.1)  # a step not published yet
+    _cmd(node, 1, 0.2)
+    assert dict(node.codec.dropped) == {"stale": 1, "future": 1}
+    assert node.cmds[1].action.vx == 0.2 and list(node.cmds) == [1]
