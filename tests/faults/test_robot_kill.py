@@ -87,3 +87,49 @@ async def test_sigkill_robot_mid_episode(router, tmp_path, figure, role):
         figure(f"kill {role}: decision of the step in flight sent after (s)",
                round(hop0[0][4] - t_kill_wall, 3))
     figure(f"kill {role}: survivors exited after the result (s)", round(exit_s, 3))
+
+
+async def test_sigkill_leader_in_real_time_with_paced_decisions(router, tmp_path, figure):
+    """Real time, ``decision_period = "auto"``, a 300 ms LLM at 4 Hz (a decision every other
+    tick): the leader is SIGKILLed. The simulator stops waiting for it when its token goes,
+    the next robot leads, and the team decides again within the LLM's own cycle and the
+    chain's re-forming, not the decision's 2 s budget."""
+    cfg = short_config("fov360_h5_r3", "method=samalm", "sim.time_limit=6.0",
+                       "runtime.mode=realtime", "runtime.decision_period=auto",
+                       f"runtime.step_deadline_s={DEADLINE}", "runtime.round_deadline_s=1.0",
+                       "llm.timeout_s=5.0")
+    run = "fz-kill-rt"
+    with fake_llm_server(latency=0.3) as url:
+        ep = Episode(with_llm(cfg, url), run, router, tmp_path)
+        async with StateWatcher(router, run) as w:
+            ep.start()
+            try:
+                st = await w.wait_step(6, 90.0)
+                victim = chain_order({r.id: (r.px, r.py) for r in st.robots}, {0, 1, 2})[0]
+                ep.robots[victim].signal(signal.SIGKILL)
+                assert await ep.sim.wait(90.0) == 0, ep.logs()
+            finally:
+                await ep.stop()
+            assert alive(c.pid for c in ep.children) == []
+    rec = read_record(ep.record_path)
+    assert rec.status == "completed", rec.error
+    failed = [e for e in rec.events if e.kind == "robot_failed"]
+    assert [e.robot for e in failed] == [victim]
+    survivors = sorted({0, 1, 2} - {victim})
+    decide = [d["step"] for d in rec.decisions if d.get("sim", {}).get("decide")]
+    led = {d["step"]: d["leader"] for d in rec.decisions if "leader" in d}
+    before = [s for s in decide if led.get(s) == victim]
+    after = [s for s in decide if led.get(s) == survivors[0]]
+    assert before and after, (decide, led)
+    gap_ticks = after[0] - before[-1]
+    # Two LLM cycles (the one in flight, re-opened by the new leader) and a tick each side.
+    assert gap_ticks * 0.25 < DEADLINE, (decide, led)
+    # Once the victim is failed (until then its last command runs on) and the new leader
+    # has decided, every command is a survivor's, and the team's.
+    for d in rec.decisions:
+        if d["step"] > max(after[0], failed[0].step):
+            assert sorted(d["commands"]) == [str(r) for r in survivors], d["commands"]
+            assert all(c["source"] in ("decision", "hold") for c in d["commands"].values()), \
+                d["commands"]
+    figure("kill leader in real time (auto): ticks from its last decision to the next",
+           gap_ticks)
