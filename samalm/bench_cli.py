@@ -182,6 +182,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=_positive_float("--rate"), default=1.0,
                    help="wall seconds per simulated second (runtime.realtime_rate; default 1: "
                         "a tick every sim.dt, 0.25 s)")
+    p.add_argument("--latencies", type=_latency_list, default=None, metavar="S0,S1,...",
+                   help="robot i's fake LLM answers after the i-th value instead, the last "
+                        "repeating (LLMs of different speeds)")
     p.add_argument("--decision-period", type=_decision_period, default=1,
                    help="ticks per decision (runtime.decision_period; default 1), or 'auto': "
                         "the next decision at the first tick after the team answered the last")
@@ -278,7 +281,8 @@ def run(args: argparse.Namespace) -> int:
         out = _run_async(run_realtime(
             robots=args.robots, latency=args.latency, steps=args.steps, episodes=args.episodes,
             rate=args.rate, decision_period=args.decision_period, rounds=args.rounds,
-            method=args.method, preset=args.preset, llm=args.llm, extra=args.set))
+            method=args.method, preset=args.preset, llm=args.llm, extra=args.set,
+            latencies=args.latencies))
         _lines_realtime(out)
     elif kind == "llm":
         from samalm.benchmarks.llm import run_llm
@@ -417,6 +421,8 @@ def _pacing(period: int | str) -> str:
 
 def _lines_realtime(o: dict[str, Any]) -> None:
     llm = f"latency {o['latency_s']} s" if o["llm"] == "fake" else f"LLM {o['llm']}"
+    if o.get("latencies_s"):
+        llm = f"latencies {o['latencies_s']} s"
     _p(f"realtime: {o['robots']} robots, method {o['method']}, {llm}, a "
        f"tick every {_ms(o['period_s'])}, {_pacing(o['decision_period'])} "
        f"(decisions started on {o['decision_ticks']} ticks) "

@@ -37,7 +37,7 @@ from typing import Any
 import msgspec
 
 from samalm.benchmarks.episodes import run_runtime
-from samalm.benchmarks.setup import bench_config, describe, pick_seeds
+from samalm.benchmarks.setup import bench_config, describe, pick_seeds, robot_latencies
 from samalm.benchmarks.soak import soak_radius
 from samalm.benchmarks.stats import machine, summary
 from samalm.config import ROBOT_TYPES, load_config
@@ -177,10 +177,12 @@ def aggregate(rows: list[TickRow], period_s: float, robots: int) -> dict[str, An
 async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40,
                        episodes: int = 1, rate: float = 1.0, decision_period: int | str = 1,
                        rounds: int = 1, method: str = "samalm", preset: str = "default",
-                       llm: str = "fake", extra: list[str] | None = None) -> dict[str, Any]:
+                       llm: str = "fake", extra: list[str] | None = None,
+                       latencies: list[float] | None = None) -> dict[str, Any]:
     """The figures of the module docstring. ``llm``: "fake" (the TEST DOUBLE answering after
-    ``latency`` seconds), "embedded" (llama.cpp with SmolLM2, on ``samalm up``'s CPU-sized
-    budgets) or the base URL of a running server."""
+    ``latency`` seconds, or robot i after ``latencies[i]``, the last repeating), "embedded"
+    (llama.cpp with SmolLM2, on ``samalm up``'s CPU-sized budgets) or the base URL of a
+    running server."""
     if not (math.isfinite(rate) and rate > 0):
         raise ConfigError(f"--rate: must be a number > 0, got {rate}")
     if decision_period != "auto" and not (isinstance(decision_period, int)
@@ -190,6 +192,13 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
         raise ConfigError(f"--latency: must be >= 0, got {latency}")
     if llm not in ("fake", "embedded") and not llm.startswith(("http://", "https://")):
         raise ConfigError(f"--llm: 'fake', 'embedded' or a base URL, got {llm!r}")
+    per = None
+    if latencies:
+        if llm != "fake" or method not in ("samalm", "ablation"):
+            raise ConfigError("--latencies: for the fake LLM and the methods whose robots call "
+                              "their own LLM (samalm, ablation)")
+        per = robot_latencies(latencies, robots)
+        latency = max(per)
     extra = list(extra or [])
     if llm == "embedded":
         from samalm.llm.embedded import embedded_budgets
@@ -207,11 +216,13 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
                        extra=over)
     period = cfg.sim.dt * cfg.runtime.realtime_rate
     seeds = pick_seeds(cfg, episodes, steps)  # episodes not cut short by a collision
-    runs, fake = await run_runtime(cfg, seeds, latency=latency, cpu=False, llm=llm)
+    runs, fake = await run_runtime(cfg, seeds, latency=latency, cpu=False, llm=llm,
+                                   latencies=per)
     rows = [t for r in runs for t in r.ticks]
     out: dict[str, Any] = {
         "bench": "realtime", "robots": robots, "llm": llm,
-        "latency_s": latency if llm == "fake" else None, "rounds": rounds,
+        "latency_s": latency if llm == "fake" else None,
+        **({"latencies_s": per} if per is not None else {}), "rounds": rounds,
         "period_s": round(period, 6), "decision_period": cfg.runtime.decision_period,
         "decision_budget_s": round(decision_budget_s(cfg), 6),
         **describe(cfg), **aggregate(rows, period, robots),

@@ -270,6 +270,29 @@ def test_realtime_auto_pacing_gives_a_slow_llm_its_time():
     assert "decisions started on" in err
 
 
+def test_realtime_auto_pacing_waits_for_the_slowest_llm_as_long_as_the_round_deadline():
+    """Robot 1's LLM takes 500 ms, robot 0's 50 ms. Paced by the team's answers, the team
+    decides at the slow robot's pace with every proposal the LLM's; with a 150 ms round
+    deadline it decides every tick, and the slow robot's proposals are cut (its fallback)."""
+    common = ["realtime", "--robots", "2", "--latencies", "0.05,0.5", "--steps", "12",
+              "--decision-period", "auto", "--json"]
+    rc, out, err = bench(*common)
+    assert rc == 0, err
+    n = out["ticks"]
+    assert out["latencies_s"] == [0.05, 0.5] and out["latency_s"] == 0.5
+    assert out["llm_share"] >= 0.8 and out["delay_ms"]["p50"] >= 500.0
+    assert out["decision_ticks"] <= n // 2 + 1, out["decision_ticks"]
+    rc, out, err = bench(*common, "--set", "runtime.round_deadline_s=0.15")
+    assert rc == 0, err
+    n = out["ticks"]
+    assert out["decision_ticks"] >= n - 2 and out["delay_ms"]["p50"] < 250.0
+    assert out["proposals"].get("timeout", 0) >= n - 2 and out["proposals"]["llm"] >= n - 2
+    assert "latencies [0.05, 0.5] s" in err
+    assert_one_line_errors("realtime", ((["--latencies", "0.1", "--llm", "embedded"],
+                                         "--latencies"),
+                                        (["--latencies", "0.1,x"], "--latencies")))
+
+
 def test_realtime_auto_pacing_with_a_fast_llm_decides_every_tick():
     rc, out, err = bench("realtime", "--robots", "2", "--latency", "0.05", "--steps", "10",
                          "--decision-period", "auto", "--json")
