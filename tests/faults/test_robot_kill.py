@@ -129,7 +129,7 @@ async def test_sigkill_leader_in_real_time_with_paced_decisions(router, tmp_path
     for d in rec.decisions:
         if d["step"] > max(after[0], failed[0].step):
             assert sorted(d["commands"]) == [str(r) for r in survivors], d["commands"]
-            assert all(c["source"] in ("decision", "hold") for c in d["commands"].values()), \
-                d["commands"]
+            assert all(c["source"].split("+")[0] in ("decision", "hold")  # (+shield)
+                       for c in d["commands"].values()), d["commands"]
     figure("kill leader in real time (auto): ticks from its last decision to the next",
            gap_ticks)

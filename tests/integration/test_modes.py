@@ -84,7 +84,8 @@ async def test_robots_take_their_decision_steps_from_the_simulator(router, tmp_p
     assert calls == 3 * 2  # 3 robots, 2 decisions
     for d in rec.decisions:
         want = "hold" if d["step"] % 3 else "decision"
-        assert {c["source"] for c in d["commands"].values()} == {want}, d["commands"]
+        assert {c["source"].split("+")[0] for c in d["commands"].values()} == {want}, \
+            d["commands"]  # (a "+shield" suffix: the shield moved it)
 
 
 async def test_realtime_mode_steps_at_a_fixed_rate(router, tmp_path):
