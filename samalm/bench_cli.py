@@ -72,7 +72,13 @@ def _positive_float(name: str):
 
 def _decision_period(text: str) -> int | str:
     """``--decision-period``: an integer >= 1, or ``auto`` (runtime.pacing)."""
-    return "auto" if text == "auto" else _positive_int("--decision-period")(text)
+    if text == "auto":
+        return "auto"
+    try:
+        return _positive_int("--decision-period")(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"--decision-period: an integer >= 1 or 'auto', got {text!r}") from None
 
 
 def _latency_list(text: str) -> list[float]:
