@@ -29,7 +29,10 @@ True
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Literal
+
+if TYPE_CHECKING:
+    from samalm.config import Config
 
 __all__ = ["DecisionPacer", "decision_budget_s"]
 
@@ -68,7 +71,7 @@ class DecisionPacer:
         return max(1, (step - since + 1) // 2)
 
 
-def decision_budget_s(cfg: Any) -> float:
+def decision_budget_s(cfg: Config) -> float:
     """The wall seconds one decision may take (``ObsMsg.step_deadline_s``): in lock step and
     with ``"auto"`` the whole ``runtime.step_deadline_s``; in real time with a fixed period at
     most its ``decision_period`` ticks, so that a decision does not outlive the wall-clock

@@ -131,8 +131,11 @@ class SimNode:
 
     def _new_pacer(self) -> DecisionPacer:
         rt = self.cfg.runtime
-        return DecisionPacer(rt.decision_period, rt.step_deadline_s,
-                             GRACE_S + 0.05 * rt.step_deadline_s)
+        return DecisionPacer(rt.decision_period, rt.step_deadline_s, self._grace_s())
+
+    def _grace_s(self) -> float:
+        """How much longer than a decision's budget the simulator waits for its commands."""
+        return GRACE_S + 0.05 * self.cfg.runtime.step_deadline_s
 
     def begin(self, seed: int, spill_dir: Path | None = None) -> None:
         """Start episode ``seed`` (a batch runs several in one process, robots stay);
@@ -428,7 +431,7 @@ class SimNode:
         return actions, info
 
     async def run_lockstep(self) -> None:
-        grace = GRACE_S + 0.05 * self.cfg.runtime.step_deadline_s
+        grace = self._grace_s()
         while not self.env.done and not self.stop.is_set():
             step = self.env.step_index
             self.cmds, self.cmd_at, self.resent, self.resent_late = {}, {}, {}, False
