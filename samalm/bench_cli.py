@@ -91,6 +91,20 @@ def _latency_list(text: str) -> list[float]:
     return [conv(p) for p in parts]
 
 
+def _stall(text: str) -> tuple[int, int | None]:
+    """``--stall K[:M]``: the fake LLM hangs after K decisions, for M of them (default: all)."""
+    head, sep, tail = text.partition(":")
+    try:
+        after = int(head)
+        count = int(tail) if sep else None
+    except ValueError:
+        after, count = -1, None
+    if after < 0 or (count is not None and count < 1):
+        raise argparse.ArgumentTypeError(
+            f"--stall: K[:M], K >= 0 decisions answered, then M >= 1 hung, got {text!r}")
+    return after, count
+
+
 def _team_args(p: argparse.ArgumentParser, robots: int) -> None:
     p.add_argument("--robots", type=_positive_int("--robots"), default=robots,
                    help=f"robots in the team (default {robots})")
@@ -194,6 +208,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--decision-period", type=_decision_period, default=1,
                    help="ticks per decision (runtime.decision_period; default 1), or 'auto': "
                         "the next decision at the first tick after the team answered the last")
+    p.add_argument("--stall", type=_stall, default=None, metavar="K[:M]",
+                   help="the fake LLM answers the first K decisions of each episode, then "
+                        "hangs on every call of the next M (default: the rest), as a stalled "
+                        "server does; see runtime.command_max_age_s")
     p.add_argument("--llm", default="fake",
                    help="'fake' (the test server, answering after --latency; default), "
                         "'embedded' (llama.cpp with SmolLM2) or the base URL of a running server")
@@ -288,7 +306,7 @@ def run(args: argparse.Namespace) -> int:
             robots=args.robots, latency=args.latency, steps=args.steps, episodes=args.episodes,
             rate=args.rate, decision_period=args.decision_period, rounds=args.rounds,
             method=args.method, preset=args.preset, llm=args.llm, extra=args.set,
-            latencies=args.latencies))
+            latencies=args.latencies, stall=args.stall))
         _lines_realtime(out)
     elif kind == "llm":
         from samalm.benchmarks.llm import run_llm
@@ -429,6 +447,9 @@ def _lines_realtime(o: dict[str, Any]) -> None:
     llm = f"latency {o['latency_s']} s" if o["llm"] == "fake" else f"LLM {o['llm']}"
     if o.get("latencies_s"):
         llm = f"latencies {o['latencies_s']} s"
+    if o.get("stall"):
+        k, m = o["stall"]
+        llm += f", hung after {k} decisions for {'the rest' if m is None else m}"
     _p(f"realtime: {o['robots']} robots, method {o['method']}, {llm}, a "
        f"tick every {_ms(o['period_s'])}, {_pacing(o['decision_period'])} "
        f"(decisions started on {o['decision_ticks']} ticks) "

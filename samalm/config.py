@@ -224,6 +224,12 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # before any command, robots send their bundles again and ask the leader for a re-query
     # they may have missed: a lost bundle or re-query costs the tenth, not the round. 0: never.
     resend_s: float = 1.0
+    # Real time: the oldest command the simulator executes, in seconds from the observation
+    # it answered (a hold: from the decision it holds); an older one is replaced by
+    # ``fallback`` (``stop`` where that is ``hold``), and no decision gets a budget longer
+    # than this. A stalled LLM then costs fallback steering, not a stale velocity for the
+    # whole step deadline (samalm.runtime.command_age). 0: no limit.
+    command_max_age_s: float = 0.0
 
     def __post_init__(self) -> None:
         _require(self.step_deadline_s > 0, "runtime.step_deadline_s", "must be > 0")
@@ -237,6 +243,11 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
                  "runtime.decision_period", "\"auto\" needs runtime.mode = \"realtime\" (in lock "
                  "step every decision already gets its time)")
         _require(self.realtime_rate > 0, "runtime.realtime_rate", "must be > 0")
+        _require(math.isfinite(self.command_max_age_s) and self.command_max_age_s >= 0,
+                 "runtime.command_max_age_s", "must be 0 (no limit) or a number of seconds > 0")
+        _require(self.command_max_age_s == 0 or self.mode == "realtime",
+                 "runtime.command_max_age_s", "needs runtime.mode = \"realtime\" (in lock step "
+                 "every command answers the step that executes it)")
         _require(self.sim_wait_s >= 0, "runtime.sim_wait_s", "must be >= 0")
 
 

@@ -16,6 +16,7 @@ import contextlib
 import os
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -77,7 +78,8 @@ def fake_server_stats(url: str) -> dict[str, Any]:
 async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
                       count_messages: bool = False, out_dir: Path | None = None,
                       llm: str = "fake", cpu: bool = True, count_after: list[int] | None = None,
-                      latencies: list[float] | None = None
+                      latencies: list[float] | None = None,
+                      before_episode: Callable[[str], None] | None = None
                       ) -> tuple[list[EpisodeRun], dict[str, Any]]:
     """Run ``seeds`` one after another through the runtime; returns the runs and fake stats.
 
@@ -86,7 +88,8 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
     ``latencies``: robot i's LLM answers after ``latencies[i]`` instead (the last value
     repeats; ``benchmarks.setup.with_robot_latencies``). ``count_after``: seeds run once more
     on the same stack afterwards, with the message counter and without CPU sampling; their
-    runs follow those of ``seeds``.
+    runs follow those of ``seeds``. ``before_episode(llm_url)``: called (in a thread) before
+    each of ``seeds`` starts, to script the fake server's faults for it.
     """
     from samalm.runtime.launcher import LocalStack
 
@@ -106,6 +109,8 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
 
                 cfg = with_robot_latencies(cfg, stack.llm_url, latencies)
             for seed in seeds:
+                if before_episode is not None and stack.llm_url:
+                    await asyncio.to_thread(before_episode, stack.llm_url)
                 runs.append(await run_one(cfg, seed, stack, out_dir, count_messages, cpu))
             if stack.llm_url and llm == "fake":  # before count_after: the timed runs' counts
                 stats = await asyncio.to_thread(fake_server_stats, stack.llm_url)

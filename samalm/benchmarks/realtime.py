@@ -17,7 +17,7 @@ from the simulator's record:
   simulator (once per command, holds left out);
 * ``sources``: what each robot executed at each tick: the leader's decision, a hold, the
   robot's own proposal or fallback, or the simulator's fallback (``sim_fallback``: no
-  command at all yet);
+  command at all yet; ``sim_expired``: its command older than ``runtime.command_max_age_s``);
 * ``decisions_per_s``: commands that answered an observation (not holds), per robot and second;
   ``decision_ticks``: the ticks whose observation started a team decision;
 * ``proposals`` and ``llm_share``: of the proposals the decisions were made of, those the
@@ -44,7 +44,7 @@ from samalm.config import ROBOT_TYPES, load_config
 from samalm.errors import ConfigError
 from samalm.runtime.pacing import decision_budget_s
 
-__all__ = ["TickRow", "aggregate", "model_ages", "run_realtime", "tick_rows"]
+__all__ = ["TickRow", "aggregate", "model_ages", "run_realtime", "stall_script", "tick_rows"]
 
 
 class TickRow(msgspec.Struct, frozen=True):
@@ -90,6 +90,26 @@ def model_ages(delay_s: float, period_s: float,
     return list(range(first, first + cycle))
 
 
+def stall_script(after: int, count: int | None, calls: int, steps: int) -> list[str]:
+    """The fake server's fault queue for one episode: ``calls`` answers per decision for the
+    first ``after`` decisions, then ``calls`` hung calls (``slow``) for each of the next
+    ``count`` (None: as many as the episode has steps), then answers again (pure).
+
+    >>> stall_script(1, 2, 3, 40)
+    ['none', 'none', 'none', 'slow', 'slow', 'slow', 'slow', 'slow', 'slow']
+    """
+    hung = steps + 1 if count is None else count
+    return ["none"] * (after * calls) + ["slow"] * (hung * calls)
+
+
+def _queue_faults(url: str, faults: list[str]) -> None:
+    import httpx
+
+    r = httpx.post(url.rstrip("/") + "/fake/script", json={"faults": faults, "replace": True},
+                   timeout=10.0)
+    r.raise_for_status()
+
+
 def tick_rows(record: Any) -> list[TickRow]:
     """One row per real-time tick of ``record`` (the ticks without ``late_s`` left out).
 
@@ -122,6 +142,8 @@ def tick_rows(record: Any) -> list[TickRow]:
                 delays[rid] = float(cmd_s[r])
         for r in d.get("sim_fallback") or []:
             sources[int(r)] = "sim_fallback"
+        for r in d.get("sim_expired") or {}:
+            sources[int(r)] = "sim_expired"
         out.append(TickRow(step=step, late_s=float(sim["late_s"]), ages=ages, sources=sources,
                            delays_s=delays, proposals=_proposal_outcomes(d),
                            decide=bool(sim.get("decide", True))))
@@ -178,11 +200,14 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
                        episodes: int = 1, rate: float = 1.0, decision_period: int | str = 1,
                        rounds: int = 1, method: str = "samalm", preset: str = "default",
                        llm: str = "fake", extra: list[str] | None = None,
-                       latencies: list[float] | None = None) -> dict[str, Any]:
+                       latencies: list[float] | None = None,
+                       stall: tuple[int, int | None] | None = None) -> dict[str, Any]:
     """The figures of the module docstring. ``llm``: "fake" (the TEST DOUBLE answering after
     ``latency`` seconds, or robot i after ``latencies[i]``, the last repeating), "embedded"
     (llama.cpp with SmolLM2, on ``samalm up``'s CPU-sized budgets) or the base URL of a
-    running server."""
+    running server. ``stall = (K, M)``: in each episode the fake answers the calls of the
+    first K decisions and hangs on those of the next M (None: all the rest), each call until
+    its robot gives up on it (:func:`stall_script`)."""
     if not (math.isfinite(rate) and rate > 0):
         raise ConfigError(f"--rate: must be a number > 0, got {rate}")
     if decision_period != "auto" and not (isinstance(decision_period, int)
@@ -199,6 +224,9 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
                               "their own LLM (samalm, ablation)")
         per = robot_latencies(latencies, robots)
         latency = max(per)
+    if stall is not None and (llm != "fake" or stall[0] < 0
+                              or (stall[1] is not None and stall[1] < 1)):
+        raise ConfigError("--stall: K[:M] decisions (K >= 0, M >= 1) of the fake LLM")
     extra = list(extra or [])
     if llm == "embedded":
         from samalm.llm.embedded import embedded_budgets
@@ -216,13 +244,19 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
                        extra=over)
     period = cfg.sim.dt * cfg.runtime.realtime_rate
     seeds = pick_seeds(cfg, episodes, steps)  # episodes not cut short by a collision
-    runs, fake = await run_runtime(cfg, seeds, latency=latency, cpu=False, llm=llm,
-                                   latencies=per)
+    script = None
+    if stall is not None:
+        calls = rounds * (1 if method == "centralized" else robots)
+        script = stall_script(stall[0], stall[1], calls, steps)
+    runs, fake = await run_runtime(
+        cfg, seeds, latency=latency, cpu=False, llm=llm, latencies=per,
+        before_episode=None if script is None else (lambda url: _queue_faults(url, script)))
     rows = [t for r in runs for t in r.ticks]
     out: dict[str, Any] = {
         "bench": "realtime", "robots": robots, "llm": llm,
         "latency_s": latency if llm == "fake" else None,
         **({"latencies_s": per} if per is not None else {}), "rounds": rounds,
+        **({"stall": list(stall)} if stall is not None else {}),
         "period_s": round(period, 6), "decision_period": cfg.runtime.decision_period,
         "decision_budget_s": round(decision_budget_s(cfg), 6),
         **describe(cfg), **aggregate(rows, period, robots),

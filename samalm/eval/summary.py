@@ -289,4 +289,5 @@ def _trace_calls(d: Mapping) -> tuple[int, int, int, int, int, float]:
             p_tok, c_tok = p_tok + p, c_tok + c
         fallbacks += len(_mapping(central.get("fallbacks")))
     missed += len(d.get("sim_fallback") or []) if isinstance(d.get("sim_fallback"), list) else 0
+    missed += len(_mapping(d.get("sim_expired")))  # real time: too old to execute
     return calls, p_tok, c_tok, fallbacks, missed, latency

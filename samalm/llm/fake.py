@@ -15,7 +15,8 @@ Answer policy (read from the *last* user turn, so few-shot turns do not leak in)
 * centralized: the actor policy per ``Robot <id> —`` block.
 
 Faults (``--fault``, or per request with the ``X-Fake-Fault`` header, or a queue set with
-``POST /fake/script {"faults": [...]}`` consumed one per chat request):
+``POST /fake/script {"faults": [...]}`` consumed one per chat request; ``"replace": true``
+drops what was queued before):
 
 ==============  ===================================================================
 none            a valid answer
@@ -242,6 +243,11 @@ class FakeStats(msgspec.Struct):
     last_cookie: str | None = None  # the Cookie header of the last chat request
 
 
+class _Script(msgspec.Struct, forbid_unknown_fields=True):
+    faults: list[str]
+    replace: bool = False
+
+
 class FakeLLMServer:
     """The TEST DOUBLE server; ``await start()`` then ``port``; ``close()`` to stop."""
 
@@ -305,13 +311,16 @@ class FakeLLMServer:
                                                 "queued": len(self.script)})
         if method == "POST" and path == "/fake/script":
             try:
-                faults = msgspec.json.decode(body, type=dict[str, list[str]])["faults"]
-            except (msgspec.MsgspecError, KeyError):
-                return await _respond(writer, 400, {"error": {"message": "expected {faults}"}})
-            bad = [f for f in faults if f not in FAULTS]
+                script = msgspec.json.decode(body, type=_Script)
+            except msgspec.MsgspecError:
+                return await _respond(writer, 400, {"error": {
+                    "message": "expected {faults: [...], replace: bool}"}})
+            bad = [f for f in script.faults if f not in FAULTS]
             if bad:
                 return await _respond(writer, 400, {"error": {"message": f"unknown {bad}"}})
-            self.script.extend(faults)
+            if script.replace:
+                self.script.clear()
+            self.script.extend(script.faults)
             return await _respond(writer, 200, {"queued": len(self.script)})
         if method == "POST" and path == _CHAT:
             return await self._chat(headers, body, reader, writer, self.latency)

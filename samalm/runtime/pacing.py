@@ -8,8 +8,9 @@ whatever its own configuration says: one rule, at the clock.
 * ``runtime.decision_period = "auto"`` (real time only): the next decision starts at the first
   tick after every robot has answered the one in flight, or once its budget and grace are
   spent. The team then decides as often as its LLMs allow, each decision with the whole
-  ``runtime.step_deadline_s``; with a fixed period a decision slower than its K ticks is cut
-  at its budget and made of fallbacks.
+  ``runtime.step_deadline_s`` (or ``runtime.command_max_age_s`` where that is shorter);
+  with a fixed period a decision slower than its K ticks is cut at its budget and made of
+  fallbacks.
 
 >>> p = DecisionPacer("auto", budget_s=2.0, grace_s=0.1)
 >>> p.decides(0, now=0.0, answered=lambda s: False)     # the first step always decides
@@ -75,14 +76,22 @@ def decision_budget_s(cfg: Config) -> float:
     """The wall seconds one decision may take (``ObsMsg.step_deadline_s``): in lock step and
     with ``"auto"`` the whole ``runtime.step_deadline_s``; in real time with a fixed period at
     most its ``decision_period`` ticks, so that a decision does not outlive the wall-clock
-    window it was made for.
+    window it was made for; and never longer than ``runtime.command_max_age_s`` where that
+    is set, since the command of a longer one would be too old to execute when it came (a
+    stalled LLM is then tried again that often).
 
     >>> from samalm.config import load_config
     >>> decision_budget_s(load_config("default", None, ["runtime.mode=realtime",
     ...                                                 "runtime.decision_period=4"]))
     1.0
+    >>> decision_budget_s(load_config("default", None, ["runtime.mode=realtime",
+    ...     "runtime.decision_period=auto", "runtime.command_max_age_s=1.5"]))
+    1.5
     """
     rt = cfg.runtime
-    if rt.mode != "realtime" or rt.decision_period == "auto":
-        return float(rt.step_deadline_s)
-    return min(rt.step_deadline_s, rt.decision_period * cfg.sim.dt * rt.realtime_rate)
+    budget = float(rt.step_deadline_s)
+    if rt.mode == "realtime" and rt.decision_period != "auto":
+        budget = min(budget, rt.decision_period * cfg.sim.dt * rt.realtime_rate)
+    if rt.mode == "realtime" and rt.command_max_age_s > 0:
+        budget = min(budget, rt.command_max_age_s)
+    return budget

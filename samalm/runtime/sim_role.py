@@ -20,7 +20,8 @@ Lock-step mode (evaluation; ``runtime.mode = "lockstep"``), per step:
 4. step the env, publish ``sim/state``.
 
 Real-time mode: the sim steps at a fixed wall-clock rate (``sim.dt * runtime.realtime_rate``
-seconds per step) with the latest command of each robot (or its fallback when it has none).
+seconds per step) with the latest command of each robot (or its fallback when it has none,
+or when the command is older than ``runtime.command_max_age_s``: :mod:`.command_age`).
 
 Each observation says whether the team decides that step (``ObsMsg.decide``, from
 :mod:`samalm.runtime.pacing`): every ``runtime.decision_period``-th step, or, with
@@ -57,6 +58,7 @@ from samalm.deadline import wait_event
 from samalm.errors import ConfigError
 from samalm.logs import get_logger
 from samalm.runtime import detail_merge
+from samalm.runtime.command_age import CommandAges, watchdog_fallback
 from samalm.runtime.keys import Keys
 from samalm.runtime.messages import (
     CmdMsg,
@@ -115,6 +117,9 @@ class SimNode:
         # observations went out (monotonic), so the record can say how late each command was.
         self.latest_at: dict[int, float] = {}
         self.tick_at: dict[int, float] = {}
+        self.ages = self._new_ages()  # real time: how old each robot's newest command is
+        self.expired_streak: set[int] = set()  # robots whose command expired at the last tick
+        self.expired_ticks = 0  # this episode: robot-ticks run on the watchdog's fallback
         self.last_action: dict[int, Velocity] = {}
         self.traces: dict[int, dict[str, Any]] = {}
         self.details: dict[int, dict[detail_merge.DetailKey, DetailMsg]] = {}  # by step
@@ -130,12 +135,23 @@ class SimNode:
         self.pacer = self._new_pacer()
 
     def _new_pacer(self) -> DecisionPacer:
-        rt = self.cfg.runtime
-        return DecisionPacer(rt.decision_period, rt.step_deadline_s, self._grace_s())
+        return DecisionPacer(self.cfg.runtime.decision_period, decision_budget_s(self.cfg),
+                             self._grace_s())
+
+    def _new_ages(self) -> CommandAges:
+        return CommandAges(self.cfg.runtime.command_max_age_s,
+                           self.cfg.sim.dt * self.cfg.runtime.realtime_rate)
 
     def _grace_s(self) -> float:
-        """How much longer than a decision's budget the simulator waits for its commands."""
-        return GRACE_S + 0.05 * self.cfg.runtime.step_deadline_s
+        """How much longer than a decision's budget the simulator waits for its commands: in
+        lock step (the budget is the step deadline) for the commands robots send at their own
+        deadline; in real time (``"auto"``) for a robot that never answers (frozen, or cut off
+        with its token still there), so at most a tick: the team's next decision waits on it,
+        and ``runtime.command_max_age_s`` may be as short as the budget."""
+        budget = decision_budget_s(self.cfg)
+        if self.cfg.runtime.mode == "realtime":
+            return min(GRACE_S, self.cfg.sim.dt * self.cfg.runtime.realtime_rate) + 0.05 * budget
+        return GRACE_S + 0.05 * budget
 
     def begin(self, seed: int, spill_dir: Path | None = None) -> None:
         """Start episode ``seed`` (a batch runs several in one process, robots stay);
@@ -149,6 +165,7 @@ class SimNode:
         self.failed = set()
         self.cmds, self.latest, self.last_action = {}, {}, {}
         self.latest_at, self.tick_at = {}, {}
+        self.ages, self.expired_streak, self.expired_ticks = self._new_ages(), set(), 0
         self.traces, self.step_info, self.details = {}, {}, {}
         self.spill.close()
         self.spill = DecisionSpill(spill_dir)
@@ -252,8 +269,10 @@ class SimNode:
             if old is None or msg.step > old.step:
                 self.latest[msg.robot] = msg
                 self.latest_at[msg.robot] = time.monotonic()
+                self.ages.accepted(msg)
             elif msg.step == old.step:
                 self.latest[msg.robot] = msg  # the same step again: keep when it first came
+                self.ages.accepted(msg)
             return
         if msg.step != self.env.step_index:
             self.codec.drop("future" if msg.step > self.env.step_index else "stale")
@@ -370,10 +389,10 @@ class SimNode:
             self.t.publish(self.keys.obs(r), self.codec.encode(msgspec.structs.replace(
                 msg, repeat=n, step_deadline_s=left, team_commanded=late)))
 
-    def _fallback(self, rid: int) -> Velocity:
+    def _fallback(self, rid: int, kind: str | None = None) -> Velocity:
         from samalm.llm.fallback import fallback_velocity
 
-        return fallback_velocity(self.cfg.runtime.fallback, self.obs[rid],
+        return fallback_velocity(kind or self.cfg.runtime.fallback, self.obs[rid],
                                  self.last_action.get(rid))
 
     async def _wait_commands(self, t0: float, deadline_at: float) -> list[int]:
@@ -416,9 +435,16 @@ class SimNode:
     def _actions(self, cmds: dict[int, CmdMsg]) -> tuple[dict[int, Velocity], dict[str, Any]]:
         actions: dict[int, Velocity] = {}
         info: dict[str, Any] = {"commands": {}, "sim_fallback": [], "missing": []}
+        step = self.env.step_index
+        expired: dict[str, Any] = {}
         for r in self.env.agents:
             c = cmds.get(r)
-            if c is not None:
+            if c is not None and self.ages.expired(c, step):
+                # Too old to steer by (a stalled LLM): the fallback on this tick's observation.
+                actions[r] = self._fallback(r, watchdog_fallback(self.cfg.runtime.fallback))
+                expired[str(r)] = {"step": c.step, "source": c.source,
+                                   "age": self.ages.age(c, step)}
+            elif c is not None:
                 actions[r] = c.action
                 info["commands"][str(r)] = {
                     "action": [c.action.vx, c.action.vy], "source": c.source, "step": c.step,
@@ -428,7 +454,23 @@ class SimNode:
                 info["sim_fallback"].append(r)
             else:
                 info["missing"].append(r)  # the env records missing_command
+        if expired or self.expired_streak:
+            self._note_expired(step, expired)
+            if expired:
+                info["sim_expired"] = expired
         return actions, info
+
+    def _note_expired(self, step: int, expired: dict[str, Any]) -> None:
+        """Say once per streak that a robot's command expired, and when it steers again."""
+        now = {int(r) for r in expired}
+        self.expired_ticks += len(now)
+        for r in sorted(now - self.expired_streak):
+            log.warning("command_expired", step=step, robot=r, age_ticks=expired[str(r)]["age"],
+                        max_age_s=self.cfg.runtime.command_max_age_s,
+                        fallback=watchdog_fallback(self.cfg.runtime.fallback))
+        for r in sorted(self.expired_streak - now):
+            log.info("command_fresh_again", step=step, robot=r)
+        self.expired_streak = now
 
     async def run_lockstep(self) -> None:
         grace = self._grace_s()
@@ -608,7 +650,8 @@ async def run_batch_process(cfg: Config, run_ns: str, seeds: list[int], paths: l
             late = node.repeats["obs_resent"] or node.repeats["cmd_recovered"]
             emit = log.warning if node.codec.dropped or late else log.info
             emit("episode_done", seed=seed, status=status, steps=node.env.step_index,
-                 dropped=dict(node.codec.dropped), repeats=dict(node.repeats))
+                 dropped=dict(node.codec.dropped), repeats=dict(node.repeats),
+                 **({"expired_ticks": node.expired_ticks} if node.expired_ticks else {}))
             all_ok = all_ok and status == "completed"
         await asyncio.sleep(0.1)  # let the last result leave before the session closes
         return 0 if all_ok else 1

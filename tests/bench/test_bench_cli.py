@@ -296,6 +296,45 @@ def test_realtime_auto_pacing_waits_for_the_slowest_llm_as_long_as_the_round_dea
                                         (["--latencies", "0.1,x"], "--latencies")))
 
 
+def test_realtime_a_stalled_llm_costs_fallback_steering_not_a_stale_command():
+    """The fake answers the first 3 decisions, then hangs on every call. With the default step
+    deadline (60 s) the team runs its last decision to the episode's end; with
+    runtime.command_max_age_s = 0.75 no executed command is older than 3 ticks: each decision
+    is cut at 0.75 s (made of fallbacks), and in between the simulator steers an expired
+    command's robot by the fallback itself."""
+    common = ["realtime", "--robots", "2", "--latency", "0.05", "--steps", "24",
+              "--decision-period", "auto", "--stall", "3", "--json"]
+    rc, out, err = bench(*common)
+    assert rc == 0, err
+    assert out["stall"] == [3, None] and out["decision_budget_s"] == 60.0
+    assert out["age_ticks"]["max"] >= 15, out["age_share"]  # the last answer, held on and on
+    assert "sim_expired" not in out["sources"]
+    rc, out, err = bench(*common, "--set", "runtime.command_max_age_s=0.75")
+    assert rc == 0, err
+    assert out["decision_budget_s"] == 0.75
+    assert out["age_ticks"]["max"] <= 3, out["age_share"]
+    assert out["sources"].get("sim_expired", 0) >= 4, out["sources"]
+    assert out["proposals"].get("timeout", 0) >= 6, out["proposals"]  # the LLM was tried again
+    assert out["decision_ticks"] >= 6
+    assert "hung after 3 decisions for the rest" in err
+    assert_one_line_errors("realtime", ((["--stall", "x"], "--stall"),
+                                        (["--stall", "2:0"], "--stall"),
+                                        (["--stall", "1", "--llm", "embedded"], "--stall")))
+
+
+def test_realtime_a_stall_that_ends_gives_the_llm_back_the_decisions():
+    """Hung for 3 decisions, then answering again: the decisions after the stall are the
+    LLM's (a 0.5 s limit retries it every other tick)."""
+    rc, out, err = bench("realtime", "--robots", "2", "--latency", "0.05", "--steps", "24",
+                         "--decision-period", "auto", "--stall", "2:3", "--set",
+                         "runtime.command_max_age_s=0.5", "--json")
+    assert rc == 0, err
+    # Decisions 1 (step 0's is not counted) and those after the stall, two proposals each.
+    assert out["proposals"].get("timeout", 0) >= 4 and out["proposals"]["llm"] >= 8, \
+        out["proposals"]
+    assert out["age_ticks"]["max"] <= 2, out["age_share"]
+
+
 def test_realtime_auto_pacing_with_a_fast_llm_decides_every_tick():
     rc, out, err = bench("realtime", "--robots", "2", "--latency", "0.05", "--steps", "10",
                          "--decision-period", "auto", "--json")
