@@ -93,6 +93,7 @@ from samalm.runtime.messages import (
     TraceMsg,
     feedback_from_wire,
 )
+from samalm.runtime.pacing import decision_budget_s
 from samalm.runtime.transport import Transport
 from samalm.state import Observation, Velocity
 
@@ -939,8 +940,14 @@ def cut_call_advice(cfg: Config) -> str:
     'every decision has runtime.step_deadline_s = 60 s: raise it'
     >>> cut_call_advice(load_config("default", None, ["runtime.step_deadline_s=2"]))[:51]
     'every step has 2 s: raise runtime.step_deadline_s, '
+    >>> cut_call_advice(load_config("default", None, ["runtime.mode=realtime",
+    ...     "runtime.decision_period=auto", "runtime.command_max_age_s=0.5"]))[:64]
+    'every decision has runtime.command_max_age_s = 0.5 s (the oldest'
     """
     rt = cfg.runtime
+    if rt.mode == "realtime" and 0 < rt.command_max_age_s <= decision_budget_s(cfg):
+        return (f"every decision has runtime.command_max_age_s = {rt.command_max_age_s:g} s (the "
+                "oldest command the simulator executes): raise it, or use a faster LLM")
     if rt.mode == "realtime" and rt.decision_period == "auto":
         return (f"every decision has runtime.step_deadline_s = {rt.step_deadline_s:g} s: raise "
                 "it, or use a faster LLM")

@@ -59,8 +59,9 @@ async def run_stalled(router, tmp_path, run: str, *extra: str):
 
 async def test_a_stalled_llm_server_in_real_time(router, tmp_path, figure):
     """Without a limit the team runs the last answered decision to the episode's end (a hung
-    call is cut after llm.timeout_s, 20 s); with 1 s, no executed command is older than 4 ticks, the LLM is
-    tried again every decision and the simulator steers by the fallback in between."""
+    call is cut after llm.timeout_s, 20 s); with 1 s, no executed command is older than 4
+    ticks, the LLM is tried again every decision and the simulator steers by the fallback in
+    between."""
     rec, _ = await run_stalled(router, tmp_path, "fz-stall-nolimit")
     rows = executed(rec)
     # The last answer came at about the third tick; every robot still runs it at the last
