@@ -230,6 +230,11 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # than this. A stalled LLM then costs fallback steering, not a stale velocity for the
     # whole step deadline (samalm.runtime.command_age). 0: no limit.
     command_max_age_s: float = 0.0
+    # A robot marked failed (its liveliness token gone longer than --failed-after-s) whose
+    # token comes back, a restarted process with the same id or a link that healed after the
+    # lease, navigates again from where it stopped ("robot_rejoined" in the record). Off by
+    # default: in an evaluation a crashed robot is a failure of its case.
+    rejoin: bool = False
 
     def __post_init__(self) -> None:
         _require(self.step_deadline_s > 0, "runtime.step_deadline_s", "must be > 0")

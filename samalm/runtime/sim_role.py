@@ -16,7 +16,8 @@ Lock-step mode (evaluation; ``runtime.mode = "lockstep"``), per step:
    0.5 s; when the simulator's own link was down too, 4 s more, one zenoh reconnect period,
    since a robot may retry the new router that much later); until then it is still waited
    for, and a command it never sent is left out, which the env records as
-   ``missing_command``;
+   ``missing_command``; with ``runtime.rejoin`` a failed robot whose token comes back
+   navigates again from the next step (``env.mark_rejoined``);
 4. step the env, publish ``sim/state``.
 
 Real-time mode: the sim steps at a fixed wall-clock rate (``sim.dt * runtime.realtime_rate``
@@ -104,6 +105,7 @@ class SimNode:
         self.obs: dict[int, Observation] = {}
         self.alive: set[int] = set()
         self.failed: set[int] = set()
+        self.rejoining: set[int] = set()  # failed robots whose token is back (runtime.rejoin)
         self.cmds: dict[int, CmdMsg] = {}  # this step's commands
         self.cmd_at: dict[int, float] = {}  # when each of them came (monotonic)
         self.step_obs: dict[int, ObsMsg] = {}  # this step's observations, for re-sending
@@ -162,7 +164,7 @@ class SimNode:
         self.seed = seed
         self.env = CrowdEnv(self.cfg.sim)
         self.obs = self.env.reset(seed)
-        self.failed = set()
+        self.failed, self.rejoining = set(), set()
         self.cmds, self.latest, self.last_action = {}, {}, {}
         self.latest_at, self.tick_at = {}, {}
         self.ages, self.expired_streak, self.expired_ticks = self._new_ages(), set(), 0
@@ -213,6 +215,8 @@ class SimNode:
             return
         if alive:
             self.alive.add(rid)
+            if rid in self.failed and self.cfg.runtime.rejoin:
+                self.rejoining.add(rid)  # from the next step on: this one's went out without it
         else:
             self.alive.discard(rid)
             self._note_link()  # the token may have gone with our own link, not the robot
@@ -234,6 +238,18 @@ class SimNode:
             self.failed.add(rid)
             log.warning("robot_failed", robot=rid, step=self.env.step_index)
         self.changed.set()
+
+    def _apply_rejoins(self) -> None:
+        """Before a step: every failed robot whose token came back navigates again."""
+        for rid in sorted(self.rejoining):
+            if rid in self.alive and self.env.mark_rejoined(rid):
+                self.failed.discard(rid)
+                # Its last command before it failed is not its command now.
+                self.latest.pop(rid, None)
+                self.latest_at.pop(rid, None)
+                self.ages.answered.pop(rid, None)
+                log.warning("robot_rejoined", robot=rid, step=self.env.step_index)
+        self.rejoining.clear()
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
         msg: CmdMsg | None = self.codec.decode(payload, (CmdMsg,))
@@ -475,6 +491,7 @@ class SimNode:
     async def run_lockstep(self) -> None:
         grace = self._grace_s()
         while not self.env.done and not self.stop.is_set():
+            self._apply_rejoins()
             step = self.env.step_index
             self.cmds, self.cmd_at, self.resent, self.resent_late = {}, {}, {}, False
             wall0, t0 = time.time(), time.monotonic()
@@ -505,6 +522,7 @@ class SimNode:
         period = self.cfg.sim.dt * self.cfg.runtime.realtime_rate
         next_tick = time.monotonic()
         while not self.env.done and not self.stop.is_set():
+            self._apply_rejoins()
             step = self.env.step_index
             wall0, t0 = time.time(), time.monotonic()
             self.tick_at[step] = t0

@@ -249,6 +249,22 @@ class CrowdEnv:
         self._metrics = None
         return True
 
+    def mark_rejoined(self, robot_id: int) -> bool:
+        """A failed robot's process is back (a new one with the same id, or a link that healed
+        after the lease): it navigates again from where it stopped.
+
+        Returns False (and changes nothing) when the robot is not failed or the episode is done.
+        """
+        if robot_id not in self.robot_types:
+            raise ValueError(f"mark_rejoined: no robot {robot_id!r}")
+        if self._done or self._status[robot_id] != FAILED:
+            return False
+        self._status[robot_id] = NAVIGATING
+        self._hist.set_last("status", self._status)
+        self._events.append(Event(self._step, self.time, "robot_rejoined", robot_id))
+        self._metrics = None
+        return True
+
     # -----------------------------------------------------------------------------------------
     # observations, state, metrics, record
 

@@ -17,6 +17,8 @@ Kinds:
 * ``missing_command``: a navigating robot had no (valid) command; it stood still. ``detail``
   says why ("absent" or "invalid").
 * ``robot_failed``: :meth:`CrowdEnv.mark_failed` was called; ``detail`` is the reason.
+* ``robot_rejoined``: :meth:`CrowdEnv.mark_rejoined` was called: a failed robot's process is
+  back (``runtime.rejoin``) and the robot navigates again from where it stopped.
 
 ``step`` and ``time`` are those reached by the step in which the event happened (the
 ``env.step_index`` after it); ``distance`` is the closest centre distance where it matters.
@@ -38,6 +40,7 @@ EventKind = Literal[
     "human_overlap",
     "missing_command",
     "robot_failed",
+    "robot_rejoined",
 ]
 EVENT_KINDS: tuple[str, ...] = EventKind.__args__  # type: ignore[attr-defined]
 

@@ -144,6 +144,34 @@ def test_all_robots_failed_ends_the_episode():
     assert env.done and env.agents == []
 
 
+def test_a_rejoined_robot_navigates_again_from_where_it_stopped():
+    env = scene([((0.0, 0.0), (1.0, 0.0), "mobile"), ((0.0, 2.0), (1.0, 2.0), "mobile")])
+    env.reset(0)
+    env.step({0: (0.5, 0.0), 1: (0.5, 0.0)})
+    assert not env.mark_rejoined(1)  # navigating: nothing to rejoin
+    env.mark_failed(1, "gone")
+    obs, _, _ = env.step({0: (0.5, 0.0), 1: (1.0, 0.0)})  # a failed robot's command is dropped
+    assert obs[1].me.px == 0.125 and env.agents == [0]
+    assert env.mark_rejoined(1) and env.agents == [0, 1]
+    assert [e.kind for e in env.events][-2:] == ["robot_failed", "robot_rejoined"]
+    assert env.events[-1].step == 2 and env.events[-1].robot == 1
+    done = False
+    while not done:
+        obs, _, done = env.step({0: (1.25, 0.0), 1: (1.25, 0.0)})
+    m = env.metrics()
+    assert m.success and m.failed_robots == 0 and obs[1].me.arrived
+    with pytest.raises(ValueError, match="no robot"):
+        env.mark_rejoined(7)
+
+
+def test_no_robot_rejoins_a_finished_episode():
+    env = scene([((0.0, 0.0), (1.0, 0.0), "mobile")])
+    env.reset(0)
+    env.mark_failed(0, "gone")
+    assert env.done and not env.mark_rejoined(0) and env.agents == []
+
+
 def test_every_kind_is_covered_here():
     assert set(EVENT_KINDS) == {"arrival", "collision_human", "collision_robot", "timeout",
-                                "human_overlap", "missing_command", "robot_failed"}
+                                "human_overlap", "missing_command", "robot_failed",
+                                "robot_rejoined"}
