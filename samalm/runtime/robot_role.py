@@ -302,9 +302,11 @@ class RobotNode:
             del self.steps[old]
         for old in [s for s in self.pending if s < st.step]:
             del self.pending[old]
-        if not msg.decide and self.committed is not None:
+        if not msg.decide:
             # Between decisions a robot holds its committed command (no chain traffic); the
-            # simulator says which steps are decisions, so that the team's steps agree.
+            # simulator says which steps are decisions, so that the team's steps agree. One
+            # without a command yet (restarted within the episode: runtime.rejoin) runs its
+            # fallback until the team's next decision rather than deciding alone, out of step.
             self._execute(st, self.committed, "hold", leader=-1, hops=())
             return
         st.chain = self._chain(st)

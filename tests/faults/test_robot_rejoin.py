@@ -25,10 +25,15 @@ OVERRIDES = ["method=samalm", "sim.time_limit=6.0", "sim.circle_radius=8.0",
 VICTIM = 2
 
 
-@pytest.mark.parametrize("rejoin", [True, False])
-async def test_a_restarted_robot_rejoins_the_episode(router, tmp_path, figure, rejoin):
-    cfg = short_config("fov360_h5_r3", *OVERRIDES, f"runtime.rejoin={str(rejoin).lower()}")
-    run = f"fz-rejoin-{rejoin}"
+@pytest.mark.parametrize(("mode", "rejoin"), [("lockstep", True), ("lockstep", False),
+                                              ("realtime", True)])
+async def test_a_restarted_robot_rejoins_the_episode(router, tmp_path, figure, mode, rejoin):
+    """Real time: at 4 Hz with a decision every other tick, so that the new process first
+    sees a tick between decisions, which it runs on its fallback, not deciding alone."""
+    extra = ["runtime.mode=realtime", "runtime.decision_period=2"] if mode == "realtime" else []
+    cfg = short_config("fov360_h5_r3", *OVERRIDES, *extra,
+                       f"runtime.rejoin={str(rejoin).lower()}")
+    run = f"fz-rejoin-{mode}-{rejoin}"
     with fake_llm_server(latency=0.1) as url:
         ep = Episode(with_llm(cfg, url), run, router, tmp_path)
         again = None
@@ -71,10 +76,15 @@ async def test_a_restarted_robot_rejoins_the_episode(router, tmp_path, figure, r
     for d in later:
         assert VICTIM in d["chain"], d["chain"]
         assert d["commands"][str(VICTIM)]["source"].split("+")[0] == "decision", d["commands"]
+    if mode == "realtime":  # between decisions it holds the team's, as the others do
+        held = [d for d in rec.decisions if d["step"] > back + 2 and not d["sim"]["decide"]]
+        assert held and all(d["commands"][str(VICTIM)]["source"].split("+")[0] == "hold"
+                            for d in held), [d.get("commands") for d in held]
     assert rec.metrics.failed_robots == 0  # it finished the episode navigating or arrived
     first_cmd = next(d["step"] for d in rec.decisions
                      if d["step"] >= back and str(VICTIM) in d.get("commands", {}))
-    figure("rejoin: steps from the kill to robot_failed, to robot_rejoined",
+    figure(f"rejoin ({mode}): steps from the kill to robot_failed, to robot_rejoined",
            f"{failed_step - kill_step}, {back - kill_step}")
-    figure("rejoin: steps from robot_rejoined to its first command", first_cmd - back)
-    figure("rejoin: seconds from the kill to the new process", round(t_start - t_kill, 2))
+    figure(f"rejoin ({mode}): steps from robot_rejoined to its first command", first_cmd - back)
+    figure(f"rejoin ({mode}): seconds from the kill to the new process",
+           round(t_start - t_kill, 2))
