@@ -227,8 +227,8 @@ class RuntimeConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # Real time: the oldest command the simulator executes, in seconds from the observation
     # it answered (a hold: from the decision it holds); an older one is replaced by
     # ``fallback`` (``stop`` where that is ``hold``), and no decision gets a budget longer
-    # than this. A stalled LLM then costs fallback steering, not a stale velocity for the
-    # whole step deadline (samalm.runtime.command_age). 0: no limit.
+    # than this. A stalled LLM then costs fallback steering, not a stale velocity until the
+    # hung call is cut (samalm.runtime.command_age). 0: no limit.
     command_max_age_s: float = 0.0
     # A robot marked failed (its liveliness token gone longer than --failed-after-s) whose
     # token comes back, a restarted process with the same id or a link that healed after the

@@ -2,7 +2,7 @@
 
 In real time the simulator executes each robot's newest command at every tick, however old.
 With a stalled LLM under ``runtime.decision_period = "auto"`` that is the team's last decision
-for as long as the next one may take, by default a minute of a velocity chosen for a crowd
+until the hung call is cut (``llm.timeout_s``, 20 s by default): a velocity chosen for a crowd
 that has moved on. ``runtime.command_max_age_s`` bounds it, as a robot base's command timeout
 does: a command answering an observation more than that many seconds (whole ticks) before the
 executing tick is replaced by the configured fallback, computed on the tick's own observation.
@@ -39,8 +39,10 @@ __all__ = ["CommandAges", "is_hold", "watchdog_fallback"]
 
 
 def is_hold(cmd: CmdMsg) -> bool:
-    """A robot keeping its committed command between decisions (``hold``, ``hold+shield``)."""
-    return cmd.source.startswith("hold")
+    """A robot keeping its committed command between decisions (``hold``, ``hold+shield``);
+    not ``hold:fallback:<kind>``, the fallback on this step's observation of a robot with no
+    command to hold (a process restarted within the episode)."""
+    return cmd.source.split("+")[0] == "hold"
 
 
 def watchdog_fallback(kind: str) -> str:

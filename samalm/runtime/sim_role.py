@@ -484,8 +484,8 @@ class SimNode:
             log.warning("command_expired", step=step, robot=r, age_ticks=expired[str(r)]["age"],
                         max_age_s=self.cfg.runtime.command_max_age_s,
                         fallback=watchdog_fallback(self.cfg.runtime.fallback))
-        for r in sorted(self.expired_streak - now):
-            log.info("command_fresh_again", step=step, robot=r)
+        for r in sorted((self.expired_streak - now) & set(self.env.agents)):
+            log.info("command_fresh_again", step=step, robot=r)  # (not one that left)
         self.expired_streak = now
 
     async def run_lockstep(self) -> None:

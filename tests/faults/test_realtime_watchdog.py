@@ -126,7 +126,9 @@ async def test_a_frozen_robot_in_real_time(router, tmp_path, figure):
     rows = executed(rec)
     ages = [a for t in rows for a in t.ages.values()]
     assert ages and max(ages) <= MAX_TICKS, ages
-    during = [t for t in rows if frozen_at + MAX_TICKS + 2 <= t.step <= thawed_at]
+    # (A state names the step after the tick; the thawed robot answers within the tick in
+    # flight at SIGCONT, so the freeze's last expired tick is the one before.)
+    during = [t for t in rows if frozen_at + MAX_TICKS + 2 <= t.step < thawed_at - 1]
     assert during and all(t.sources.get(victim) == "sim_expired" for t in during), \
         [(t.step, t.sources) for t in rows]
     for other in (0, 2):

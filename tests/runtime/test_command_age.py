@@ -39,6 +39,13 @@ def test_a_hold_is_as_old_as_the_decision_it_holds():
     assert not ages.expired(cmd(8, source="hold"), 12) and ages.expired(cmd(8, source="hold"), 13)
 
 
+def test_a_fallback_between_decisions_is_fresh_not_a_hold():
+    ages = CommandAges(max_age_s=0.25, period_s=0.25)
+    fresh = cmd(9, source="hold:fallback:safe_heading")  # a restarted robot, no command yet
+    ages.accepted(fresh)
+    assert ages.age(fresh, 9) == 0 and not ages.expired(fresh, 10) and ages.expired(fresh, 11)
+
+
 def test_a_command_that_comes_too_late_is_expired_already():
     ages = CommandAges(max_age_s=0.5, period_s=0.25)
     late = cmd(2)
