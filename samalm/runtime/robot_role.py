@@ -383,10 +383,13 @@ class RobotNode:
                          entries=tuple(entries), hops=tuple(rs.hops), repeat=repeat)
 
     def _chain(self, st: StepState) -> list[int]:
+        if self.id not in st.team:
+            # The simulator left us out of the roster (real time: unheard for longer than a
+            # decision may take, as after a freeze), so the team does not wait for us: decide
+            # alone until it hears us again, rather than send bundles nobody expects.
+            st.team[self.id] = (st.obs.me.px, st.obs.me.py)
+            return [self.id]
         members = [r for r in st.team if r not in self.gone]
-        if self.id not in members:
-            members.append(self.id)  # always in our own view (we are alive)
-            st.team.setdefault(self.id, (st.obs.me.px, st.obs.me.py))
         return chainlib.chain_order(st.team, members)
 
     def _round(self, st: StepState, index: int, *, requested: bool) -> RoundState:
@@ -632,8 +635,8 @@ class RobotNode:
     def _on_decision(self, st: StepState, msg: DecisionMsg) -> None:
         if st.decided:
             return
-        if st.leading and msg.leader > self.id:
-            return
+        if st.leading and (msg.leader > self.id or self.id not in msg.chain):
+            return  # (not in its chain: the team's decision, while we decide alone)
         nxt = None if msg.fanout else self._next_down(msg.chain)
         hops = tuple(msg.hops)
         if nxt is not None:

@@ -119,6 +119,10 @@ class SimNode:
         # observations went out (monotonic), so the record can say how late each command was.
         self.latest_at: dict[int, float] = {}
         self.tick_at: dict[int, float] = {}
+        # Real time: when each robot was last heard (a command, its first tick, its rejoin);
+        # one silent for longer than a decision may take is left out of the roster.
+        self.heard_at: dict[int, float] = {}
+        self.silent: set[int] = set()
         self.ages = self._new_ages()  # real time: how old each robot's newest command is
         self.expired_streak: set[int] = set()  # robots whose command expired at the last tick
         self.expired_ticks = 0  # this episode: robot-ticks run on the watchdog's fallback
@@ -166,7 +170,7 @@ class SimNode:
         self.obs = self.env.reset(seed)
         self.failed, self.rejoining = set(), set()
         self.cmds, self.latest, self.last_action = {}, {}, {}
-        self.latest_at, self.tick_at = {}, {}
+        self.latest_at, self.tick_at, self.heard_at, self.silent = {}, {}, {}, set()
         self.ages, self.expired_streak, self.expired_ticks = self._new_ages(), set(), 0
         self.traces, self.step_info, self.details = {}, {}, {}
         self.spill.close()
@@ -248,6 +252,7 @@ class SimNode:
                 self.latest.pop(rid, None)
                 self.latest_at.pop(rid, None)
                 self.ages.answered.pop(rid, None)
+                self.heard_at[rid] = time.monotonic()
                 log.warning("robot_rejoined", robot=rid, step=self.env.step_index)
         self.rejoining.clear()
 
@@ -282,6 +287,7 @@ class SimNode:
                 self.codec.drop("future")
                 return
             old = self.latest.get(msg.robot)
+            self.heard_at[msg.robot] = time.monotonic()
             if old is None or msg.step > old.step:
                 self.latest[msg.robot] = msg
                 self.latest_at[msg.robot] = time.monotonic()
@@ -376,10 +382,13 @@ class SimNode:
 
     def _publish_obs(self) -> None:
         agents = self.env.agents
-        team = tuple(TeamMember(r, self.obs[r].me.px, self.obs[r].me.py) for r in agents)
+        now = time.monotonic()
+        self._note_silent(now)
+        team = tuple(TeamMember(r, self.obs[r].me.px, self.obs[r].me.py) for r in agents
+                     if r not in self.silent)
         step = self.env.step_index
         budget = decision_budget_s(self.cfg)
-        self.decide = self.pacer.decides(step, time.monotonic(), self._answered)
+        self.decide = self.pacer.decides(step, now, self._answered)
         self.step_obs = {r: ObsMsg(episode=self.seed, step=step, obs=self.obs[r], team=team,
                                    step_deadline_s=budget, decide=self.decide)
                          for r in agents}
@@ -391,7 +400,31 @@ class SimNode:
         robot whose token is gone cannot; one that missed the step's observation holds and
         commands a later one.)"""
         return all((c := self.latest.get(r)) is not None and c.step >= step
-                   for r in self.env.agents if r in self.alive)
+                   for r in self.env.agents if r in self.alive and r not in self.silent)
+
+    def _silent_after_s(self) -> float:
+        """Real time: how long a robot may be unheard before the team stops waiting for it:
+        longer than any decision can keep a live robot quiet (its budget, the grace and the
+        tick in which its command may still come)."""
+        return (decision_budget_s(self.cfg) + self._grace_s()
+                + self.cfg.sim.dt * self.cfg.runtime.realtime_rate)
+
+    def _note_silent(self, now: float) -> None:
+        """Real time: which navigating robots, alive by their tokens, have been unheard for
+        longer than a decision may take (a frozen process, a one-way cut). They still get
+        their observations, but the roster in them leaves them out, so the team's chain and
+        the pacer stop waiting for them (such a robot decides alone) until they are heard."""
+        if self.cfg.runtime.mode != "realtime":
+            return
+        limit = self._silent_after_s()
+        listening = [r for r in self.env.agents if r in self.alive]
+        now_silent = {r for r in listening if now - self.heard_at.setdefault(r, now) > limit}
+        for r in sorted(now_silent - self.silent):
+            log.warning("robot_silent", robot=r, step=self.env.step_index,
+                        unheard_s=round(now - self.heard_at[r], 3))
+        for r in sorted((self.silent - now_silent) & set(listening)):
+            log.info("robot_heard_again", robot=r, step=self.env.step_index)
+        self.silent = now_silent
 
     def _resend_obs(self, robots: list[int], elapsed_s: float, *, late: bool) -> None:
         """Send this step's observation again to ``robots``, with the budget left of it
@@ -540,6 +573,7 @@ class SimNode:
             timing: dict[str, Any] = {
                 "period_s": period, "late_s": round(time.monotonic() - next_tick, 5),
                 "published_wall": wall0, "decide": self.decide,
+                **({"silent": sorted(self.silent)} if self.silent else {}),
                 "cmd_s": {str(r): round(self.latest_at[r] - self.tick_at[c.step], 5)
                           for r, c in sorted(cmds.items())
                           if c.step in self.tick_at and r in self.latest_at}}

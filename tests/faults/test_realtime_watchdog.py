@@ -96,8 +96,9 @@ async def test_a_stalled_llm_server_in_real_time(router, tmp_path, figure):
 
 async def test_a_frozen_robot_in_real_time(router, tmp_path, figure):
     """A robot SIGSTOPped for 12 ticks (its token stays, within the 10 s lease): its last
-    command expires after 4 ticks and the simulator steers it by the fallback; the others keep
-    commanding; once SIGCONTed it commands again."""
+    command expires after 4 ticks and the simulator steers it by the fallback; once it has been
+    unheard for longer than a decision may take, the others decide without it, every tick;
+    once SIGCONTed it is heard, and back in their chain."""
     cfg = short_config("fov360_h5_r3", *REALTIME, f"runtime.command_max_age_s={MAX_AGE_S}",
                        "runtime.step_deadline_s=2.0")
     run = "fz-freeze"
@@ -131,18 +132,29 @@ async def test_a_frozen_robot_in_real_time(router, tmp_path, figure):
     during = [t for t in rows if frozen_at + MAX_TICKS + 2 <= t.step < thawed_at - 1]
     assert during and all(t.sources.get(victim) == "sim_expired" for t in during), \
         [(t.step, t.sources) for t in rows]
+    # Unheard for longer than a decision may take (1 s budget + 0.3 s grace + a tick), the
+    # frozen robot leaves the roster: the others' chain and the pacer stop waiting for it.
+    silent = [d["step"] for d in rec.decisions if victim in d.get("sim", {}).get("silent", [])]
+    assert silent, [d.get("sim") for d in rec.decisions]
+    silent_at = silent[0]
+    assert silent_at - frozen_at <= 9, (frozen_at, silent_at)
+    team = [d for d in rec.decisions if silent_at <= d["step"] < thawed_at - 1 and "chain" in d]
+    assert team and all(d["chain"] == [0, 2] for d in team), [d.get("chain") for d in team]
     for other in (0, 2):
-        # The others keep deciding without the frozen robot's entry. Its token is still there,
-        # so each decision runs to its 1 s budget (the leader waits for its bundle, a robot
-        # behind it in the chain runs its own proposal) and the next starts a tick later: a
-        # command lands about 4 ticks old and expires within a tick or two of each cycle.
-        fresh = [t for t in during if t.sources.get(other) not in (None, "sim_expired")]
-        assert fresh, (other, [(t.step, t.sources) for t in during])
+        alone = [t for t in rows if silent_at + 1 <= t.step < thawed_at - 1]
+        assert alone and all(t.sources.get(other) != "sim_expired"
+                             and t.ages.get(other, 99) <= 1 for t in alone), \
+            (other, [(t.step, t.ages, t.sources) for t in alone])
         assert all(t.sources.get(other) != "sim_expired" for t in rows
                    if t.step < frozen_at - 1), other
+    # Heard again after SIGCONT: back in the team's chain.
+    assert any(victim in d.get("chain", []) for d in rec.decisions if d["step"] > thawed_at)
+    figure("freeze: ticks from the stop until the team stopped waiting for it",
+           silent_at - frozen_at)
+    stopped = [t for t in rows if frozen_at <= t.step < thawed_at - 1]
     figure("freeze: the others' robot-ticks on the simulator's fallback while it was stopped",
-           f"{sum(t.sources.get(o) == 'sim_expired' for t in during for o in (0, 2))} of "
-           f"{2 * len(during)}")
+           f"{sum(t.sources.get(o) == 'sim_expired' for t in stopped for o in (0, 2))} of "
+           f"{2 * len(stopped)}")
     first = min(t.step for t in rows if t.sources.get(victim) == "sim_expired")
     after = [t for t in rows if t.step > thawed_at + 8]
     assert after and all(t.sources.get(victim) != "sim_expired" for t in after), \

@@ -1,6 +1,7 @@
 """Real time: the simulator's command watchdog (``runtime.command_max_age_s``)."""
 
 import doctest
+import time
 
 import pytest
 
@@ -167,3 +168,34 @@ def test_the_simulator_waits_a_tick_at_most_past_a_real_time_budget():
     # Real time: one tick (0.25 s) + 5 % of the decision's budget, here the 1 s limit.
     node = _node("runtime.command_max_age_s=1.0")
     assert node._grace_s() == pytest.approx(0.3) and node.pacer.budget_s == 1.0
+
+
+def test_a_robot_unheard_for_longer_than_a_decision_leaves_the_roster():
+    node = _node("runtime.command_max_age_s=1.0")  # budget 1 s + grace 0.3 s + a tick
+    assert node._silent_after_s() == pytest.approx(1.55)
+    t0 = time.monotonic()  # (commands are stamped with the real clock)
+    node._note_silent(t0)  # the first tick: everyone counts as heard now
+    assert node.silent == set()
+    node.heard_at[0] = node.heard_at[1] = t0 + 1.5
+    node._note_silent(t0 + 1.6)
+    assert node.silent == {2}
+    assert node._answered(0) is False  # nobody has commanded step 0 yet
+    for r in (0, 1):
+        _send(node, cmd(0, robot=r))
+    assert node._answered(0)  # robot 2 is not waited for
+    _send(node, cmd(0, robot=2))  # heard again
+    node._note_silent(time.monotonic())
+    assert node.silent == set()
+    node.alive.discard(1)  # a robot whose token went is failed, not silent
+    node._note_silent(time.monotonic() + 10.0)
+    assert node.silent == {0, 2}
+
+
+def test_lock_step_never_leaves_a_robot_out():
+    node = SimNode(load_config("fov360_h5_r3"), "t-lock", transport=None,  # type: ignore[arg-type]
+                   seed=5)
+    node.begin(5)
+    node.alive = {0, 1, 2}
+    node._note_silent(0.0)
+    node._note_silent(1e6)
+    assert node.silent == set()
