@@ -22,7 +22,9 @@ Lock-step mode (evaluation; ``runtime.mode = "lockstep"``), per step:
 
 Real-time mode: the sim steps at a fixed wall-clock rate (``sim.dt * runtime.realtime_rate``
 seconds per step) with the latest command of each robot (or its fallback when it has none,
-or when the command is older than ``runtime.command_max_age_s``: :mod:`.command_age`).
+or when the command is older than ``runtime.command_max_age_s``: :mod:`.command_age`). A
+robot unheard for longer than a decision may take is left out of the roster in the
+observations (``_note_silent``): the team's chain and the pacing stop waiting for it.
 
 Each observation says whether the team decides that step (``ObsMsg.decide``, from
 :mod:`samalm.runtime.pacing`): every ``runtime.decision_period``-th step, or, with
