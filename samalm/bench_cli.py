@@ -465,5 +465,6 @@ def _lines_realtime(o: dict[str, Any]) -> None:
        f"ticks (mean {o['age_ms_mean']} ms); share by age {shares}; model {model}")
     _p(f"  observation -> command at the simulator  p50 {delay.get('p50')} ms  p90 "
        f"{delay.get('p90')} ms; {o['decisions_per_s']} decisions per robot and second")
-    _p(f"  executed, robot-ticks by source  {o['sources']}")
+    _p(f"  executed, robot-ticks by source  {o['sources']}; left out of the roster "
+       f"{o.get('silent_robot_ticks', 0)}")
     _p(f"  proposals the LLM answered  {o['llm_share']} (by outcome {o['proposals']})")

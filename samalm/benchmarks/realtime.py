@@ -20,6 +20,8 @@ from the simulator's record:
   command at all yet; ``sim_expired``: its command older than ``runtime.command_max_age_s``);
 * ``decisions_per_s``: commands that answered an observation (not holds), per robot and second;
   ``decision_ticks``: the ticks whose observation started a team decision;
+  ``silent_robot_ticks``: robot-ticks left out of the roster, unheard for longer than a
+  decision may take (a frozen robot; the team does not wait for it);
 * ``proposals`` and ``llm_share``: of the proposals the decisions were made of, those the
   actor's LLM answered, and those it fell back on, by error: a decision can be on time
   because every actor call was cut at its budget (``timeout``) and fell back.
@@ -57,6 +59,7 @@ class TickRow(msgspec.Struct, frozen=True):
     # answered, else the error that made the robot fall back ("timeout": cut at its budget).
     proposals: dict[str, int] = {}
     decide: bool = True  # this tick's observation started a team decision
+    silent: tuple[int, ...] = ()  # robots left out of this tick's roster (unheard too long)
 
 
 def model_ages(delay_s: float, period_s: float,
@@ -146,7 +149,8 @@ def tick_rows(record: Any) -> list[TickRow]:
             sources[int(r)] = "sim_expired"
         out.append(TickRow(step=step, late_s=float(sim["late_s"]), ages=ages, sources=sources,
                            delays_s=delays, proposals=_proposal_outcomes(d),
-                           decide=bool(sim.get("decide", True))))
+                           decide=bool(sim.get("decide", True)),
+                           silent=tuple(int(r) for r in sim.get("silent") or ())))
     return out
 
 
@@ -193,6 +197,7 @@ def aggregate(rows: list[TickRow], period_s: float, robots: int) -> dict[str, An
         "llm_share": round(proposals["llm"] / asked, 3) if asked else None,
         "decisions_per_s": round(len(delays) / (robots * seconds), 3) if seconds else None,
         "decision_ticks": sum(r.decide for r in rows),
+        "silent_robot_ticks": sum(len(r.silent) for r in rows),
     }
 
 
