@@ -44,6 +44,7 @@ from samalm.benchmarks.soak import soak_radius
 from samalm.benchmarks.stats import machine, summary
 from samalm.config import ROBOT_TYPES, load_config
 from samalm.errors import ConfigError
+from samalm.runtime.command_age import is_hold_source
 from samalm.runtime.pacing import decision_budget_s
 
 __all__ = ["TickRow", "aggregate", "model_ages", "run_realtime", "stall_script", "tick_rows"]
@@ -134,13 +135,13 @@ def tick_rows(record: Any) -> list[TickRow]:
         cmd_s = sim.get("cmd_s") or {}
         for r, c in (d.get("commands") or {}).items():
             rid, src, cstep = int(r), str(c.get("source", "")), int(c.get("step", step))
-            kind = src.split("+")[0]
+            kind, hold = src.split("+")[0], is_hold_source(src)
             sources[rid] = kind
-            if kind != "hold":
+            if not hold:
                 answered_by[rid] = cstep
-            answered = answered_by.get(rid, cstep) if kind == "hold" else cstep
+            answered = answered_by.get(rid, cstep) if hold else cstep
             ages[rid] = step - answered
-            if kind != "hold" and (rid, cstep) not in seen and r in cmd_s:
+            if not hold and (rid, cstep) not in seen and r in cmd_s:
                 seen.add((rid, cstep))
                 delays[rid] = float(cmd_s[r])
         for r in d.get("sim_fallback") or []:

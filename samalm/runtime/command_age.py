@@ -35,14 +35,19 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from samalm.runtime.messages import CmdMsg
 
-__all__ = ["CommandAges", "is_hold", "watchdog_fallback"]
+__all__ = ["CommandAges", "is_hold", "is_hold_source", "watchdog_fallback"]
+
+
+def is_hold_source(source: str) -> bool:
+    """A command's ``source`` naming a robot keeping its committed command between decisions
+    (``hold``, ``hold+shield``); not ``hold:fallback:<kind>``, the fallback on this step's
+    observation of a robot with no command to hold (a process restarted within the episode)."""
+    return source.split("+")[0] == "hold"
 
 
 def is_hold(cmd: CmdMsg) -> bool:
-    """A robot keeping its committed command between decisions (``hold``, ``hold+shield``);
-    not ``hold:fallback:<kind>``, the fallback on this step's observation of a robot with no
-    command to hold (a process restarted within the episode)."""
-    return cmd.source.split("+")[0] == "hold"
+    """:func:`is_hold_source` of ``cmd``."""
+    return is_hold_source(cmd.source)
 
 
 def watchdog_fallback(kind: str) -> str:

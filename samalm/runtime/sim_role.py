@@ -97,6 +97,9 @@ class SimNode:
         from samalm.sim.env import CrowdEnv
 
         self.cfg = cfg
+        # Fixed by the configuration: a real-time tick, and one decision's budget.
+        self.period_s = cfg.sim.dt * cfg.runtime.realtime_rate
+        self.budget_s = decision_budget_s(cfg)
         self.keys = Keys(run)
         self.t = transport
         self.seed = seed
@@ -143,12 +146,10 @@ class SimNode:
         self.pacer = self._new_pacer()
 
     def _new_pacer(self) -> DecisionPacer:
-        return DecisionPacer(self.cfg.runtime.decision_period, decision_budget_s(self.cfg),
-                             self._grace_s())
+        return DecisionPacer(self.cfg.runtime.decision_period, self.budget_s, self._grace_s())
 
     def _new_ages(self) -> CommandAges:
-        return CommandAges(self.cfg.runtime.command_max_age_s,
-                           self.cfg.sim.dt * self.cfg.runtime.realtime_rate)
+        return CommandAges(self.cfg.runtime.command_max_age_s, self.period_s)
 
     def _grace_s(self) -> float:
         """How much longer than a decision's budget the simulator waits for its commands: in
@@ -156,10 +157,9 @@ class SimNode:
         deadline; in real time (``"auto"``) for a robot that never answers (frozen, or cut off
         with its token still there), so at most a tick: the team's next decision waits on it,
         and ``runtime.command_max_age_s`` may be as short as the budget."""
-        budget = decision_budget_s(self.cfg)
         if self.cfg.runtime.mode == "realtime":
-            return min(GRACE_S, self.cfg.sim.dt * self.cfg.runtime.realtime_rate) + 0.05 * budget
-        return GRACE_S + 0.05 * budget
+            return min(GRACE_S, self.period_s) + 0.05 * self.budget_s
+        return GRACE_S + 0.05 * self.budget_s
 
     def begin(self, seed: int, spill_dir: Path | None = None) -> None:
         """Start episode ``seed`` (a batch runs several in one process, robots stay);
@@ -389,10 +389,9 @@ class SimNode:
         team = tuple(TeamMember(r, self.obs[r].me.px, self.obs[r].me.py) for r in agents
                      if r not in self.silent)
         step = self.env.step_index
-        budget = decision_budget_s(self.cfg)
         self.decide = self.pacer.decides(step, now, self._answered)
         self.step_obs = {r: ObsMsg(episode=self.seed, step=step, obs=self.obs[r], team=team,
-                                   step_deadline_s=budget, decide=self.decide)
+                                   step_deadline_s=self.budget_s, decide=self.decide)
                          for r in agents}
         for r, msg in self.step_obs.items():
             self.t.publish(self.keys.obs(r), self.codec.encode(msg))
@@ -408,8 +407,7 @@ class SimNode:
         """Real time: how long a robot may be unheard before the team stops waiting for it:
         longer than any decision can keep a live robot quiet (its budget, the grace and the
         tick in which its command may still come)."""
-        return (decision_budget_s(self.cfg) + self._grace_s()
-                + self.cfg.sim.dt * self.cfg.runtime.realtime_rate)
+        return self.budget_s + self._grace_s() + self.period_s
 
     def _note_silent(self, now: float) -> None:
         """Real time: which navigating robots, alive by their tokens, have been unheard for
@@ -554,7 +552,7 @@ class SimNode:
             self._step(step, self.cmds, timing)
 
     async def run_realtime(self) -> None:
-        period = self.cfg.sim.dt * self.cfg.runtime.realtime_rate
+        period = self.period_s
         next_tick = time.monotonic()
         while not self.env.done and not self.stop.is_set():
             self._apply_rejoins()
