@@ -33,17 +33,21 @@ from samalm.errors import ConfigError
 __all__ = ["configure_parser", "run"]
 
 
-def _positive_int(name: str):
+def _positive_int(name: str, least: int = 1):
     def conv(text: str) -> int:
         try:
             v = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name}: expected an integer, got {text!r}"
                                              ) from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name}: must be >= 1, got {v}")
+        if v < least:
+            raise argparse.ArgumentTypeError(f"{name}: must be >= {least}, got {v}")
         return v
     return conv
+
+
+def _nonneg_int(name: str):
+    return _positive_int(name, least=0)
 
 
 def _nonneg_float(name: str):
@@ -130,6 +134,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                    "(LLMs of different speeds; the critical path takes the slowest)")
     p.add_argument("--rounds", type=_positive_int("--rounds"), default=1,
                    help="rounds forced per step (default 1)")
+    p.add_argument("--llm-slots", type=_nonneg_int("--llm-slots"), default=0, metavar="K",
+                   help="the fake serves K calls at once and queues the rest, as one GPU "
+                   "server shared by the team (0: no limit; default)")
     p.add_argument("--critic", default="rule", choices=["rule", "llm", "hybrid"])
     p.add_argument("--method", default="samalm", choices=["samalm", "ablation", "centralized"])
     p.add_argument("--seq-steps", type=int, default=3,
@@ -212,6 +219,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                    help="the fake LLM answers the first K decisions of each episode, then "
                         "hangs on every call of the next M (default: the rest), as a stalled "
                         "server does; see runtime.command_max_age_s")
+    p.add_argument("--llm-slots", type=_nonneg_int("--llm-slots"), default=0, metavar="K",
+                   help="the fake serves K calls at once and queues the rest, as one GPU "
+                   "server shared by the team (0: no limit; default)")
     p.add_argument("--llm", default="fake",
                    help="'fake' (the test server, answering after --latency; default), "
                         "'embedded' (llama.cpp with SmolLM2) or the base URL of a running server")
@@ -261,7 +271,8 @@ def run(args: argparse.Namespace) -> int:
         out = _run_async(run_step(
             robots=args.robots, latency=args.latency, rounds=args.rounds, steps=args.steps,
             episodes=args.episodes, seq_steps=args.seq_steps, critic=args.critic,
-            method=args.method, preset=args.preset, extra=args.set, latencies=args.latencies))
+            method=args.method, preset=args.preset, extra=args.set, latencies=args.latencies,
+            slots=args.llm_slots))
         _lines_step(out)
     elif kind == "overhead":
         from samalm.benchmarks.overhead import run_overhead
@@ -306,7 +317,7 @@ def run(args: argparse.Namespace) -> int:
             robots=args.robots, latency=args.latency, steps=args.steps, episodes=args.episodes,
             rate=args.rate, decision_period=args.decision_period, rounds=args.rounds,
             method=args.method, preset=args.preset, llm=args.llm, extra=args.set,
-            latencies=args.latencies, stall=args.stall))
+            latencies=args.latencies, stall=args.stall, slots=args.llm_slots))
         _lines_realtime(out)
     elif kind == "llm":
         from samalm.benchmarks.llm import run_llm
@@ -342,10 +353,15 @@ def _lines_step(o: dict[str, Any]) -> None:
        f"(seen {o['rounds_seen']}), {o['calls_per_round']} LLM call(s) per round on the chain")
     _p(f"  runtime step        {_ms(o['step_s'])}  (median of {o['steps_measured']} steps, "
        f"{o['degraded_steps']} degraded)")
-    _p(f"  critical path       {_ms(o['critical_path_s'])}   ratio {o['ratio']}")
+    slots = (f"  ({o['calls_on_path']} answers per round on {o['llm_slots']} server slot(s))"
+             if o.get("llm_slots") else "")
+    _p(f"  critical path       {_ms(o['critical_path_s'])}   ratio {o['ratio']}{slots}")
     _p(f"  sequential design   {_ms(o['sequential_step_s'])}   speed-up {o['speedup']}")
     _p(f"  in-process, concurrent (no Zenoh) {_ms(o.get('inprocess_concurrent_step_s'))}")
-    _p(f"  fake server: {o['fake_requests']} requests, up to {o['fake_max_in_flight']} at once")
+    waiting = (f", up to {o['fake_max_waiting']} waiting for a slot"
+               if o.get("llm_slots") else "")
+    _p(f"  fake server: {o['fake_requests']} requests, up to {o['fake_max_in_flight']} at once"
+       f"{waiting}")
     a = o.get("anatomy_ms") or {}
     if a.get("step_ms") is not None:
         _p("  where the step goes (ms after the observations): last robot starts "
@@ -450,6 +466,8 @@ def _lines_realtime(o: dict[str, Any]) -> None:
     if o.get("stall"):
         k, m = o["stall"]
         llm += f", hung after {k} decisions for {'the rest' if m is None else m}"
+    if o.get("llm_slots"):
+        llm += f", {o['llm_slots']} call(s) at once (up to {o['fake_max_waiting']} waiting)"
     _p(f"realtime: {o['robots']} robots, method {o['method']}, {llm}, a "
        f"tick every {_ms(o['period_s'])}, {_pacing(o['decision_period'])} "
        f"(decisions started on {o['decision_ticks']} ticks) "

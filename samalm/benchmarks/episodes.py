@@ -79,8 +79,8 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
                       count_messages: bool = False, out_dir: Path | None = None,
                       llm: str = "fake", cpu: bool = True, count_after: list[int] | None = None,
                       latencies: list[float] | None = None,
-                      before_episode: Callable[[str], None] | None = None
-                      ) -> tuple[list[EpisodeRun], dict[str, Any]]:
+                      before_episode: Callable[[str], None] | None = None,
+                      slots: int = 0) -> tuple[list[EpisodeRun], dict[str, Any]]:
     """Run ``seeds`` one after another through the runtime; returns the runs and fake stats.
 
     ``llm``: "fake" (the TEST DOUBLE with ``latency`` seconds per answer), "none" (for the
@@ -89,7 +89,8 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
     repeats; ``benchmarks.setup.with_robot_latencies``). ``count_after``: seeds run once more
     on the same stack afterwards, with the message counter and without CPU sampling; their
     runs follow those of ``seeds``. ``before_episode(llm_url)``: called (in a thread) before
-    each of ``seeds`` starts, to script the fake server's faults for it.
+    each of ``seeds`` starts, to script the fake server's faults for it. ``slots``: the fake
+    serves that many calls at once and queues the rest (0: any number).
     """
     from samalm.runtime.launcher import LocalStack
 
@@ -98,7 +99,7 @@ async def run_runtime(cfg: Config, seeds: list[int], *, latency: float,
         tmp = tempfile.TemporaryDirectory(prefix="samalm-bench-")
         out_dir = Path(tmp.name)
     stack = LocalStack(cfg, None if llm == "none" else llm, log_dir=out_dir / "logs",
-                       fake_latency=latency)
+                       fake_latency=latency, fake_slots=slots)
     runs: list[EpisodeRun] = []
     stats: dict[str, Any] = {}
     try:

@@ -207,13 +207,15 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
                        rounds: int = 1, method: str = "samalm", preset: str = "default",
                        llm: str = "fake", extra: list[str] | None = None,
                        latencies: list[float] | None = None,
-                       stall: tuple[int, int | None] | None = None) -> dict[str, Any]:
+                       stall: tuple[int, int | None] | None = None,
+                       slots: int = 0) -> dict[str, Any]:
     """The figures of the module docstring. ``llm``: "fake" (the TEST DOUBLE answering after
     ``latency`` seconds, or robot i after ``latencies[i]``, the last repeating), "embedded"
     (llama.cpp with SmolLM2, on ``samalm up``'s CPU-sized budgets) or the base URL of a
     running server. ``stall = (K, M)``: in each episode the fake answers the calls of the
     first K decisions and hangs on those of the next M (None: all the rest), each call until
-    its robot gives up on it (:func:`stall_script`)."""
+    its robot gives up on it (:func:`stall_script`). ``slots``: the fake serves that many
+    calls at once and queues the rest, as one server shared by the team (0: no limit)."""
     if not (math.isfinite(rate) and rate > 0):
         raise ConfigError(f"--rate: must be a number > 0, got {rate}")
     if decision_period != "auto" and not (isinstance(decision_period, int)
@@ -233,6 +235,9 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
     if stall is not None and (llm != "fake" or stall[0] < 0
                               or (stall[1] is not None and stall[1] < 1)):
         raise ConfigError("--stall: K[:M] decisions (K >= 0, M >= 1) of the fake LLM")
+    if slots < 0 or (slots and llm != "fake"):
+        raise ConfigError(f"--llm-slots: a count >= 0 of the fake LLM's slots, got {slots} "
+                          f"with --llm {llm}")
     extra = list(extra or [])
     if llm == "embedded":
         from samalm.llm.embedded import embedded_budgets
@@ -255,7 +260,7 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
         calls = rounds * (1 if method == "centralized" else robots)
         script = stall_script(stall[0], stall[1], calls, steps)
     runs, fake = await run_runtime(
-        cfg, seeds, latency=latency, cpu=False, llm=llm, latencies=per,
+        cfg, seeds, latency=latency, cpu=False, llm=llm, latencies=per, slots=slots,
         before_episode=None if script is None else (lambda url: _queue_faults(url, script)))
     rows = [t for r in runs for t in r.ticks]
     out: dict[str, Any] = {
@@ -263,6 +268,7 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
         "latency_s": latency if llm == "fake" else None,
         **({"latencies_s": per} if per is not None else {}), "rounds": rounds,
         **({"stall": list(stall)} if stall is not None else {}),
+        **({"llm_slots": slots, "fake_max_waiting": fake.get("max_waiting")} if slots else {}),
         "period_s": round(period, 6), "decision_period": cfg.runtime.decision_period,
         "decision_budget_s": round(decision_budget_s(cfg), 6),
         **describe(cfg), **aggregate(rows, period, robots),

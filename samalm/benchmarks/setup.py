@@ -94,6 +94,28 @@ def calls_per_round(cfg: Config) -> int:
     return 0
 
 
+def calls_on_path(cfg: Config, slots: int = 0) -> int:
+    """LLM answers a round waits for one after another, on a server that serves ``slots``
+    calls at once (0: any number; pure).
+
+    With K slots the team's ``robots x calls_per_round`` calls come in waves of K, so a
+    round takes at least ``ceil(robots x calls_per_round / K)`` answers, and never fewer than
+    one robot's chain of dependent calls.
+
+    >>> from samalm.config import load_config
+    >>> cfg = load_config("default", overrides=["sim.robots=10"])
+    >>> calls_on_path(cfg), calls_on_path(cfg, 10), calls_on_path(cfg, 3), calls_on_path(cfg, 1)
+    (1, 1, 4, 10)
+    >>> calls_on_path(load_config("default", overrides=["sim.robots=10", "critic.mode=llm"]), 5)
+    4
+    """
+    cpr = calls_per_round(cfg)
+    if slots <= 0 or cpr == 0:
+        return cpr
+    team = cfg.sim.robots * cpr if cfg.method in ("samalm", "ablation") else cpr
+    return max(cpr, -(-team // slots))
+
+
 def bench_config(*, robots: int, rounds: int = 1, steps: int = 20, method: str = "samalm",
                  critic: str = "rule", preset: str = "default", humans: int | None = None,
                  extra: list[str] | None = None) -> Config:

@@ -18,6 +18,12 @@ re-query rounds forced per step (:mod:`samalm.benchmarks.setup`). For each step 
 value repeating (a team of LLMs of different speeds); the critical path then takes the slowest
 robot's latency, so ``ratio`` says whether the team is slower than its slowest robot.
 
+``slots`` (``--llm-slots K``): one LLM server that serves K calls at once and queues the rest,
+as a GPU server with K sequences in its batch shared by the team; the critical path is then
+``rounds x ceil(robots x calls_per_round / K) x latency`` (:func:`~samalm.benchmarks.setup.
+calls_on_path`), the waves the server needs, so ``ratio`` says what the framework adds to a
+server's queue.
+
 The fake server's ``max_in_flight`` shows it served the robots' calls concurrently.
 ``anatomy_ms`` is where the time of a step goes (:mod:`samalm.benchmarks.anatomy`, medians
 over the same steps): when the last robot began its proposal, when the last proposal, the last
@@ -31,6 +37,7 @@ from typing import Any
 from samalm.benchmarks.episodes import EpisodeRun, run_runtime
 from samalm.benchmarks.setup import (
     bench_config,
+    calls_on_path,
     calls_per_round,
     describe,
     pick_seeds,
@@ -85,10 +92,15 @@ def aggregate(runs: list[EpisodeRun], latency: float, cpr: int) -> dict[str, Any
 async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
                    episodes: int = 1, seq_steps: int = 3, critic: str = "rule",
                    method: str = "samalm", preset: str = "default", inprocess: bool = True,
-                   extra: list[str] | None = None, latencies: list[float] | None = None
-                   ) -> dict[str, Any]:
+                   extra: list[str] | None = None, latencies: list[float] | None = None,
+                   slots: int = 0) -> dict[str, Any]:
     if latency < 0:
         raise ConfigError(f"--latency: must be >= 0, got {latency}")
+    if slots < 0:
+        raise ConfigError(f"--llm-slots: must be >= 0 (0: no limit), got {slots}")
+    if slots and latencies:
+        raise ConfigError("--llm-slots and --latencies: one or the other (a shared server's "
+                          "queue of mixed latencies has no simple critical path)")
     per = None
     if latencies:
         if method not in ("samalm", "ablation"):
@@ -101,13 +113,17 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
     cfg = bench_config(robots=robots, rounds=rounds, steps=steps, method=method, critic=critic,
                        preset=preset, extra=extra)
     cpr = calls_per_round(cfg)
+    path = calls_on_path(cfg, slots)
     seeds = pick_seeds(cfg, episodes, steps)  # episodes that are not cut short by a collision
-    runs, fake = await run_runtime(cfg, seeds, latency=latency, latencies=per)
+    runs, fake = await run_runtime(cfg, seeds, latency=latency, latencies=per, slots=slots)
     out: dict[str, Any] = {"bench": "step", "robots": robots, "latency_s": latency,
                            "rounds": rounds, "calls_per_round": cpr, **describe(cfg)}
     if per is not None:
         out["latencies_s"] = per
-    out.update(aggregate(runs, latency, cpr))
+    if slots:
+        out["llm_slots"] = slots
+        out["calls_on_path"] = path
+    out.update(aggregate(runs, latency, path))
     from samalm.benchmarks.anatomy import anatomy_medians
     from samalm.benchmarks.cpu import merge_costs
 
@@ -115,6 +131,8 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
     out["cpu"] = merge_costs([r.cpu for r in runs])
     out["episode_overhead_s"] = startup_overhead(runs)
     out["fake_max_in_flight"] = fake.get("max_in_flight")
+    if slots:
+        out["fake_max_waiting"] = fake.get("max_waiting")
     out["fake_requests"] = fake.get("chat_requests")
     out["episodes"] = [{"seed": r.seed, "status": r.status, "steps": len(r.steps),
                         "wall_s": round(r.wall_s, 2), **({"error": r.error} if r.error else {})}

@@ -36,6 +36,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     fake.add_argument("--fault", default="none", choices=FAULTS)
     fake.add_argument("--dialect", default="any", choices=FAKE_DIALECTS)
     fake.add_argument("--slow-s", type=float, default=30.0, help="delay of the 'slow' fault")
+    fake.add_argument("--slots", type=int, default=0,
+                      help="chat requests served at once, the rest queued (0: no limit)")
     fake.add_argument("--api-key-env", default=None,
                       help="require 'Authorization: Bearer $VAR' (HTTP 401 otherwise)")
 
@@ -51,11 +53,13 @@ def _run_fake(args: argparse.Namespace) -> int:
 
     if args.latency < 0 or args.slow_s < 0:
         raise ConfigError("--latency and --slow-s must be >= 0")
+    if args.slots < 0:
+        raise ConfigError(f"--slots: must be >= 0 (0: no limit), got {args.slots}")
     if not 0 <= args.port < 65536:
         raise ConfigError(f"--port: must be in 0..65535 (0: any free port), got {args.port}")
     return asyncio.run(main_async(host=args.host, port=args.port, latency=args.latency,
                                   fault=args.fault, dialect=args.dialect, slow_s=args.slow_s,
-                                  api_key_env=args.api_key_env))
+                                  api_key_env=args.api_key_env, slots=args.slots))
 
 
 def _run_serve(args: argparse.Namespace) -> int:

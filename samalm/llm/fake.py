@@ -48,6 +48,11 @@ answers 401 unless the request carries ``Authorization: Bearer $VAR``.
 ``--latency`` (0 to 600): a client whose base URL is ``http://HOST:PORT/lat/0.3`` is a robot
 with an LLM of its own speed, so one fake serves a team of heterogeneous LLMs
 (``samalm bench step --latencies``). Any other ``<seconds>`` is a 404.
+
+``--slots K`` serves at most K chat requests at once, the rest waiting in arrival order, as
+a server with K sequences in its batch does (llama.cpp's ``--parallel``, vLLM's
+``--max-num-seqs``): one LLM server shared by a team whose calls then come in waves. A
+request's latency counts from the moment it gets a slot. 0 (default): no limit.
 """
 
 from __future__ import annotations
@@ -232,8 +237,10 @@ class FakeStats(msgspec.Struct):
     requests: int = 0
     chat_requests: int = 0
     aborted: int = 0  # clients that went away while their answer was pending
-    in_flight: int = 0
+    in_flight: int = 0  # answers being waited for, in slots
     max_in_flight: int = 0
+    waiting: int = 0  # requests waiting for a slot (--slots)
+    max_waiting: int = 0
     faults: dict[str, int] = msgspec.field(default_factory=dict)
     # The response_format types of at least the last _KEEP_FORMATS chat requests, oldest
     # first; bounded, since a benchmark sends ~10^5 requests to one server and every
@@ -253,7 +260,9 @@ class FakeLLMServer:
 
     def __init__(self, *, host: str = "127.0.0.1", port: int = 0, latency: float = 0.0,
                  fault: str = "none", dialect: str = "any", slow_s: float = 30.0,
-                 api_key: str | None = None) -> None:
+                 api_key: str | None = None, slots: int = 0) -> None:
+        if slots < 0:
+            raise ValueError(f"slots: must be >= 0 (0: no limit), got {slots}")
         if fault not in FAULTS:
             raise ValueError(f"unknown fault {fault!r}; expected one of {', '.join(FAULTS)}")
         if dialect not in FAKE_DIALECTS:
@@ -261,6 +270,9 @@ class FakeLLMServer:
         self.host, self.port = host, port
         self.latency, self.fault, self.dialect, self.slow_s = latency, fault, dialect, slow_s
         self._api_key = api_key
+        self.slots = slots
+        # asyncio.Semaphore wakes its waiters in the order they came: a FIFO queue.
+        self._slots = asyncio.Semaphore(slots) if slots else None
         self.stats = FakeStats()
         self.script: deque[str] = deque()
         self._server: asyncio.Server | None = None
@@ -361,15 +373,26 @@ class FakeLLMServer:
         if fault not in FAULTS:
             fault = "none"
         self.stats.faults[fault] = self.stats.faults.get(fault, 0) + 1
-        self.stats.in_flight += 1
-        self.stats.max_in_flight = max(self.stats.max_in_flight, self.stats.in_flight)
-        try:
-            wait = self.slow_s if fault == "slow" else latency
-            if wait > 0 and not await _sleep_unless_gone(reader, wait):
-                self.stats.aborted += 1
+        wait = self.slow_s if fault == "slow" else latency
+        if self._slots is None:
+            if not await self._answer_wait(reader, wait):
                 return False
-        finally:
-            self.stats.in_flight -= 1
+        else:
+            # Counted only when it must wait: an acquire with a slot free returns at once.
+            queued = self._slots.locked()
+            if queued:
+                self.stats.waiting += 1
+                self.stats.max_waiting = max(self.stats.max_waiting, self.stats.waiting)
+            try:
+                await self._slots.acquire()
+            finally:
+                if queued:
+                    self.stats.waiting -= 1
+            try:
+                if not await self._answer_wait(reader, wait):
+                    return False
+            finally:
+                self._slots.release()
         if fault == "drop":
             return False
         if fault in ("http500", "http429", "http401"):
@@ -391,6 +414,19 @@ class FakeLLMServer:
                       "completion_tokens": max(1, len(content) // 4),
                       "total_tokens": max(1, prompt_chars // 4) + max(1, len(content) // 4)},
         }, extra)
+
+
+    async def _answer_wait(self, reader: asyncio.StreamReader, wait: float) -> bool:
+        """The answer's latency, counted in flight; False if the client went away."""
+        self.stats.in_flight += 1
+        self.stats.max_in_flight = max(self.stats.max_in_flight, self.stats.in_flight)
+        try:
+            if wait > 0 and not await _sleep_unless_gone(reader, wait):
+                self.stats.aborted += 1
+                return False
+        finally:
+            self.stats.in_flight -= 1
+        return True
 
 
 async def _read_request(reader: asyncio.StreamReader
@@ -452,12 +488,12 @@ async def _respond_raw(writer: asyncio.StreamWriter, status: int, payload: bytes
 
 
 async def main_async(*, host: str, port: int, latency: float, fault: str, dialect: str,
-                     slow_s: float, api_key_env: str | None) -> int:
+                     slow_s: float, api_key_env: str | None, slots: int = 0) -> int:
     from samalm.runtime.procs import install_stop_signals
 
     api_key = os.environ.get(api_key_env, "") if api_key_env else None
     server = FakeLLMServer(host=host, port=port, latency=latency, fault=fault, dialect=dialect,
-                           slow_s=slow_s, api_key=api_key)
+                           slow_s=slow_s, api_key=api_key, slots=slots)
     bound = await server.start()
     # The test helper reads this line to learn the port (the server may bind port 0).
     print(f"samalm-fake-llm (TEST DOUBLE) listening on http://{host}:{bound}", flush=True)

@@ -60,7 +60,8 @@ class LocalStack:
     """A router and (optionally) an LLM server as child processes of this one.
 
     ``llm``: None (no LLM: orca/goal), ``"embedded"`` (llama.cpp with SmolLM2), ``"fake"``
-    (the fake test server with ``fake_latency`` seconds per answer), or a base URL to use as
+    (the fake test server with ``fake_latency`` seconds per answer, ``fake_slots`` answers at
+    once, 0: any number), or a base URL to use as
     is. ``llm_url`` is the URL the robots get (None without an LLM). ``llm_servers`` embedded
     servers start at ``llm_threads`` threads each (default: ``EmbeddedServer``'s), and
     ``llm_urls`` lists them all (``llm_url`` is the first).
@@ -70,7 +71,7 @@ class LocalStack:
                  log_dir: Path | None = None, fake_latency: float = 0.0,
                  fake_fault: str = "none", router_port: int = 0,
                  ready_timeout_s: float = 180.0, llm_servers: int = 1,
-                 llm_threads: int | None = None) -> None:
+                 llm_threads: int | None = None, fake_slots: int = 0) -> None:
         if llm_servers < 1 or (llm_servers > 1 and llm != "embedded"):
             raise ConfigError("llm_servers: more than one server only for the embedded model")
         self.cfg = cfg
@@ -78,6 +79,7 @@ class LocalStack:
         self.log_dir = log_dir
         self.fake_latency = fake_latency
         self.fake_fault = fake_fault
+        self.fake_slots = fake_slots
         self.router_port = router_port
         self.ready_timeout_s = ready_timeout_s
         self.children: list[Child] = []
@@ -123,7 +125,8 @@ class LocalStack:
             port = free_port()
             child = start_child("llm-fake", samalm_argv(
                 "llm", "fake", "--port", str(port), "--latency", str(self.fake_latency),
-                "--fault", self.fake_fault), log_path=self._log("llm-fake"))
+                "--fault", self.fake_fault, "--slots", str(self.fake_slots)),
+                log_path=self._log("llm-fake"))
             self.children.append(child)
             if not wait_port("127.0.0.1", port, 30.0):
                 raise SamalmError(f"fake LLM did not start: {child.log_tail()}")

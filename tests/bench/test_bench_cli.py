@@ -81,6 +81,22 @@ def test_step_with_llms_of_different_speeds_takes_the_slowest_as_its_critical_pa
                                      "centralized")))
 
 
+def test_step_on_a_server_with_slots_counts_its_waves_in_the_critical_path():
+    # 3 robots on a server that answers 2 calls at once: each round takes two waves.
+    rc, out, err = bench("step", "--robots", "3", "--latency", "0.05", "--llm-slots", "2",
+                         "--steps", "4", "--seq-steps", "0", "--json")
+    assert rc == 0, err
+    assert out["llm_slots"] == 2 and out["calls_on_path"] == 2
+    assert out["critical_path_s"] == pytest.approx(2 * 0.05)
+    assert out["ratio"] >= 1.0 and out["step_s"] >= 0.1
+    assert out["fake_max_in_flight"] == 2 and out["fake_max_waiting"] >= 1
+    assert "on 2 server slot(s)" in err and "waiting for a slot" in err
+    assert_one_line_errors("step", ((["--llm-slots", "-1"], "--llm-slots"),
+                                    (["--llm-slots", "x"], "--llm-slots"),
+                                    (["--llm-slots", "2", "--latencies", "0.1"],
+                                     "--latencies")))
+
+
 def test_overhead_smoke():
     rc, out, err = bench("overhead", "--robots", "3", "--steps", "4", "--json")
     assert rc == 0, err
@@ -271,6 +287,26 @@ def test_realtime_auto_pacing_gives_a_slow_llm_its_time():
     # A decision every other tick (one every third at most, when an answer misses a tick).
     assert n // 3 <= out["decision_ticks"] <= n // 2 + 1, out["decision_ticks"]
     assert "decisions started on" in err
+
+
+def test_realtime_auto_pacing_on_a_shared_server_decides_at_the_servers_pace():
+    """3 robots on one server that answers one 150 ms call at a time: a decision waits for
+    three answers in a row (450 ms, two ticks at least), and auto pacing gives it that time,
+    every proposal the LLM's."""
+    rc, out, err = bench("realtime", "--robots", "3", "--latency", "0.15", "--llm-slots", "1",
+                         "--steps", "13", "--decision-period", "auto", "--json")
+    assert rc == 0, err
+    assert out["llm_slots"] == 1 and out["fake_max_waiting"] >= 1
+    n = out["ticks"]
+    assert 5 <= n <= 12
+    assert out["llm_share"] >= 0.8, out["proposals"]
+    assert out["delay_ms"]["p50"] >= 450.0  # the last of three answers in a row
+    assert out["age_ticks"]["min"] >= 1
+    assert out["decision_ticks"] <= n // 2 + 1, out["decision_ticks"]
+    assert "1 call(s) at once" in err
+    assert_one_line_errors("realtime", ((["--llm-slots", "-2"], "--llm-slots"),
+                                        (["--llm-slots", "2", "--llm", "embedded"],
+                                         "--llm-slots")))
 
 
 def test_realtime_auto_pacing_waits_for_the_slowest_llm_as_long_as_the_round_deadline():

@@ -265,6 +265,37 @@ async def test_concurrent_calls_run_in_parallel():
     assert c.stats.ok == 5 and len(c.stats.latencies) == 5
 
 
+async def test_a_server_with_slots_answers_in_waves_in_arrival_order():
+    # `samalm llm fake --slots 2`: 5 calls of 0.3 s come back in three waves of at most two.
+    with fake_llm_server(latency=0.3, slots=2) as url:
+        async with LLMClient(llm_cfg(url), name="r0") as c:
+            await c.complete(MSGS, ActorAnswer, Deadline.after(10))
+            assert fake_stats(url)["max_waiting"] == 0  # a free slot: no wait counted
+            t0 = time.monotonic()
+            order: list[int] = []
+
+            async def call(i: int) -> float:
+                await asyncio.sleep(0.05 * i)  # arrive in the order of i
+                await c.complete(MSGS, ActorAnswer, Deadline.after(10))
+                order.append(i)
+                return time.monotonic() - t0
+
+            done = await asyncio.gather(*(call(i) for i in range(5)))
+        s = fake_stats(url)
+    assert s["max_in_flight"] == 2 and s["max_waiting"] == 3
+    assert s["in_flight"] == 0 and s["waiting"] == 0
+    assert order == [0, 1, 2, 3, 4]  # first come, first served
+    # Waves: the last call waits for two full waves before its own 0.3 s.
+    assert done[4] >= 0.9 and done[2] >= 0.6 and min(done) >= 0.3
+
+
+def test_slots_refuse_a_negative_count_in_one_line():
+    proc = subprocess.run([sys.executable, "-m", "samalm.cli", "llm", "fake", "--slots", "-1"],
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 2 and "--slots" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
 async def test_a_latency_route_gives_one_base_url_its_own_speed():
     # The fake's /lat/<s> route (`samalm bench step --latencies`): one server, two speeds.
     import doctest
