@@ -50,6 +50,7 @@ __all__ = [
     "redact_url",
     "save_record",
     "utc_now",
+    "with_defaults",
 ]
 
 MANIFEST_NAME = "manifest.json"
@@ -164,9 +165,31 @@ def redact_urls(text: str | None) -> str:
 _VOLATILE = {("zenoh",), ("llm", "base_url"), ("llm", "api_key_env")}
 
 
+def with_defaults(data: dict[str, Any]) -> dict[str, Any]:
+    """A recorded config with today's defaults for the keys it lacks (pure).
+
+    A manifest written before an option existed has no such key, and the code then behaved
+    as the option's default does (a new option defaults to the old behaviour), so the two
+    compare equal. A config this code cannot read (a key it does not know, from a newer or
+    an older release) is returned as it is, and then compares unequal.
+
+    >>> old = {"runtime": {"decision_period": 5}}
+    >>> filled = with_defaults(old)
+    >>> filled["runtime"]["decision_period"], filled["runtime"]["rejoin"]
+    (5, False)
+    >>> with_defaults({"runtime": {"no_such_option": 1}})
+    {'runtime': {'no_such_option': 1}}
+    """
+    try:
+        return msgspec.to_builtins(msgspec.convert(data, Config, strict=False))
+    except (msgspec.ValidationError, TypeError, ValueError):
+        return data
+
+
 def comparable_config(cfg: Config | dict[str, Any]) -> dict[str, Any]:
-    """The config as plain data minus the keys that do not affect results."""
-    data = msgspec.to_builtins(cfg) if isinstance(cfg, Config) else dict(cfg)
+    """The config as plain data minus the keys that do not affect results; a recorded one
+    (a dict) with today's defaults for the keys it lacks (:func:`with_defaults`)."""
+    data = msgspec.to_builtins(cfg) if isinstance(cfg, Config) else with_defaults(dict(cfg))
     data = msgspec.json.decode(msgspec.json.encode(data))  # deep copy, JSON-normal keys
     data.pop("zenoh", None)
     runtime = data.get("runtime")

@@ -178,3 +178,57 @@ def test_how_messages_travel_is_not_part_of_an_experiment(tmp_path: Path, timing
     assert "resend_s" not in old["runtime"]
     assert "round_deadline_s" in old["runtime"]
     assert "http" not in old["llm"] and "max_tokens" in old["llm"]
+
+
+def test_a_folder_written_before_an_option_existed_resumes_and_pools(tmp_path: Path) -> None:
+    # A manifest without runtime.rejoin and runtime.command_max_age_s (the Table I records
+    # of 2026-12-17) is the code of that day, which behaved as their defaults do.
+    import json
+
+    from samalm.eval.cli_table import _groups
+
+    cfg = load_config("fov90_h5_r3", None, ["method=\"goal\""])
+    folder, _ = prepare_folder(tmp_path / "old", "fov90_h5_r3", "goal", cfg, [0], "",
+                               force=False)
+    path = folder.path / "manifest.json"
+    man = json.loads(path.read_text())
+    for key in ("rejoin", "command_max_age_s"):
+        del man["config"]["runtime"][key]
+    path.write_text(json.dumps(man))
+    _, resumed = prepare_folder(tmp_path / "old", "fov90_h5_r3", "goal", cfg, [1], "",
+                                force=False)
+    assert resumed.cases == [0, 1]
+    # An old folder and a new one of the same variant pool into one group (`table --merge`).
+    path.write_text(json.dumps(man))
+    prepare_folder(tmp_path / "new", "fov90_h5_r3", "goal", cfg, [2], "", force=False)
+    groups = _groups([tmp_path / "old", tmp_path / "new"], merge=True)
+    assert [len(g) for g in groups] == [2]
+    # A value other than the default is still another experiment.
+    with pytest.raises(ConfigError, match=r"runtime\.rejoin"):
+        rejoin = load_config("fov90_h5_r3", None, ["method=\"goal\"", "runtime.rejoin=true"])
+        prepare_folder(tmp_path / "old", "fov90_h5_r3", "goal", rejoin, [3], "", force=False)
+    # A config this code cannot read (a key it does not know) is compared as it is: refused.
+    man["config"]["runtime"]["from_the_future"] = 1
+    path.write_text(json.dumps(man))
+    with pytest.raises(ConfigError, match="another configuration"):
+        prepare_folder(tmp_path / "old", "fov90_h5_r3", "goal", cfg, [4], "", force=False)
+
+
+def test_the_committed_table1_records_pool_with_todays_config() -> None:
+    # bench/results/table1/records: t1a and t1b (2026-12-15/17) and t1c (2026-12-18, after
+    # two runtime options were added) are one row per variant, as the README's table is.
+    from samalm.eval.cli_table import collect_rows
+
+    root = Path(__file__).resolve().parents[2] / "bench" / "results" / "table1" / "records"
+    rows = collect_rows([root / "t1a", root / "t1b", root / "t1c"], merge=True, warn=False)
+    assert len(rows) == 3 * 6  # 3 configurations x 6 methods
+    assert {r.episodes for r in rows} == {11}
+
+
+def test_store_docstring_examples() -> None:
+    import doctest
+
+    from samalm.eval import store
+
+    result = doctest.testmod(store)
+    assert result.attempted > 0 and result.failed == 0
