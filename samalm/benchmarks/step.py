@@ -138,7 +138,8 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
                         "wall_s": round(r.wall_s, 2), **({"error": r.error} if r.error else {})}
                        for r in runs]
     if seq_steps > 0 and out["step_s"]:
-        seq, conc = await _inprocess(cfg, seeds[0], latency, seq_steps + 1, inprocess, per)
+        seq, conc = await _inprocess(cfg, seeds[0], latency, seq_steps + 1, inprocess, per,
+                                     slots)
         out["sequential_step_s"] = seq
         out["speedup"] = round(seq / out["step_s"], 2) if seq else None
         out["inprocess_concurrent_step_s"] = conc
@@ -150,14 +151,16 @@ async def run_step(*, robots: int, latency: float, rounds: int, steps: int = 12,
 
 
 async def _inprocess(cfg: Config, seed: int, latency: float, steps: int, concurrent_too: bool,
-                     latencies: list[float] | None = None) -> tuple[float | None, float | None]:
-    """Median step wall time of the sequential (and concurrent) in-process loops."""
+                     latencies: list[float] | None = None, slots: int = 0
+                     ) -> tuple[float | None, float | None]:
+    """Median step wall time of the sequential (and concurrent) in-process loops, on a
+    server of ``slots`` like the runtime's (the sequential loop uses one at a time)."""
     import asyncio
 
     from samalm.benchmarks.sequential import run_inprocess
     from samalm.llm.fake import FakeLLMServer
 
-    server = FakeLLMServer(latency=latency)
+    server = FakeLLMServer(latency=latency, slots=slots)
     await server.start()
     try:
         url = f"http://127.0.0.1:{server.port}"

@@ -84,11 +84,14 @@ def test_step_with_llms_of_different_speeds_takes_the_slowest_as_its_critical_pa
 def test_step_on_a_server_with_slots_counts_its_waves_in_the_critical_path():
     # 3 robots on a server that answers 2 calls at once: each round takes two waves.
     rc, out, err = bench("step", "--robots", "3", "--latency", "0.05", "--llm-slots", "2",
-                         "--steps", "4", "--seq-steps", "0", "--json")
+                         "--steps", "4", "--seq-steps", "2", "--json")
     assert rc == 0, err
     assert out["llm_slots"] == 2 and out["calls_on_path"] == 2
     assert out["critical_path_s"] == pytest.approx(2 * 0.05)
     assert out["ratio"] >= 1.0 and out["step_s"] >= 0.1
+    # In process too the server has two slots: the concurrent loop waits for two waves, the
+    # sequential one for three calls.
+    assert out["inprocess_concurrent_step_s"] >= 0.1 and out["sequential_step_s"] >= 0.15
     assert out["fake_max_in_flight"] == 2 and out["fake_max_waiting"] >= 1
     assert "on 2 server slot(s)" in err and "waiting for a slot" in err
     assert_one_line_errors("step", ((["--llm-slots", "-1"], "--llm-slots"),
