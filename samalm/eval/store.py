@@ -189,7 +189,16 @@ def with_defaults(data: dict[str, Any]) -> dict[str, Any]:
 def comparable_config(cfg: Config | dict[str, Any]) -> dict[str, Any]:
     """The config as plain data minus the keys that do not affect results; a recorded one
     (a dict) with today's defaults for the keys it lacks (:func:`with_defaults`)."""
-    data = msgspec.to_builtins(cfg) if isinstance(cfg, Config) else with_defaults(dict(cfg))
+    if isinstance(cfg, Config):
+        data = msgspec.to_builtins(cfg)
+    else:
+        data = msgspec.json.decode(msgspec.json.encode(cfg))  # deep copy
+        # Endpoints are left out below anyway; a recorded one that was redacted to
+        # "<unparsable url>" must not keep the rest from being read with defaults.
+        for sub in [data.get("llm"), *(data.get("robot_llm") or {}).values()]:
+            if isinstance(sub, dict) and "base_url" in sub:
+                sub["base_url"] = ""
+        data = with_defaults(data)
     data = msgspec.json.decode(msgspec.json.encode(data))  # deep copy, JSON-normal keys
     data.pop("zenoh", None)
     runtime = data.get("runtime")

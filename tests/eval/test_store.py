@@ -203,6 +203,13 @@ def test_a_folder_written_before_an_option_existed_resumes_and_pools(tmp_path: P
     prepare_folder(tmp_path / "new", "fov90_h5_r3", "goal", cfg, [2], "", force=False)
     groups = _groups([tmp_path / "old", tmp_path / "new"], merge=True)
     assert [len(g) for g in groups] == [2]
+    # ...and so does one whose recorded endpoint was redacted beyond reading.
+    man["config"]["llm"]["base_url"] = "<unparsable url>"
+    path.write_text(json.dumps(man))
+    _, resumed = prepare_folder(tmp_path / "old", "fov90_h5_r3", "goal", cfg, [5], "",
+                                force=False)
+    assert 5 in resumed.cases
+    path.write_text(json.dumps(man))
     # A value other than the default is still another experiment.
     with pytest.raises(ConfigError, match=r"runtime\.rejoin"):
         rejoin = load_config("fov90_h5_r3", None, ["method=\"goal\"", "runtime.rejoin=true"])
