@@ -122,6 +122,12 @@ def _team_args(p: argparse.ArgumentParser, robots: int) -> None:
     p.add_argument("--json", action="store_true", help="(always on) last line is JSON")
 
 
+def _llm_slots_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--llm-slots", type=_nonneg_int("--llm-slots"), default=0, metavar="K",
+                   help="the fake serves K calls at once and queues the rest, as one GPU "
+                   "server shared by the team (0: no limit; default)")
+
+
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="kind", required=True)
 
@@ -134,9 +140,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                    "(LLMs of different speeds; the critical path takes the slowest)")
     p.add_argument("--rounds", type=_positive_int("--rounds"), default=1,
                    help="rounds forced per step (default 1)")
-    p.add_argument("--llm-slots", type=_nonneg_int("--llm-slots"), default=0, metavar="K",
-                   help="the fake serves K calls at once and queues the rest, as one GPU "
-                   "server shared by the team (0: no limit; default)")
+    _llm_slots_arg(p)
     p.add_argument("--critic", default="rule", choices=["rule", "llm", "hybrid"])
     p.add_argument("--method", default="samalm", choices=["samalm", "ablation", "centralized"])
     p.add_argument("--seq-steps", type=int, default=3,
@@ -219,9 +223,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                    help="the fake LLM answers the first K decisions of each episode, then "
                         "hangs on every call of the next M (default: the rest), as a stalled "
                         "server does; see runtime.command_max_age_s")
-    p.add_argument("--llm-slots", type=_nonneg_int("--llm-slots"), default=0, metavar="K",
-                   help="the fake serves K calls at once and queues the rest, as one GPU "
-                   "server shared by the team (0: no limit; default)")
+    _llm_slots_arg(p)
     p.add_argument("--llm", default="fake",
                    help="'fake' (the test server, answering after --latency; default), "
                         "'embedded' (llama.cpp with SmolLM2) or the base URL of a running server")

@@ -160,11 +160,6 @@ def redact_urls(text: str | None) -> str:
     return ",".join(redact_url(u.strip()) for u in text.split(","))
 
 
-# Keys that differ between two invocations without changing what an episode does: where the
-# router and the LLM server listen (the embedded server gets a fresh port every run).
-_VOLATILE = {("zenoh",), ("llm", "base_url"), ("llm", "api_key_env")}
-
-
 def with_defaults(data: dict[str, Any]) -> dict[str, Any]:
     """A recorded config with today's defaults for the keys it lacks (pure).
 
@@ -195,11 +190,12 @@ def comparable_config(cfg: Config | dict[str, Any]) -> dict[str, Any]:
         data = msgspec.json.decode(msgspec.json.encode(cfg))  # deep copy
         # Endpoints are left out below anyway; a recorded one that was redacted to
         # "<unparsable url>" must not keep the rest from being read with defaults.
-        for sub in [data.get("llm"), *(data.get("robot_llm") or {}).values()]:
-            if isinstance(sub, dict) and "base_url" in sub:
-                sub["base_url"] = ""
+        for sub in _llm_sections(data):
+            sub.pop("base_url", None)
         data = with_defaults(data)
     data = msgspec.json.decode(msgspec.json.encode(data))  # deep copy, JSON-normal keys
+    # Where the router and the LLM server listen differs between invocations (the embedded
+    # server gets a fresh port every run) without changing what an episode does.
     data.pop("zenoh", None)
     runtime = data.get("runtime")
     if isinstance(runtime, dict):
@@ -213,12 +209,18 @@ def comparable_config(cfg: Config | dict[str, Any]) -> dict[str, Any]:
         # for its LLM methods still resumes (and pools) their folders.
         for key in ("llm", "robot_llm", "critic"):
             data.pop(key, None)
-    # The HTTP stack under the client (llm.http) changes CPU per call, not answers.
-    for sub in [data.get("llm"), *(data.get("robot_llm") or {}).values()]:
-        if isinstance(sub, dict):
-            for key in ("base_url", "api_key_env", "http"):
-                sub.pop(key, None)
+    # The endpoints, and the HTTP stack under the client (llm.http), which changes CPU per
+    # call, not answers.
+    for sub in _llm_sections(data):
+        for key in ("base_url", "api_key_env", "http"):
+            sub.pop(key, None)
     return data
+
+
+def _llm_sections(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """The ``llm`` table and every ``robot_llm`` one of plain config data."""
+    subs = [data.get("llm"), *(data.get("robot_llm") or {}).values()]
+    return [sub for sub in subs if isinstance(sub, dict)]
 
 
 def config_diff(old: dict[str, Any], new: dict[str, Any], prefix: str = "") -> list[str]:
