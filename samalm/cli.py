@@ -95,6 +95,28 @@ def main(argv: list[str] | None = None) -> int:
         # `samalm table ... | head`: the reader left; say nothing more, like a Unix filter.
         _silence_stdout()
         return 141
+    except OSError as exc:
+        # A file the user named cannot be written or read (a folder that is not one, a full
+        # disk, no permission): the path and the reason, not a traceback. Files that matter
+        # are written atomically, so nothing is left half-written.
+        print(f"samalm {args.command}: error: {_os_error_line(exc)}", file=sys.stderr)
+        return 1
+
+
+def _os_error_line(exc: OSError) -> str:
+    """The path and the reason of an OSError.
+
+    >>> _os_error_line(FileExistsError(17, "File exists", "/etc/hostname"))
+    '/etc/hostname: exists and is not a folder'
+    >>> _os_error_line(PermissionError(13, "Permission denied", "/root/x"))
+    '/root/x: Permission denied'
+    """
+    import os
+
+    reason = exc.strerror or str(exc)
+    if isinstance(exc, FileExistsError) and exc.filename and not os.path.isdir(exc.filename):
+        reason = "exists and is not a folder"  # mkdir(parents=True) met a file on the path
+    return f"{exc.filename}: {reason}" if exc.filename else reason
 
 
 def _silence_stdout() -> None:

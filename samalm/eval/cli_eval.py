@@ -86,6 +86,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episode-timeout", type=float, default=None, metavar="S",
                         help="wall seconds before an episode is stopped and counts as crashed "
                              "(default: the runtime's bound, every step at its deadline)")
+    parser.add_argument("--no-llm-check", action="store_true",
+                        help="start without asking the LLM endpoints for their models first")
     parser.add_argument("--no-progress", action="store_true", help="no progress output")
     parser.add_argument("--json", action="store_true", help="end with one JSON line")
 
@@ -185,6 +187,13 @@ def run(args: argparse.Namespace) -> int:
     if args.episode_timeout is not None and not args.episode_timeout > 0:
         raise ConfigError("--episode-timeout: must be > 0 seconds")
     timeout = args.episode_timeout or backend.episode_timeout_s(cfg)
+    if llm_spec is not None and not args.no_llm_check:
+        # before the folder's history records a run that cannot call its LLM
+        from samalm.llm.endpoint_check import check_endpoints, endpoints_of
+
+        urls = [] if llm_spec == "embedded" else parse_llm_urls(llm_spec)
+        for line in check_endpoints(endpoints_of(cfg, urls)):
+            print(f"samalm eval: warning: {line}", file=sys.stderr)
 
     folder = EvalFolder(args.out, preset, label)
     with folder.lock():
@@ -268,6 +277,7 @@ def _pictures(args: argparse.Namespace, cfg: Config, folder: EvalFolder, cases: 
 
 def _report(args: argparse.Namespace, folder: EvalFolder, cases: list[int], result) -> int:
     from samalm.eval.cli_table import emit
+    from samalm.eval.summary import llm_failure_note
     from samalm.eval.table import aggregate, json_payload, markdown
 
     summaries = [result.summaries[k] for k in cases if k in result.summaries]
@@ -281,6 +291,15 @@ def _report(args: argparse.Namespace, folder: EvalFolder, cases: list[int], resu
     print(f"records: {folder.path} (ran {len(result.ran)}, resumed {len(result.skipped)}, "
           f"re-run unreadable {len(result.rerun_unreadable)}, crashed {len(result.crashed)}; "
           f"{result.wall_s:.1f} s)", file=sys.stderr)
+    ran = [result.summaries[k] for k in result.ran if k in result.summaries]
+    failures: dict[str, int] = {}
+    for one in ran:
+        for kind, n in one.llm_failures.items():
+            failures[kind] = failures.get(kind, 0) + n
+    note = llm_failure_note(sum(one.llm_calls for one in ran), failures)
+    if note is not None:  # this run's episodes only: a resumed folder's were reported then
+        print(f"samalm eval: warning: {note} (the records hold each call's error)",
+              file=sys.stderr)
     if args.json:
         payload = json_payload([row])
         payload.update(out=str(folder.path), preset=folder.preset, label=folder.label,

@@ -22,6 +22,7 @@ __all__ = [
     "EpisodeSummary",
     "StepPoint",
     "decision_figures",
+    "llm_failure_note",
     "step_series",
     "summarize",
 ]
@@ -51,6 +52,7 @@ class EpisodeSummary(msgspec.Struct, kw_only=True):
     rounds: int = 0  # proposal rounds (first proposal included)
     requery_rounds: int = 0  # rounds after the first (Algorithm 1's re-queries)
     fallbacks: int = 0
+    llm_failures: dict[str, int] = {}  # failed actor calls by error kind (connect, timeout..)
     deadline_misses: int = 0
     missing_commands: int = 0
     shield_interventions: int = 0
@@ -133,6 +135,7 @@ def decision_figures(decisions: Iterable[Any]) -> dict[str, Any]:
                                deadline_misses=0, shield_interventions=0, llm_latency_s=0.0,
                                step_wall_s=0.0)
     stops: dict[str, int] = {}
+    failures: dict[str, int] = {}
     for d in decisions:
         if not isinstance(d, Mapping):
             d = msgspec.to_builtins(d) if isinstance(d, msgspec.Struct) else {}
@@ -140,7 +143,7 @@ def decision_figures(decisions: Iterable[Any]) -> dict[str, Any]:
         rounds = _rounds_of(d)
         out["rounds"] += rounds
         out["requery_rounds"] += _int(d.get("requery_rounds"), max(rounds - 1, 0))
-        calls, p_tok, c_tok, fb, missed, latency = _trace_calls(d)
+        calls, p_tok, c_tok, fb, missed, latency = _trace_calls(d, failures)
         out["llm_latency_s"] += latency
         out["step_wall_s"] += _num(_mapping(d.get("sim")).get("wait_s")) or 0.0
         for key, walked in (("llm_calls", calls), ("prompt_tokens", p_tok),
@@ -156,7 +159,29 @@ def decision_figures(decisions: Iterable[Any]) -> dict[str, Any]:
         if isinstance(stop, str):
             stops[stop] = stops.get(stop, 0) + 1
     out["stop_reasons"] = stops
+    out["llm_failures"] = failures
     return out
+
+
+def llm_failure_note(calls: int, failures: Mapping[str, int]) -> str | None:
+    """One line on a run's failed actor calls, None when none failed.
+
+    A dead endpoint does not stop a run (every robot drives on its fallback velocity), so
+    the commands that run one say it at the end instead of leaving it to the records.
+
+    >>> print(llm_failure_note(40, {"timeout": 2, "connect": 30}))  # doctest: +NORMALIZE_WHITESPACE
+    32 of the run's 40 LLM calls failed (connect 30, timeout 2); each was the robot's fallback
+    velocity
+    >>> llm_failure_note(40, {}) is None
+    True
+    """
+    failed = sum(failures.values())
+    if failed <= 0:
+        return None
+    by_count = sorted(failures.items(), key=lambda kv: (-kv[1], kv[0]))
+    kinds = ", ".join(f"{k} {n}" for k, n in by_count)
+    return (f"{failed} of the run's {max(calls, failed)} LLM calls failed ({kinds}); each was "
+            "the robot's fallback velocity")
 
 
 def step_series(record: Any) -> list[StepPoint]:
@@ -253,8 +278,11 @@ def _tokens(call: Mapping) -> tuple[int, int]:
     return (_int(call.get("prompt_tokens"), 0), _int(call.get("completion_tokens"), 0))
 
 
-def _trace_calls(d: Mapping) -> tuple[int, int, int, int, int, float]:
-    """(LLM calls, prompt and completion tokens, fallbacks, deadline misses, latency) of a step."""
+def _trace_calls(d: Mapping, failures: dict[str, int]) -> tuple[int, int, int, int, int, float]:
+    """(LLM calls, prompt and completion tokens, fallbacks, deadline misses, latency) of a step.
+
+    Each failed actor call is counted into ``failures`` by its error kind.
+    """
     calls = p_tok = c_tok = fallbacks = missed = 0
     latency = 0.0
     for rd in d.get("rounds") if isinstance(d.get("rounds"), list) else []:
@@ -269,6 +297,7 @@ def _trace_calls(d: Mapping) -> tuple[int, int, int, int, int, float]:
                 p, c = _tokens(actor)
                 p_tok, c_tok = p_tok + p, c_tok + c
                 fallbacks += 1 if actor.get("fallback_used") else 0
+                _count_failure(actor, failures)
             critic = _mapping(e.get("critic"))
             if critic.get("messages"):  # the LLM/hybrid critic asked its model
                 calls += 1
@@ -280,6 +309,7 @@ def _trace_calls(d: Mapping) -> tuple[int, int, int, int, int, float]:
         if actor:
             calls += 1
             latency += _num(actor.get("latency_s")) or 0.0
+            _count_failure(actor, failures)
             n = max(1, len(_mapping(central.get("actions"))))
             if "prompt_tokens" in central:  # the call's totals, when the runtime gives them
                 p, c = _tokens(central)
@@ -291,3 +321,10 @@ def _trace_calls(d: Mapping) -> tuple[int, int, int, int, int, float]:
     missed += len(d.get("sim_fallback") or []) if isinstance(d.get("sim_fallback"), list) else 0
     missed += len(_mapping(d.get("sim_expired")))  # real time: too old to execute
     return calls, p_tok, c_tok, fallbacks, missed, latency
+
+
+def _count_failure(actor: Mapping, failures: dict[str, int]) -> None:
+    # "missing": the centralized call answered, without this robot; not a failed call
+    kind = actor.get("error_kind")
+    if actor.get("ok") is False and isinstance(kind, str) and kind != "missing":
+        failures[kind] = failures.get(kind, 0) + 1

@@ -67,6 +67,10 @@ def _run_serve(args: argparse.Namespace) -> int:
 
     if not 0 < args.port < 65536:
         raise ConfigError(f"--port: must be in 1..65535, got {args.port}")
+    if args.threads is not None and args.threads < 1:
+        raise ConfigError(f"--threads: must be >= 1, got {args.threads}")
+    if not args.ready_timeout > 0:  # NaN too
+        raise ConfigError(f"--ready-timeout: must be > 0 seconds, got {args.ready_timeout:g}")
     stop = threading.Event()
 
     def _on_signal(_sig: int, _frame: object) -> None:

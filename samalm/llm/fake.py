@@ -41,7 +41,7 @@ cookie          a valid answer that sets a cookie, as a load balancer's sticky s
 ``--dialect json_object`` mimics llama-cpp-python's server: a ``json_schema`` response format
 gets HTTP 500 naming ``response_format``. ``--dialect json_schema`` mimics a server that
 refuses ``json_object`` (HTTP 400). ``any`` (default) takes both. ``--api-key-env VAR``
-answers 401 unless the request carries ``Authorization: Bearer $VAR``.
+answers 401 to chat and model-list requests unless they carry ``Authorization: Bearer $VAR``.
 ``GET /fake/stats`` returns counters, the last chat request body and its ``Cookie`` header.
 
 ``POST /lat/<seconds>/v1/chat/completions`` answers after ``<seconds>`` instead of
@@ -315,6 +315,8 @@ class FakeLLMServer:
                         reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> bool:
         path = path.split("?", 1)[0].rstrip("/")
         if method == "GET" and path == "/v1/models":
+            if not self._authorized(headers):  # as OpenAI's: the model list needs the key too
+                return await _respond(writer, 401, {"error": {"message": "invalid api key"}})
             data = {"object": "list", "data": [
                 {"id": MODEL_ID, "object": "model", "owned_by": "samalm-fake"}]}
             return await _respond(writer, 200, data)
@@ -342,10 +344,13 @@ class FakeLLMServer:
                 return await self._chat(headers, body, reader, writer, latency)
         return await _respond(writer, 404, {"error": {"message": f"no route {method} {path}"}})
 
+    def _authorized(self, headers: dict[str, str]) -> bool:
+        return self._api_key is None or headers.get("authorization") == f"Bearer {self._api_key}"
+
     async def _chat(self, headers: dict[str, str], body: bytes, reader: asyncio.StreamReader,
                     writer: asyncio.StreamWriter, latency: float) -> bool:
         self.stats.chat_requests += 1
-        if self._api_key is not None and headers.get("authorization") != f"Bearer {self._api_key}":
+        if not self._authorized(headers):
             return await _respond(writer, 401, {"error": {"message": "invalid api key"}})
         try:
             req = msgspec.json.decode(body)

@@ -889,8 +889,10 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = apply_zenoh_args(load_role_config(args), args)
     rid = args.id if args.id is not None else os.environ.get("SAMALM_ROBOT_ID")
-    if rid is None or not str(rid).isdigit():
+    if rid is None:
         raise ConfigError("--id: a robot id is required (or SAMALM_ROBOT_ID)")
+    if not str(rid).isdigit():
+        raise ConfigError(f"--id: expected a whole number >= 0, got {str(rid)!r}")
     rid = int(rid)
     if not 0 <= rid < cfg.sim.robots:
         raise ConfigError(f"--id: {rid} outside 0..{cfg.sim.robots - 1} (sim.robots)")

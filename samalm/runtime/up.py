@@ -16,8 +16,10 @@ Every child is stopped when the job ends, also on Ctrl-C (SIGINT -> SIGTERM to t
 
 Flags: ``--llm URL|embedded|fake`` (env ``SAMALM_LLM_URL``), ``--episodes N`` (1),
 ``--out DIR``, ``--json``, ``--no-gif``, ``--fake-latency S`` (for ``--llm fake``),
-``--preset/--config/--set``. On the embedded model the LLM budgets default to
-``samalm.llm.embedded.EMBEDDED_BUDGETS`` (a CPU's seconds per call), unless set.
+``--no-llm-check`` (skip asking a given endpoint for its models before the run, see
+:mod:`samalm.llm.endpoint_check`), ``--preset/--config/--set``. On the embedded model the
+LLM budgets default to ``samalm.llm.embedded.EMBEDDED_BUDGETS`` (a CPU's seconds per call),
+unless set.
 """
 
 from __future__ import annotations
@@ -55,11 +57,20 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-gif", action="store_true", help="do not render GIFs")
     parser.add_argument("--fake-latency", type=float, default=0.0,
                         help="seconds per answer of --llm fake")
+    parser.add_argument("--no-llm-check", action="store_true",
+                        help="start without asking the LLM endpoints for their models first")
 
 
 def summarize(records: list[Any], out: Path) -> dict[str, Any]:
+    from samalm.eval.summary import decision_figures
+
     eps = []
+    calls, failures = 0, {}
     for r in records:
+        figures = decision_figures(r.decisions)
+        calls += figures["llm_calls"]
+        for kind, n in figures["llm_failures"].items():
+            failures[kind] = failures.get(kind, 0) + n
         m = r.metrics
         eps.append({"seed": r.seed, "status": r.status, "success": m.success,
                     "collision": m.collision, "timeout": m.timeout, "nav_time": m.nav_time,
@@ -72,6 +83,8 @@ def summarize(records: list[Any], out: Path) -> dict[str, Any]:
         "episodes": n,
         "success_rate": (sum(e["success"] for e in eps) / n) if n else 0.0,
         "social_score": (sum(e["social_score"] for e in eps) / n) if n else 0.0,
+        "llm_calls": calls,
+        "llm_failures": failures,
         "per_episode": eps,
     }
 
@@ -107,9 +120,18 @@ def run(args: argparse.Namespace) -> int:
     if taken:
         print(f"samalm up: budgets for the embedded model on CPU: {', '.join(taken)} "
               "(--set or --config any of them to choose your own)", file=sys.stderr)
+    if not args.no_llm_check:
+        from samalm.llm.endpoint_check import check_endpoints, endpoints_of
+
+        is_url = llm is not None and llm not in ("embedded", "fake")
+        for line in check_endpoints(endpoints_of(cfg, [llm] if is_url else [])):
+            print(f"samalm up: warning: {line}", file=sys.stderr)
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
     out = Path(args.out or Path("runs") / stamp).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out: cannot create {out}: {exc.strerror}") from None
     return asyncio.run(_main(cfg, llm, args, out))
 
 
@@ -228,3 +250,9 @@ def _print_summary(summary: dict[str, Any], cfg: Config, llm: str | None) -> Non
     print(f"success rate {summary['success_rate']:.2f}, mean social score "
           f"{summary['social_score']:.1f} over {summary['episodes']} episode(s)")
     print(f"results: {summary['out']}")
+    from samalm.eval.summary import llm_failure_note
+
+    note = llm_failure_note(summary["llm_calls"], summary["llm_failures"])
+    if note is not None:
+        print(f"samalm up: warning: {note} (the robots' logs: {summary['out']}/logs)",
+              file=sys.stderr)

@@ -181,6 +181,37 @@ def test_decision_figures_from_runtime_traces() -> None:
     assert decision_figures([{"llm_calls": 7, "prompt_tokens": 9}])["llm_calls"] == 7
 
 
+def test_failed_actor_calls_counted_by_kind_and_told_in_one_line() -> None:
+    from samalm.eval.summary import llm_failure_note
+
+    def failed(kind: str) -> dict:
+        return {**_actor(0, 0, "safe_heading"), "error_kind": kind, "error": kind}
+
+    step = {"rounds": [{"round": 0, "requested": [0, 1, 2], "missed": [], "entries": [
+        {"robot": 0, "actor": failed("connect")}, {"robot": 1, "actor": failed("timeout")},
+        {"robot": 2, "actor": _actor(10, 2)}]}]}
+    central_failed = {"rounds": [], "central": {"actor": failed("http"), "actions": {},
+                                                "fallbacks": {"0": "safe_heading"}}}
+    # the call answered, without robot 0: its fallback is not a failed call
+    central_missing = {"rounds": [], "central": {"actor": failed("missing"), "actions": {},
+                                                 "fallbacks": {"0": "safe_heading"}}}
+    f = decision_figures([step, step, central_failed, central_missing])
+    assert f["llm_failures"] == {"connect": 2, "timeout": 2, "http": 1}
+    assert f["llm_calls"] == 8
+    assert summarize({"seed": 0, "decisions": [step]}).llm_failures == {"connect": 1,
+                                                                       "timeout": 1}
+    assert llm_failure_note(f["llm_calls"], f["llm_failures"]) == (
+        "5 of the run's 8 LLM calls failed (connect 2, timeout 2, http 1); each was the "
+        "robot's fallback velocity")
+    assert llm_failure_note(8, {}) is None
+    import doctest
+
+    import samalm.eval.summary
+
+    result = doctest.testmod(samalm.eval.summary)
+    assert result.attempted > 0 and result.failed == 0
+
+
 def test_episode_listing_names_each_outcome() -> None:
     from samalm.eval.table import episodes_markdown, outcome
 

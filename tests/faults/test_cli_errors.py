@@ -64,7 +64,7 @@ CASES: list = [
      "runtime.step_deadline_s"),
     ("sim-record-folder", ("sim", *G, "--record", "/nonexistent/dir/e.msgpack"), "--record"),
     ("sim-connect", ("sim", "--connect", "nohost"), "nohost"),
-    ("robot-id-neg", ("robot", "--id", "-1", *G), "--id"),
+    ("robot-id-neg", ("robot", "--id", "-1", *G), "--id: expected a whole number >= 0, got '-1'"),
     ("robot-id-type", ("robot", "--id", "x", *G), "--id"),
     ("robot-id-range", ("robot", "--id", "3", *G), "--id"),
     ("robot-llm-url", ("robot", "--id", "0", "--llm", "ftp://x", "--set", "method=samalm"),
@@ -78,6 +78,14 @@ CASES: list = [
     ("up-llm", ("up", "--set", "method=ablation", "--llm", "bogus", "--out", "{out}"),
      "--llm"),
     ("up-robots", ("up", *G, "--set", "sim.robots=0"), "sim.robots"),
+    ("up-out-file", ("up", *G, "--out", "{rec}/x"), "--out: cannot create"),
+    # nothing listens on port 1: asked for its models for 10 s, then one line, no episode
+    ("up-llm-dead", ("up", "--set", "method=samalm", "--llm", "http://127.0.0.1:1/v1",
+                     "--out", "{out}"), "LLM endpoint http://127.0.0.1:1/v1 (robots 0-2)"),
+    ("eval-llm-dead", ("eval", "--method", "samalm", "--llm", "http://127.0.0.1:1/v1",
+                       "--cases", "0:1", "--out", "{out}"), "LLM endpoint http://127.0.0.1:1/v1"),
+    ("eval-out-file", ("eval", "--method", "orca", "--cases", "0:1", "--out", "{rec}/x"),
+     "--out: cannot write under"),
     ("eval-method", ("eval", "--method", "bogus", "--out", "{out}"), "--method"),
     ("eval-cases-order", ("eval", "--method", "orca", "--cases", "5:2", "--out", "{out}"),
      "--cases"),
@@ -99,6 +107,8 @@ CASES: list = [
     ("llm-fault", ("llm", "fake", "--fault", "bogus"), "--fault"),
     ("llm-port", ("llm", "fake", "--port", "70000"), "--port"),
     ("llm-latency", ("llm", "fake", "--latency", "-1"), "latency"),
+    ("llm-serve-threads", ("llm", "serve", "--threads", "0"), "--threads"),
+    ("llm-serve-ready", ("llm", "serve", "--ready-timeout", "0"), "--ready-timeout"),
     ("render-missing", ("render", "/nonexistent.msgpack", "--out", "{out}.gif"),
      "/nonexistent.msgpack"),
     ("render-garbage", ("render", "{garbage}", "--out", "{out}.gif"), "{garbage}"),
@@ -127,3 +137,31 @@ def test_invalid_value_is_one_line_and_exit_2(files, tmp_path, argv, needle):
     assert proc.returncode == 2, (proc.returncode, err[-1500:])
     assert "Traceback" not in err and len(err.splitlines()) == 1, err[-1500:]
     assert needle.format(**fmt) in err, err
+
+
+def test_unwritable_output_is_one_line_and_exit_1(files, tmp_path):
+    # Any command's file that cannot be written: the path and the reason (cli.main)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SAMALM_")}
+    proc = subprocess.run(samalm_argv("render", files["rec"], "--out", files["rec"] + "/x.png"),
+                          capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path)
+    err = proc.stderr.strip()
+    assert proc.returncode == 1, (proc.returncode, err[-1500:])
+    assert err == f"samalm render: error: {files['rec']}: exists and is not a folder", err
+    import doctest
+
+    import samalm.cli
+
+    result = doctest.testmod(samalm.cli)
+    assert result.attempted > 0 and result.failed == 0
+
+
+def test_an_eval_stopped_by_its_endpoint_check_leaves_no_folder(tmp_path):
+    # the check runs before the folder and its manifest's history are written
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SAMALM_")}
+    out = tmp_path / "out"
+    proc = subprocess.run(samalm_argv("eval", "--method", "ablation", "--llm",
+                                      "http://127.0.0.1:1/v1", "--cases", "0:1",
+                                      "--out", str(out)),
+                          capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path)
+    assert proc.returncode == 2 and "cannot connect" in proc.stderr, proc.stderr[-1500:]
+    assert not out.exists()

@@ -145,7 +145,29 @@ def test_samalm_up_writes_records_and_gif_and_a_json_summary(tmp_path):
     for seed in (0, 1):
         assert (out / f"episode_{seed}.msgpack").stat().st_size > 0
         assert (out / f"episode_{seed}.gif").read_bytes()[:6] in (b"GIF89a", b"GIF87a")
-    assert json.loads((out / "summary.json").read_text())["episodes"] == 2
+    written = json.loads((out / "summary.json").read_text())
+    assert written["episodes"] == 2 and written["llm_calls"] > 0
+    assert written["llm_failures"] == {} and "LLM calls failed" not in proc.stderr
+
+
+def test_samalm_up_on_a_dead_endpoint_says_every_call_failed(tmp_path):
+    # --no-llm-check gets past the check before the run (tests/llm/test_endpoint_check.py);
+    # the episode then runs on the robots' fallbacks and the run says so at its end
+    from samalm.runtime.procs import free_port
+
+    out = tmp_path / "out"
+    url = f"http://127.0.0.1:{free_port()}/v1"
+    proc = subprocess.run(
+        [sys.executable, "-m", "samalm.cli", "up", "--llm", url, "--no-llm-check",
+         "--out", str(out), "--no-gif", "--set", "sim.time_limit=1.0",
+         "--set", "runtime.step_deadline_s=5.0"],
+        capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    written = json.loads((out / "summary.json").read_text())
+    calls = written["llm_calls"]
+    assert calls > 0 and written["llm_failures"] == {"connect": calls}
+    assert (f"samalm up: warning: {calls} of the run's {calls} LLM calls failed (connect "
+            f"{calls})") in proc.stderr
 
 
 def test_samalm_up_ctrl_c_stops_every_child(tmp_path):
