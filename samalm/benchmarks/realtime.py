@@ -39,7 +39,13 @@ from typing import Any
 import msgspec
 
 from samalm.benchmarks.episodes import run_runtime
-from samalm.benchmarks.setup import bench_config, describe, pick_seeds, robot_latencies
+from samalm.benchmarks.setup import (
+    bench_config,
+    check_llm_url,
+    describe,
+    pick_seeds,
+    robot_latencies,
+)
 from samalm.benchmarks.soak import soak_radius
 from samalm.benchmarks.stats import machine, summary
 from samalm.config import ROBOT_TYPES, load_config
@@ -254,6 +260,7 @@ async def run_realtime(*, robots: int = 3, latency: float = 0.1, steps: int = 40
     cfg = bench_config(robots=robots, rounds=rounds, steps=steps, method=method, preset=preset,
                        extra=over)
     period = cfg.sim.dt * cfg.runtime.realtime_rate
+    await check_llm_url(cfg, llm)
     seeds = pick_seeds(cfg, episodes, steps)  # episodes not cut short by a collision
     script = None
     if stall is not None:

@@ -24,6 +24,7 @@ read the rounds each step really ran from its trace and leave step 0 out anyway 
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 from samalm.config import ROBOT_TYPES, Config, load_config
@@ -174,3 +175,14 @@ def with_robot_latencies(cfg: Config, url: str, latencies: list[float]) -> Confi
     llms = {r: msgspec.structs.replace(cfg.llm_for(r), base_url=f"{url.rstrip('/')}/lat/{x:g}")
             for r, x in enumerate(per)}
     return msgspec.structs.replace(cfg, robot_llm=llms)
+
+
+async def check_llm_url(cfg: Config, llm: str) -> None:
+    """With ``--llm URL``: the endpoint check of ``samalm up`` (samalm.llm.endpoint_check), so
+    that a wrong URL is one line rather than a benchmark of fallbacks."""
+    if not llm.startswith(("http://", "https://")):
+        return
+    from samalm.llm.endpoint_check import check_endpoints_async, endpoints_of
+
+    for line in await check_endpoints_async(endpoints_of(cfg, [llm]), skip_flag=None):
+        print(f"samalm bench: warning: {line}", file=sys.stderr)

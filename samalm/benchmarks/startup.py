@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from samalm.benchmarks.cpu import CpuSampler, snapshot_at
-from samalm.benchmarks.setup import bench_config, describe
+from samalm.benchmarks.setup import bench_config, check_llm_url, describe
 from samalm.benchmarks.stats import machine, median
 from samalm.errors import ConfigError
 
@@ -100,6 +100,7 @@ async def run_startup(*, robots: int = 5, repeat: int = 3, method: str = "samalm
 
         extra = [*embedded_budgets(preset, None, [f"method={method}", *extra]), *extra]
     cfg = bench_config(robots=robots, steps=2, method=method, preset=preset, extra=extra)
+    await check_llm_url(cfg, llm)
     # The sampler reads every process's threads each period: coarse enough not to be
     # the start-up's own load, fine enough for a figure to the tens of milliseconds.
     period_s = 0.05

@@ -2,9 +2,10 @@
 
 Given a wrong URL, a server that is down or a key it refuses, a run would otherwise go ahead:
 every actor call fails, every proposal is the robot's fallback velocity, and ``samalm eval``
-writes a table of fallbacks under the LLM's name. So ``samalm up`` and ``samalm eval`` ask
-each endpoint the user named for its model list first (``GET /v1/models``, which OpenAI,
-vLLM, llama.cpp, Ollama and LM Studio serve) and stop with one line if it cannot answer.
+writes a table of fallbacks under the LLM's name. So ``samalm up``, ``samalm eval`` and the
+benchmarks that take ``--llm URL`` ask each endpoint the user named for its model list first
+(``GET /v1/models``, which OpenAI, vLLM, llama.cpp, Ollama and LM Studio serve) and stop with
+one line if it cannot answer.
 
 What stops a run (:class:`EndpointUnusable`, exit 2): no connection or no answer within the
 wait (a server still starting is retried until then), HTTP 5xx after the wait, and HTTP 401
@@ -27,7 +28,8 @@ from samalm.config import Config, LLMConfig
 from samalm.deadline import Deadline
 from samalm.errors import ConfigError, LLMError, LLMHTTPError
 
-__all__ = ["EndpointUnusable", "check_endpoints", "endpoints_of", "verdict"]
+__all__ = ["EndpointUnusable", "check_endpoints", "check_endpoints_async", "endpoints_of",
+           "verdict"]
 
 _RETRY_S = 0.5
 
@@ -112,28 +114,31 @@ def verdict(endpoint: Endpoint, outcome: list[str] | LLMError) -> tuple[str | No
     return f"LLM endpoint {where}: {outcome}", None
 
 
-def check_endpoints(endpoints: list[Endpoint], wait_s: float = 10.0) -> list[str]:
+def check_endpoints(endpoints: list[Endpoint], wait_s: float = 10.0, *,
+                    skip_flag: str | None = "--no-llm-check") -> list[str]:
     """Ask every endpoint for its models, all at once, each for up to ``wait_s``.
 
     Returns the warnings; raises :class:`EndpointUnusable` naming the first endpoint that
-    cannot serve the run.
+    cannot serve the run (and ``skip_flag``, the caller's way past the check, if it has one).
     """
     if not endpoints:
         return []
-    outcomes = asyncio.run(_ask_all(endpoints, wait_s))
+    return asyncio.run(check_endpoints_async(endpoints, wait_s, skip_flag=skip_flag))
+
+
+async def check_endpoints_async(endpoints: list[Endpoint], wait_s: float = 10.0, *,
+                                skip_flag: str | None = "--no-llm-check") -> list[str]:
+    """:func:`check_endpoints` for a caller already in an event loop."""
+    outcomes = await asyncio.gather(*(_ask(e, wait_s) for e in endpoints))
     warnings = []
     for endpoint, outcome in zip(endpoints, outcomes, strict=True):
         error, warning = verdict(endpoint, outcome)
         if error is not None:
-            raise EndpointUnusable(f"{error} (start it, fix --llm or llm.base_url, or pass "
-                                   "--no-llm-check to start anyway)")
+            skip = f", or pass {skip_flag} to start anyway" if skip_flag else ""
+            raise EndpointUnusable(f"{error} (start it, or fix --llm or llm.base_url{skip})")
         if warning is not None:
             warnings.append(warning)
     return warnings
-
-
-async def _ask_all(endpoints: list[Endpoint], wait_s: float) -> list[list[str] | LLMError]:
-    return list(await asyncio.gather(*(_ask(e, wait_s) for e in endpoints)))
 
 
 async def _ask(endpoint: Endpoint, wait_s: float) -> list[str] | LLMError:

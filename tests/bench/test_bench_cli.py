@@ -419,6 +419,15 @@ def test_bad_input_is_one_line():
                           capture_output=True, text=True, timeout=60, check=False)
     assert proc.returncode == 2 and "--library-sampler" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+    # a given endpoint that nothing serves: one line after the check's wait, no team started
+    for kind in ("realtime", "startup"):
+        proc = subprocess.run([sys.executable, "-m", "samalm.cli", "bench", kind, "--robots",
+                               "1", "--llm", "http://127.0.0.1:1/v1"],
+                              capture_output=True, text=True, timeout=60, check=False)
+        assert proc.returncode == 2, proc.stderr[-1500:]
+        assert proc.stderr.strip().splitlines() == [
+            "samalm bench: error: LLM endpoint http://127.0.0.1:1/v1 (robot 0): cannot connect: "
+            "ConnectError (start it, or fix --llm or llm.base_url)"]
 
 
 @pytest.mark.slow
