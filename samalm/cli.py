@@ -13,6 +13,10 @@ import sys
 from samalm.errors import ConfigError, SamalmError
 from samalm.logs import configure_logging
 
+DESCRIPTION = ("SAMALM: a team of robots in a human crowd, each robot driven by its own LLM "
+               "(actor, local and global critics, a leader chain over Zenoh). Start with "
+               "'samalm up'; Table I with 'samalm eval' and 'samalm table'.")
+
 # name -> (module, help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "up": ("samalm.runtime.up", "run router, LLM, simulator and robots on this machine"),
@@ -24,7 +28,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "table": ("samalm.eval.cli_table", "print the Table I layout from eval folders"),
     "render": ("samalm.sim.render_cli", "render an episode record as GIF or PNG"),
     "sim-bench": ("samalm.sim.bench", "milliseconds per simulator step"),
-    "bench": ("samalm.bench_cli", "runtime benchmarks (step, overhead, latency, sweep, llm)"),
+    "bench": ("samalm.bench_cli", "runtime benchmarks (step, overhead, latency, sweep, llm, "
+              "soak, startup, realtime)"),
     "config": ("samalm.config_cli", "print or validate a configuration"),
 }
 
@@ -40,7 +45,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     Importing every command module costs ~0.3 s of CPU, more than a robot process needs for
     itself, and every episode starts 1 + N processes.
     """
-    parser = _Parser(prog="samalm", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="samalm", description=DESCRIPTION)
     parser.add_argument("--log-level", default=None, help="debug, info, warning (default)")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module, help_text) in COMMANDS.items():
