@@ -24,8 +24,6 @@ import sys
 import time
 from pathlib import Path
 
-import msgspec
-
 from samalm.cliutil import add_config_args
 from samalm.config import Config, load_config
 from samalm.errors import ConfigError
@@ -39,11 +37,10 @@ from samalm.eval.store import (
     config_diff,
     method_label,
     parse_cases,
-    redact_url,
-    redact_urls,
     utc_now,
     versions,
 )
+from samalm.redact import redact_urls, redacted_config
 
 __all__ = ["build_config", "configure_parser", "prepare_folder", "run"]
 
@@ -115,14 +112,6 @@ def build_config(args: argparse.Namespace) -> Config:
     return load_config(args.preset, args.config, overrides)
 
 
-def _manifest_config(cfg: Config) -> dict:
-    data = msgspec.to_builtins(cfg)
-    data["llm"]["base_url"] = redact_url(data["llm"].get("base_url"))
-    for sub in (data.get("robot_llm") or {}).values():
-        sub["base_url"] = redact_url(sub.get("base_url"))
-    return data
-
-
 def _model(cfg: Config) -> str:
     if cfg.method in LLM_FREE:
         return ""
@@ -152,7 +141,7 @@ def prepare_folder(root: str | Path, preset: str, label: str, cfg: Config, cases
     manifest = Manifest(
         preset=preset, label=label, method=cfg.method, profile=cfg.profile,
         critic=cfg.critic.mode, shield=cfg.shield, model=_model(cfg),
-        llm_url=redact_urls(llm_url), config=_manifest_config(cfg),
+        llm_url=redact_urls(llm_url), config=redacted_config(cfg),
         cases=sorted(set(cases) | set(old.cases if old else [])),
         started=old.started if old and old.started else now, versions=versions(),
         command=command,

@@ -26,7 +26,6 @@ from collections.abc import Iterator
 from importlib import metadata
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlsplit, urlunsplit
 
 import msgspec
 
@@ -47,7 +46,6 @@ __all__ = [
     "load_record",
     "method_label",
     "parse_cases",
-    "redact_url",
     "save_record",
     "utc_now",
     "with_defaults",
@@ -137,27 +135,6 @@ def method_label(method: str, profile: str = "enhanced", critic: str = "rule",
     if shield != "none":
         parts.append("shield")
     return "-".join(parts)
-
-
-def redact_url(url: str | None) -> str:
-    """Drop any ``user:password@`` part (and query string) of an endpoint URL."""
-    if not url:
-        return ""
-    try:
-        parts = urlsplit(url)
-    except ValueError:
-        return "<unparsable url>"
-    host = parts.hostname or ""
-    if parts.port:
-        host = f"{host}:{parts.port}"
-    return urlunsplit((parts.scheme, host, parts.path, "", ""))
-
-
-def redact_urls(text: str | None) -> str:
-    """:func:`redact_url` of each endpoint of a comma-separated list (``--llm A,B``)."""
-    if not text:
-        return ""
-    return ",".join(redact_url(u.strip()) for u in text.split(","))
 
 
 def with_defaults(data: dict[str, Any]) -> dict[str, Any]:

@@ -29,6 +29,7 @@ put in an exception message.
 from __future__ import annotations
 
 import asyncio
+import base64
 import functools
 import math
 import os
@@ -228,18 +229,25 @@ class LLMClient:
             )
         if not url.startswith(("http://", "https://")):
             raise ConfigError(f"llm.base_url: must start with http:// or https://, got {url!r}")
+        headers = {}
+        key = os.environ.get(cfg.api_key_env, "") if cfg.api_key_env else ""
+        if key:
+            headers["Authorization"] = f"Bearer {key}"
+        url, basic = _split_credentials(url)
+        if basic is not None:
+            if key:
+                raise ConfigError(
+                    "llm.base_url: a user:password in the URL and an API key in "
+                    f"${cfg.api_key_env} (llm.api_key_env) both set; give one of them")
+            headers["Authorization"] = basic
         self.cfg = cfg
         self.name = name
-        self.url = chat_url(url)
+        self.url = chat_url(url)  # without the credentials: it names the client in logs
         self._chat_url = httpx.URL(self.url)  # parsed once: httpx re-parses a str per call
         self.stats = LLMStats()
         self._dialect: ConcreteDialect = (
             _DETECTED.get(self.url, "json_schema") if cfg.dialect == "auto" else cfg.dialect
         )
-        headers = {}
-        key = os.environ.get(cfg.api_key_env, "") if cfg.api_key_env else ""
-        if key:
-            headers["Authorization"] = f"Bearer {key}"
         limits = httpx.Limits(max_connections=8, max_keepalive_connections=4)
         # A plain-HTTP endpoint never uses TLS; building the default SSL context costs
         # ~85 ms of CPU at every robot process start (perf benchmark).
@@ -513,6 +521,27 @@ def _dropped_under_aiohttp(exc: httpx.HTTPError) -> bool:
         return False
     return isinstance(cause, aiohttp.ServerDisconnectedError | aiohttp.ClientOSError
                       | aiohttp.ClientPayloadError)
+
+
+def _split_credentials(url: str) -> tuple[str, str | None]:
+    """The URL without its ``user:password@`` part, and that part as a Basic header.
+
+    Sent in the URL, aiohttp refuses them next to an Authorization header (ValueError out of
+    every call), and httpx's own ``get`` adds that header itself.
+
+    >>> _split_credentials("https://bob:p%40ss@proxy.example/v1")
+    ('https://proxy.example/v1', 'Basic Ym9iOnBAc3M=')
+    >>> _split_credentials("http://127.0.0.1:8080")
+    ('http://127.0.0.1:8080', None)
+    """
+    try:
+        parsed = httpx.URL(url)
+    except httpx.InvalidURL as exc:
+        raise ConfigError(f"llm.base_url: not a URL ({exc})") from None
+    if not parsed.userinfo:
+        return url, None
+    token = base64.b64encode(f"{parsed.username}:{parsed.password}".encode()).decode()
+    return str(parsed.copy_with(userinfo=b"")), f"Basic {token}"
 
 
 def _transport_error(exc: httpx.HTTPError) -> LLMError:

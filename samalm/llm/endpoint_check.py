@@ -27,6 +27,7 @@ import msgspec
 from samalm.config import Config, LLMConfig
 from samalm.deadline import Deadline
 from samalm.errors import ConfigError, LLMError, LLMHTTPError
+from samalm.redact import redact_url
 
 __all__ = ["EndpointUnusable", "check_endpoints", "check_endpoints_async", "endpoints_of",
            "verdict"]
@@ -94,7 +95,7 @@ def verdict(endpoint: Endpoint, outcome: list[str] | LLMError) -> tuple[str | No
     >>> verdict(e, LLMConnectError("cannot connect: ConnectError"))[0]
     'LLM endpoint http://h:8/v1 (robots 0-1): cannot connect: ConnectError'
     """
-    where = f"{endpoint.base_url} ({_robots(endpoint.robots)})"
+    where = f"{redact_url(endpoint.base_url)} ({_robots(endpoint.robots)})"
     if isinstance(outcome, list):
         if outcome and endpoint.llm.model not in outcome:
             listed = ", ".join(outcome[:5]) + (", ..." if len(outcome) > 5 else "")

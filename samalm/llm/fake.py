@@ -58,6 +58,7 @@ request's latency counts from the moment it gets a slot. 0 (default): no limit.
 from __future__ import annotations
 
 import asyncio
+import base64
 import contextlib
 import math
 import os
@@ -248,6 +249,8 @@ class FakeStats(msgspec.Struct):
     response_formats: list[str] = msgspec.field(default_factory=list)
     last_request: dict[str, Any] | None = None
     last_cookie: str | None = None  # the Cookie header of the last chat request
+    last_auth_scheme: str | None = None  # "Basic" or "Bearer" of its Authorization header
+    last_basic_user: str | None = None  # the user name of a Basic one (never the password)
 
 
 class _Script(msgspec.Struct, forbid_unknown_fields=True):
@@ -344,6 +347,14 @@ class FakeLLMServer:
                 return await self._chat(headers, body, reader, writer, latency)
         return await _respond(writer, 404, {"error": {"message": f"no route {method} {path}"}})
 
+    def _note_auth(self, value: str | None) -> None:
+        scheme, _, token = (value or "").partition(" ")
+        self.stats.last_auth_scheme = scheme or None
+        self.stats.last_basic_user = None
+        if scheme == "Basic":
+            with contextlib.suppress(ValueError):
+                self.stats.last_basic_user = base64.b64decode(token).decode().partition(":")[0]
+
     def _authorized(self, headers: dict[str, str]) -> bool:
         return self._api_key is None or headers.get("authorization") == f"Bearer {self._api_key}"
 
@@ -360,6 +371,7 @@ class FakeLLMServer:
             return await _respond(writer, 400, {"error": {"message": "body is not a chat request"}})
         self.stats.last_request = req
         self.stats.last_cookie = headers.get("cookie")
+        self._note_auth(headers.get("authorization"))
         rf = req.get("response_format")
         rf_type = rf.get("type", "?") if isinstance(rf, dict) else "none"
         self.stats.response_formats.append(rf_type)

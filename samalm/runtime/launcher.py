@@ -189,11 +189,15 @@ def episode_timeout_s(cfg: Config, startup_s: float = 90.0) -> float:
 
 
 def write_config_json(cfg: Config, path: Path) -> Path:
-    """The configuration handed to the children (atomic write)."""
+    """The configuration handed to the children (atomic write).
+
+    The children need their endpoints whole, with any ``user:password@`` in them, so the
+    file is 0600: readable by the user who runs them only (records get redacted ones).
+    """
     from samalm.sim.records import write_atomic
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, msgspec.json.encode(msgspec.to_builtins(cfg)))
+    write_atomic(path, msgspec.json.encode(msgspec.to_builtins(cfg)), mode=0o600)
     return path
 
 

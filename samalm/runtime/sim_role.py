@@ -634,8 +634,10 @@ class SimNode:
     def write_record(self, path: Path, *, status: str, error: str) -> Any:
         """Write this episode's record (the spilled steps, then the recent ones) atomically;
         returns its metrics."""
+        from samalm.redact import redacted_config  # records are shared: no credentials
+
         record = self.env.record(self.recent_decisions(), status=status, name=self.cfg.name,
-                                 config=msgspec.to_builtins(self.cfg), error=error)
+                                 config=redacted_config(self.cfg), error=error)
         write_spilled_record(path, record, self.spill)
         return record.metrics
 

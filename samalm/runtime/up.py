@@ -239,8 +239,12 @@ def _gif(record: Any, path: Path) -> None:
 
 
 def _print_summary(summary: dict[str, Any], cfg: Config, llm: str | None) -> None:
+    from samalm.redact import redact_url
+
+    shown = llm if llm in (None, "embedded", "fake") else redact_url(llm)
+    shown = shown or "none"
     print(f"SAMALM {cfg.method} ({cfg.profile}) on {cfg.name}: {cfg.sim.robots} robots, "
-          f"{cfg.sim.humans} humans, FOV {cfg.sim.fov_deg:g} deg; LLM: {llm or 'none'}")
+          f"{cfg.sim.humans} humans, FOV {cfg.sim.fov_deg:g} deg; LLM: {shown}")
     for e in summary["per_episode"]:
         what = "success" if e["success"] else ("collision" if e["collision"] else
                                                "timeout" if e["timeout"] else e["status"])

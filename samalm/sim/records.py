@@ -163,14 +163,15 @@ def recompute_metrics(record: EpisodeRecord) -> EpisodeMetrics:
     )
 
 
-def write_atomic(target: Path, data: bytes | Iterable[bytes]) -> None:
+def write_atomic(target: Path, data: bytes | Iterable[bytes], *, mode: int = 0o644) -> None:
     """Temp file in the target's folder, fsync, ``os.replace``; the temp file never lingers.
 
-    ``data``: the bytes, or chunks of them (a record too large to hold whole).
+    ``data``: the bytes, or chunks of them (a record too large to hold whole). ``mode``:
+    0644, as records are meant to be shared; 0600 for a file that holds a secret.
     """
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
-        os.fchmod(fd, 0o644)  # mkstemp makes 0600; records are meant to be shared
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "wb") as fh:
             for chunk in ([data] if isinstance(data, bytes | bytearray) else data):
                 fh.write(chunk)

@@ -17,8 +17,8 @@ from samalm.eval.store import (
     find_folders,
     method_label,
     parse_cases,
-    redact_url,
 )
+from samalm.redact import redact_url
 
 
 def test_atomic_write_replaces_whole_file_and_leaves_no_temp(tmp_path: Path) -> None:

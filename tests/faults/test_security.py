@@ -258,3 +258,30 @@ def test_api_key_never_reaches_an_eval_folder(tmp_path, monkeypatch, figure):
     leaks = [str(p) for p in files if secret.encode() in p.read_bytes()]
     assert leaks == [] and secret not in proc.stdout + proc.stderr
     figure("api key: eval files searched, leaks", (len(files), len(leaks)))
+
+
+@pytest.mark.slow
+def test_credentials_in_the_llm_url_reach_only_the_processes_that_call_it(tmp_path, monkeypatch,
+                                                                          figure):
+    # A proxy's user:password in --llm: sent as Basic auth, written only to the 0600
+    # configuration the children read, never to a record, the summary, a log or a line.
+    monkeypatch.delenv("SAMALM_LLM_API_KEY", raising=False)
+    password = "pw-proxy-5550123"
+    with fake_llm_server(latency=0.0) as url:
+        with_user = url.replace("http://", f"http://fleet:{password}@") + "/v1"
+        proc = subprocess.run(
+            [sys.executable, "-m", "samalm.cli", "--log-level", "debug", "up", "--llm",
+             with_user, "--out", str(tmp_path / "up"), "--no-gif", "--set",
+             'llm.model="samalm-fake"', "--set", "sim.time_limit=0.75"],
+            capture_output=True, text=True, timeout=300)
+        stats = fake_stats(url)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (stats["last_auth_scheme"], stats["last_basic_user"]) == ("Basic", "fleet")
+    assert f"LLM: {url}/v1" in proc.stdout  # the summary names the endpoint, redacted
+    files = [p for p in (tmp_path / "up").rglob("*") if p.is_file()]
+    holders = [p for p in files if password.encode() in p.read_bytes()]
+    assert [p.name for p in holders] == [next(p.name for p in files
+                                              if p.name.endswith(".config.json"))]
+    assert holders[0].stat().st_mode & 0o777 == 0o600
+    assert password not in proc.stdout + proc.stderr
+    figure("url credentials: files searched, holding them", (len(files), len(holders)))

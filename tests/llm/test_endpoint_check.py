@@ -57,6 +57,12 @@ def test_no_server_stops_the_run_after_the_wait() -> None:
     assert time.monotonic() - t0 >= 1.0  # it retried: a server may still be starting
     assert f"LLM endpoint {url} (robots 0-2): cannot connect" in str(info.value)
     assert "--no-llm-check" in str(info.value)
+    # credentials in the URL are not echoed
+    secret = url.replace("http://", "http://user:s3cret@") + "?key=k3y"
+    with pytest.raises(EndpointUnusable) as info:
+        check_endpoints(endpoints_of(_cfg(), [secret]), wait_s=0.2)
+    assert f"LLM endpoint {url} (robots 0-2)" in str(info.value)
+    assert "s3cret" not in str(info.value) and "k3y" not in str(info.value)
 
 
 def test_a_server_that_comes_up_during_the_wait_passes() -> None:

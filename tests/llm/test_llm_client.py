@@ -349,6 +349,27 @@ async def test_api_key_is_sent_and_never_exposed(monkeypatch):
         assert err.status == 401 and SECRET not in str(err)
 
 
+async def test_credentials_in_the_url_go_as_basic_auth_and_never_in_its_name(fresh_fake,
+                                                                              monkeypatch):
+    # a proxy in front of the server that wants user:password (aiohttp refused them in the
+    # URL next to an Authorization header: a ValueError out of every call)
+    monkeypatch.delenv("SAMALM_LLM_API_KEY", raising=False)
+    with_user = fresh_fake.replace("http://", "http://robot%2D7:pw%40x@")
+    async with LLMClient(llm_cfg(with_user), name="r0") as c:
+        done = await c.complete(MSGS, ActorAnswer, Deadline.after(5))
+        models = await c.list_models(Deadline.after(5))
+        name = c.url
+    assert done.value is not None and models == ["samalm-fake"]
+    stats = fake_stats(fresh_fake)
+    assert (stats["last_auth_scheme"], stats["last_basic_user"]) == ("Basic", "robot-7")
+    assert "pw" not in name and name == fresh_fake + "/v1/chat/completions"
+    monkeypatch.setenv("SAMALM_LLM_API_KEY", SECRET)  # two credentials: one line, at once
+    with pytest.raises(ConfigError, match=r"user:password in the URL and an API key in "
+                                          r"\$SAMALM_LLM_API_KEY") as info:
+        LLMClient(llm_cfg(with_user), name="r0")
+    assert SECRET not in str(info.value) and "pw" not in str(info.value)
+
+
 def test_api_key_never_in_logs():
     """Debug logging of successes and every failure kind, in a child process (fresh logging)."""
     with fake_llm_server(api_key_env="K", env={"K": SECRET}) as url:
