@@ -64,6 +64,12 @@ def test_redact_url() -> None:
         "https://api.example.com:8443/v1"
     assert redact_url("http://127.0.0.1:8080/v1") == "http://127.0.0.1:8080/v1"
     assert redact_url("") == ""
+    import doctest
+
+    import samalm.redact
+
+    result = doctest.testmod(samalm.redact)
+    assert result.attempted > 0 and result.failed == 0
 
 
 def test_manifest_written_and_mismatch_refused_then_forced(tmp_path: Path) -> None:
