@@ -33,12 +33,12 @@ $(VENV)/.installed: pyproject.toml Makefile
 bytecode: setup
 	$(BIN)/python -m compileall -q samalm
 
-# The embedded model takes 6-8 s per call on 2 cores, and the 3 robots' calls queue at its one
-# server: decide every 4th step (1 s of simulated time), cut the Auto-CoT text after the
-# numbers, and give a call 60 s (the default 20 s timed out the third robot's call in most
-# decisions, so the demo showed fallbacks instead of the model).
-DEMO_ARGS ?= --set runtime.decision_period=4 --set llm.max_tokens=48 --set llm.timeout_s=60 \
-	--set runtime.round_deadline_s=60 --set runtime.step_deadline_s=120
+# The embedded model takes 6-20 s per call on 2 cores, and the 3 robots' calls queue at its
+# one server: decide every 4th step (1 s of simulated time) and cut the Auto-CoT text after
+# the numbers. The budgets are `samalm up`'s for the embedded model (llm.timeout_s=120,
+# round_deadline_s=240, step_deadline_s=600, the Table I runs'): with 60 / 60 / 120 s a
+# slower VM cut a re-query round at step 16 and the demo became another episode.
+DEMO_ARGS ?= --set runtime.decision_period=4 --set llm.max_tokens=48
 
 demo: bytecode
 	$(BIN)/samalm up $(DEMO_ARGS)

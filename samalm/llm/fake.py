@@ -42,7 +42,8 @@ cookie          a valid answer that sets a cookie, as a load balancer's sticky s
 gets HTTP 500 naming ``response_format``. ``--dialect json_schema`` mimics a server that
 refuses ``json_object`` (HTTP 400). ``any`` (default) takes both. ``--api-key-env VAR``
 answers 401 to chat and model-list requests unless they carry ``Authorization: Bearer $VAR``.
-``GET /fake/stats`` returns counters, the last chat request body and its ``Cookie`` header.
+``GET /fake/stats`` returns counters, the last chat request body, its ``Cookie`` header and
+its Authorization scheme (with a Basic one's user name, never a password or key).
 
 ``POST /lat/<seconds>/v1/chat/completions`` answers after ``<seconds>`` instead of
 ``--latency`` (0 to 600): a client whose base URL is ``http://HOST:PORT/lat/0.3`` is a robot
