@@ -387,19 +387,24 @@ def test_realtime_auto_pacing_with_a_fast_llm_decides_every_tick():
 @pytest.mark.embedded
 @pytest.mark.timeout(600)
 def test_realtime_on_the_embedded_model():
-    """Two robots on the real SmolLM2 server, a decision every 10 s: the calls fit their
-    budget, and every command executed is seconds old, as the timing model says (the two
-    robots' calls queue at the one server, so each robot has its own delay)."""
+    """Two robots on the real SmolLM2 server, a decision every 80 s (40 ticks of 2 s at
+    --rate 8): the calls fit their budget, and every command executed is seconds old, as the
+    timing model says (the two robots' calls queue at the one server, so each robot has its
+    own delay). A call took 6-8 s on the AMD VMs and up to 20 s on a 2.0 GHz Xeon (more
+    while the suite's other processes share its 2 cores), where the earlier budget of 10 s
+    (40 ticks of 0.25 s) cut them."""
     rc, out, err = bench("realtime", "--llm", "embedded", "--robots", "2", "--decision-period",
-                         "40", "--steps", "90", "--json", timeout=540)
+                         "40", "--rate", "8", "--steps", "90", "--json", timeout=540)
     assert rc == 0, err
     assert out["llm"] == "embedded" and out["latency_s"] is None and out["fake_requests"] is None
-    assert out["decision_budget_s"] == 10.0 and out["llm_share"] == 1.0, out["proposals"]
+    tick_s = out["period_s"]
+    assert tick_s == 2.0
+    assert out["decision_budget_s"] == 80.0 and out["llm_share"] == 1.0, out["proposals"]
     delay_s = out["delay_ms"]["p50"] / 1000.0
-    assert 0.25 < delay_s < 10.0
-    assert out["model_ages"][0] == math.ceil(delay_s / 0.25) - 1
+    assert tick_s < delay_s < 80.0
+    assert out["model_ages"][0] == math.ceil(delay_s / tick_s) - 1
     # No command runs before it came: the earliest is ceil(delay / tick) - 1 ticks old.
-    earliest = math.ceil(out["delay_ms"]["min"] / 250.0) - 1
+    earliest = math.ceil(out["delay_ms"]["min"] / (tick_s * 1000.0)) - 1
     assert out["age_ticks"]["min"] >= earliest - 1, (out["age_ticks"], out["delay_ms"])
     assert out["sources"].get("decision", 0) > 0 and out["sources"].get("sim_fallback", 0) > 0
     assert "LLM embedded" in err
