@@ -266,7 +266,7 @@ def _pictures(args: argparse.Namespace, cfg: Config, folder: EvalFolder, cases: 
 
 def _report(args: argparse.Namespace, folder: EvalFolder, cases: list[int], result) -> int:
     from samalm.eval.cli_table import emit
-    from samalm.eval.summary import llm_failure_note
+    from samalm.eval.summary import llm_failure_note, sum_counts
     from samalm.eval.table import aggregate, json_payload, markdown
 
     summaries = [result.summaries[k] for k in cases if k in result.summaries]
@@ -281,10 +281,7 @@ def _report(args: argparse.Namespace, folder: EvalFolder, cases: list[int], resu
           f"re-run unreadable {len(result.rerun_unreadable)}, crashed {len(result.crashed)}; "
           f"{result.wall_s:.1f} s)", file=sys.stderr)
     ran = [result.summaries[k] for k in result.ran if k in result.summaries]
-    failures: dict[str, int] = {}
-    for one in ran:
-        for kind, n in one.llm_failures.items():
-            failures[kind] = failures.get(kind, 0) + n
+    failures = sum_counts(one.llm_failures for one in ran)
     note = llm_failure_note(sum(one.llm_calls for one in ran), failures)
     if note is not None:  # this run's episodes only: a resumed folder's were reported then
         print(f"samalm eval: warning: {note} (the records hold each call's error)",

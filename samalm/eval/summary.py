@@ -24,6 +24,7 @@ __all__ = [
     "decision_figures",
     "llm_failure_note",
     "step_series",
+    "sum_counts",
     "summarize",
 ]
 
@@ -161,6 +162,19 @@ def decision_figures(decisions: Iterable[Any]) -> dict[str, Any]:
     out["stop_reasons"] = stops
     out["llm_failures"] = failures
     return out
+
+
+def sum_counts(counts: Iterable[Mapping[str, int]]) -> dict[str, int]:
+    """Counts by key, added up (the failed calls of a run's episodes, by kind).
+
+    >>> sum_counts([{"connect": 2}, {"connect": 1, "timeout": 4}, {}])
+    {'connect': 3, 'timeout': 4}
+    """
+    total: dict[str, int] = {}
+    for one in counts:
+        for key, n in one.items():
+            total[key] = total.get(key, 0) + n
+    return total
 
 
 def llm_failure_note(calls: int, failures: Mapping[str, int]) -> str | None:

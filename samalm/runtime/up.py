@@ -62,15 +62,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def summarize(records: list[Any], out: Path) -> dict[str, Any]:
-    from samalm.eval.summary import decision_figures
+    from samalm.eval.summary import decision_figures, sum_counts
 
     eps = []
-    calls, failures = 0, {}
+    figures = [decision_figures(r.decisions) for r in records]
     for r in records:
-        figures = decision_figures(r.decisions)
-        calls += figures["llm_calls"]
-        for kind, n in figures["llm_failures"].items():
-            failures[kind] = failures.get(kind, 0) + n
         m = r.metrics
         eps.append({"seed": r.seed, "status": r.status, "success": m.success,
                     "collision": m.collision, "timeout": m.timeout, "nav_time": m.nav_time,
@@ -83,8 +79,8 @@ def summarize(records: list[Any], out: Path) -> dict[str, Any]:
         "episodes": n,
         "success_rate": (sum(e["success"] for e in eps) / n) if n else 0.0,
         "social_score": (sum(e["social_score"] for e in eps) / n) if n else 0.0,
-        "llm_calls": calls,
-        "llm_failures": failures,
+        "llm_calls": sum(f["llm_calls"] for f in figures),
+        "llm_failures": sum_counts(f["llm_failures"] for f in figures),
         "per_episode": eps,
     }
 
