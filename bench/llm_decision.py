@@ -111,7 +111,7 @@ async def _decisions(client: LLMClient, texts: list[tuple[Observation, str]], *,
 
 def _prefill(url: str, texts: list[tuple[Observation, str]], *, salt: bool) -> list[float]:
     out = []
-    with httpx.Client(timeout=120) as http:
+    with httpx.Client(timeout=120, trust_env=False) as http:  # the embedded server, on loopback
         for k, (obs, text) in enumerate(texts):
             msgs = actor_messages(obs, text, None, few_shot=True)
             if salt:

@@ -14,10 +14,12 @@ the robots will report that, the probe only gates start-up ordering).
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import os
 import socket
 import sys
 import urllib.error
+import urllib.parse
 import urllib.request
 
 
@@ -35,14 +37,28 @@ def http(url: str, timeout: float) -> str | None:
     key = os.environ.get(os.environ.get("SAMALM_LLM_API_KEY_ENV", "SAMALM_LLM_API_KEY"), "")
     if key:
         headers["Authorization"] = f"Bearer {key}"
+    # A proxy from the environment, as the LLM client takes it (samalm/llm/proxy_env.py), but
+    # never for a local host: the container's own server is on loopback, and a compose service
+    # name has one label; a proxy elsewhere reaches neither.
+    opener = (urllib.request.build_opener(urllib.request.ProxyHandler({})) if _local(url)
+              else urllib.request.build_opener())
     try:
-        with urllib.request.urlopen(urllib.request.Request(url, headers=headers),
-                                    timeout=timeout):
+        with opener.open(urllib.request.Request(url, headers=headers), timeout=timeout):
             return None
     except urllib.error.HTTPError as exc:
         return None if exc.code < 500 else f"http {url}: status {exc.code}"
     except (OSError, ValueError) as exc:
         return f"http {url}: {exc}"
+
+
+def _local(url: str) -> bool:
+    host = (urllib.parse.urlsplit(url).hostname or "").lower().rstrip(".")
+    if host == "localhost" or host.endswith(".localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return "." not in host
 
 
 def main(argv: list[str] | None = None) -> int:

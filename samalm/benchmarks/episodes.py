@@ -70,7 +70,8 @@ def fake_server_stats(url: str) -> dict[str, Any]:
     import httpx
 
     try:
-        return dict(httpx.get(url.rstrip("/") + "/fake/stats", timeout=5.0).json())
+        return dict(httpx.get(url.rstrip("/") + "/fake/stats", timeout=5.0,
+                              trust_env=False).json())  # a fake the benchmark started here
     except (httpx.HTTPError, ValueError):
         return {}
 

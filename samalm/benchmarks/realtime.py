@@ -116,7 +116,7 @@ def _queue_faults(url: str, faults: list[str]) -> None:
     import httpx
 
     r = httpx.post(url.rstrip("/") + "/fake/script", json={"faults": faults, "replace": True},
-                   timeout=10.0)
+                   timeout=10.0, trust_env=False)  # the fake this benchmark started
     r.raise_for_status()
 
 

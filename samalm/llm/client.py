@@ -54,6 +54,7 @@ from samalm.errors import (
 )
 from samalm.llm.answers import answer_schema, schema_name
 from samalm.llm.parse import parse_answer
+from samalm.llm.proxy_env import proxy_for
 from samalm.logs import get_logger
 
 __all__ = [
@@ -252,9 +253,14 @@ class LLMClient:
         # A plain-HTTP endpoint never uses TLS; building the default SSL context costs
         # ~85 ms of CPU at every robot process start (perf benchmark).
         verify = not url.startswith("http://")
+        # httpx reads HTTP(S)_PROXY only for a transport it builds itself; this one is ours.
+        self.proxy = proxy_for(url, os.environ)
         if transport is None:
-            transport = (_aiohttp_transport(verify, limits) if cfg.http == "aiohttp"
-                         else httpx.AsyncHTTPTransport(verify=verify, limits=limits))
+            proxy = httpx.Proxy(self.proxy.url) if self.proxy is not None else None
+            transport = (_aiohttp_transport(verify, limits, proxy) if cfg.http == "aiohttp"
+                         else httpx.AsyncHTTPTransport(verify=verify, limits=limits, proxy=proxy))
+            if self.proxy is not None:
+                log.info("llm_proxy", client=name, url=self.url, via=self.proxy.describe())
         self._transport = transport
         self._http = _AsyncClient(  # owns the transport; the chat call goes to it directly
             headers=headers,
@@ -502,11 +508,12 @@ async def _read_limited(resp: httpx.Response) -> bytes:
     return b"".join(chunks)
 
 
-def _aiohttp_transport(verify: bool, limits: httpx.Limits) -> httpx.AsyncBaseTransport:
+def _aiohttp_transport(verify: bool, limits: httpx.Limits,
+                       proxy: httpx.Proxy | None) -> httpx.AsyncBaseTransport:
     # Imported here: a client on httpcore never loads aiohttp.
     from httpx_aiohttp import AiohttpTransport
 
-    return AiohttpTransport(verify=verify, limits=limits)
+    return AiohttpTransport(verify=verify, limits=limits, proxy=proxy)
 
 
 def _dropped_under_aiohttp(exc: httpx.HTTPError) -> bool:

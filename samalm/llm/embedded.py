@@ -128,7 +128,9 @@ def wait_ready(url: str, timeout_s: float, proc: subprocess.Popen | None = None)
         if proc is not None and proc.poll() is not None:
             raise LLMConnectError(f"embedded server exited with status {proc.returncode}")
         try:
-            r = httpx.get(url.rstrip("/") + "/v1/models", timeout=1.0)
+            # trust_env=False: the server is on loopback, and an HTTP_PROXY set for pip would
+            # send this probe to the proxy, which never reaches it (proxy_env.py)
+            r = httpx.get(url.rstrip("/") + "/v1/models", timeout=1.0, trust_env=False)
             if r.status_code == 200:
                 return
         except httpx.HTTPError:

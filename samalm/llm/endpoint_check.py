@@ -20,13 +20,16 @@ server answers again, and says so in its log.
 from __future__ import annotations
 
 import asyncio
+import os
 import time
+from urllib.parse import urlsplit
 
 import msgspec
 
 from samalm.config import Config, LLMConfig
 from samalm.deadline import Deadline
 from samalm.errors import ConfigError, LLMError, LLMHTTPError
+from samalm.llm.proxy_env import proxy_for
 from samalm.redact import redact_url
 
 __all__ = ["EndpointUnusable", "check_endpoints", "check_endpoints_async", "endpoints_of",
@@ -136,7 +139,12 @@ async def check_endpoints_async(endpoints: list[Endpoint], wait_s: float = 10.0,
         error, warning = verdict(endpoint, outcome)
         if error is not None:
             skip = f", or pass {skip_flag} to start anyway" if skip_flag else ""
-            raise EndpointUnusable(f"{error} (start it, or fix --llm or llm.base_url{skip})")
+            proxy = proxy_for(endpoint.base_url, os.environ)
+            host = urlsplit(endpoint.base_url).hostname
+            via = (f"; it was asked through {proxy.describe()}, which NO_PROXY={host} "
+                   "bypasses" if proxy is not None else "")
+            raise EndpointUnusable(f"{error}{via} (start it, or fix --llm or "
+                                   f"llm.base_url{skip})")
         if warning is not None:
             warnings.append(warning)
     return warnings

@@ -135,3 +135,41 @@ def test_make_certs_rejects_bad_robot_count(tmp_path: Path) -> None:
     r = subprocess.run([str(ROOT / "deploy/make-certs.sh"), str(tmp_path / "c"), "many"],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "ROBOTS" in r.stderr
+
+
+def test_healthcheck_http_reaches_a_local_server_past_the_environments_proxy(monkeypatch) -> None:
+    # Docker may inject its proxy settings into a container: the probe of the container's own
+    # server (loopback) and of a compose service (one label) must not go to that proxy.
+    import http.server
+    import threading
+
+    class Models(http.server.BaseHTTPRequestHandler):
+        def do_GET(self) -> None:  # the standard library's name
+            self.send_response(200)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+
+        def log_message(self, *args) -> None:
+            pass
+
+    with socket.socket() as dead:  # a port nothing listens on: the proxy is down
+        dead.bind(("127.0.0.1", 0))
+        dead_port = dead.getsockname()[1]
+    for name in ("http_proxy", "no_proxy", "NO_PROXY"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("HTTP_PROXY", f"http://127.0.0.1:{dead_port}")
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Models)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        port = server.server_address[1]
+        assert healthcheck.http(f"http://127.0.0.1:{port}/v1/models", 2.0) is None
+        assert healthcheck.http(f"http://localhost:{port}/v1/models", 2.0) is None
+        # a dotted name does go through the proxy, which is down: one line, not healthy
+        err = healthcheck.http(f"http://llm.samalm.test:{port}/v1/models", 2.0)
+        assert err is not None and err.startswith("http http://llm.samalm.test") and "111" in err
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert [healthcheck._local(u) for u in ("http://llm:8080/v1", "http://[::1]:8/v1",
+                                            "http://10.1.2.3/v1")] == [True, True, False]

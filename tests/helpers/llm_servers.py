@@ -64,12 +64,12 @@ def embedded_llm_server(*, cache: bool = False, ready_timeout_s: float = 180.0) 
 
 def fake_stats(url: str) -> dict:
     """The fake server's counters (``GET /fake/stats``)."""
-    return httpx.get(url + "/fake/stats", timeout=5.0).json()
+    return httpx.get(url + "/fake/stats", timeout=5.0, trust_env=False).json()
 
 
 def fake_script(url: str, faults: list[str]) -> None:
     """Queue faults, one per following chat request."""
-    r = httpx.post(url + "/fake/script", json={"faults": faults}, timeout=5.0)
+    r = httpx.post(url + "/fake/script", json={"faults": faults}, timeout=5.0, trust_env=False)
     r.raise_for_status()
 
 

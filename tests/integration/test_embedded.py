@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
 import pytest
 
+from samalm.llm.embedded import free_port
 from samalm.sim.records import read_record
 
 
@@ -17,6 +19,13 @@ from samalm.sim.records import read_record
 def test_samalm_up_on_the_embedded_model(tmp_path):
     pytest.importorskip("llama_cpp")
     out = tmp_path / "out"
+    # A proxy set for pip, and down: the embedded server is on loopback and is reached
+    # directly (its readiness probe followed HTTP_PROXY before 2026-12-18, and timed out).
+    dead_proxy = f"http://127.0.0.1:{free_port()}"
+    env = {**os.environ, "HTTP_PROXY": dead_proxy, "HTTPS_PROXY": dead_proxy,
+           "ALL_PROXY": dead_proxy}
+    for name in ("http_proxy", "https_proxy", "all_proxy", "no_proxy", "NO_PROXY"):
+        env.pop(name, None)
     proc = subprocess.run(
         # One robot, one step, no re-query: a call takes 1-3 s on idle cores but minutes on
         # a loaded 2-core VM, so the deadlines are generous and the faithful (short) prompt
@@ -26,7 +35,7 @@ def test_samalm_up_on_the_embedded_model(tmp_path):
          "sim.robots=2", "--set", "profile=faithful", "--set", "critic.round_limit=0",
          "--set", "llm.timeout_s=400", "--set", "runtime.step_deadline_s=420",
          "--set", "runtime.round_deadline_s=420"],
-        capture_output=True, text=True, timeout=1200)
+        capture_output=True, text=True, timeout=1200, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["episodes"] == 1

@@ -1,0 +1,135 @@
+"""A forward HTTP proxy on 127.0.0.1 for tests: the lab proxy a client must go through.
+
+It takes plain-HTTP requests in absolute form (``POST http://llm.lab.test:8080/v1/... HTTP/1.1``,
+what a client sends to a proxy), records the host each asked for and its Proxy-Authorization,
+and passes the request on in origin form to **127.0.0.1** at the asked-for port, whatever the
+host name: the test can name an endpoint that does not resolve, and no byte leaves loopback.
+Responses must carry a Content-Length (the fake LLM server's and llama.cpp's do). No CONNECT
+(https): the endpoints under test are plain HTTP.
+
+It runs on its own event loop in a thread, so synchronous tests (a ``samalm up`` subprocess)
+and asynchronous ones use it alike.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import contextlib
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from urllib.parse import urlsplit
+
+__all__ = ["ProxyLog", "forward_proxy"]
+
+
+@dataclass
+class ProxyLog:
+    """What went through the proxy (read it after the calls; appended from its thread)."""
+
+    requests: list[tuple[str, str, str]] = field(default_factory=list)  # (method, host, path)
+    proxy_users: list[str | None] = field(default_factory=list)  # per request; None: no auth
+    refused: int = 0  # requests not in absolute form (a client that did not use the proxy)
+
+
+async def _read_head(reader: asyncio.StreamReader) -> tuple[str, list[tuple[str, str]]] | None:
+    try:
+        raw = await reader.readuntil(b"\r\n\r\n")
+    except (asyncio.IncompleteReadError, ConnectionError):
+        return None
+    lines = raw.decode("latin-1").split("\r\n")
+    headers = []
+    for line in lines[1:]:
+        if line:
+            name, _, value = line.partition(":")
+            headers.append((name.strip(), value.strip()))
+    return lines[0], headers
+
+
+def _length(headers: list[tuple[str, str]]) -> int:
+    return next((int(v) for k, v in headers if k.lower() == "content-length"), 0)
+
+
+def _user(headers: list[tuple[str, str]]) -> str | None:
+    value = next((v for k, v in headers if k.lower() == "proxy-authorization"), None)
+    if value is None or not value.startswith("Basic "):
+        return None
+    return base64.b64decode(value[6:]).decode().partition(":")[0]
+
+
+async def _serve(log: ProxyLog, reader: asyncio.StreamReader,
+                 writer: asyncio.StreamWriter) -> None:
+    upstream: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None
+    try:
+        while (head := await _read_head(reader)) is not None:
+            request_line, headers = head
+            method, target, version = request_line.split(" ", 2)
+            body = await reader.readexactly(_length(headers))
+            if not target.startswith("http://"):
+                log.refused += 1
+                writer.write(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n")
+                await writer.drain()
+                return
+            parts = urlsplit(target)
+            log.requests.append((method, parts.netloc, parts.path))
+            log.proxy_users.append(_user(headers))
+            if upstream is None:
+                upstream = await asyncio.open_connection("127.0.0.1", parts.port or 80)
+            up_reader, up_writer = upstream
+            path = parts.path + (f"?{parts.query}" if parts.query else "")
+            kept = [(k, v) for k, v in headers
+                    if not k.lower().startswith("proxy-") and k.lower() != "connection"]
+            out = f"{method} {path} {version}\r\n" + "".join(f"{k}: {v}\r\n" for k, v in kept)
+            up_writer.write(out.encode("latin-1") + b"Connection: keep-alive\r\n\r\n" + body)
+            await up_writer.drain()
+            answer = await _read_head(up_reader)
+            if answer is None:
+                return
+            status_line, answer_headers = answer
+            answer_body = await up_reader.readexactly(_length(answer_headers))
+            writer.write((status_line + "\r\n" + "".join(
+                f"{k}: {v}\r\n" for k, v in answer_headers) + "\r\n").encode("latin-1")
+                + answer_body)
+            await writer.drain()
+    except (ConnectionError, asyncio.IncompleteReadError, ValueError):
+        return
+    finally:
+        if upstream is not None:
+            upstream[1].close()
+        writer.close()
+
+
+@contextlib.contextmanager
+def forward_proxy() -> Iterator[tuple[str, ProxyLog]]:
+    """Run the proxy on a free loopback port: yields (``http://127.0.0.1:PORT``, its log)."""
+    log = ProxyLog()
+    loop = asyncio.new_event_loop()
+    started = threading.Event()
+    box: dict[str, object] = {}
+
+    async def start() -> None:
+        server = await asyncio.start_server(lambda r, w: _serve(log, r, w), "127.0.0.1", 0)
+        box["server"] = server
+        box["port"] = server.sockets[0].getsockname()[1]
+        started.set()
+
+    thread = threading.Thread(target=loop.run_forever, name="forward-proxy", daemon=True)
+    thread.start()
+    asyncio.run_coroutine_threadsafe(start(), loop).result(timeout=10)
+    started.wait(10)
+    try:
+        yield f"http://127.0.0.1:{box['port']}", log
+    finally:
+        async def stop() -> None:
+            server = box["server"]
+            server.close()  # type: ignore[attr-defined]
+            tasks = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+
+        asyncio.run_coroutine_threadsafe(stop(), loop).result(timeout=10)
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(10)
+        loop.close()

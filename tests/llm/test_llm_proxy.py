@@ -1,0 +1,124 @@
+"""The LLM client through the environment's proxy (HTTP_PROXY and the rest), over real HTTP.
+
+The proxy is tests/helpers/forward_proxy.py on 127.0.0.1; behind it the fake LLM server
+(TEST DOUBLE). The endpoint is named by a host that does not resolve (``llm.samalm.test``):
+only a request that went through the proxy reaches the fake, and nothing leaves loopback.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from samalm.config import load_config
+from samalm.deadline import Deadline
+from samalm.errors import ConfigError
+from samalm.llm.answers import ActorAnswer
+from samalm.llm.client import LLMClient
+from samalm.llm.embedded import free_port, wait_ready
+from samalm.llm.endpoint_check import EndpointUnusable, check_endpoints_async, endpoints_of
+from tests.helpers.forward_proxy import forward_proxy
+from tests.helpers.llm_servers import fake_llm_server, fake_stats
+from tests.llm.conftest import llm_cfg
+
+MSGS = [{"role": "user", "content": "Answer with a velocity."}]
+PROXY_VARS = ("http_proxy", "HTTP_PROXY", "https_proxy", "HTTPS_PROXY", "all_proxy",
+              "ALL_PROXY", "no_proxy", "NO_PROXY")
+
+
+@pytest.fixture
+def no_proxy_env(monkeypatch):
+    for name in PROXY_VARS:
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.delenv("SAMALM_LLM_API_KEY", raising=False)
+    return monkeypatch
+
+
+def _unresolvable(url: str) -> str:
+    return url.replace("127.0.0.1", "llm.samalm.test")
+
+
+@pytest.mark.parametrize("http", ["aiohttp", "httpcore"])
+async def test_calls_go_through_the_proxy_the_environment_names(fresh_fake, no_proxy_env, http):
+    with forward_proxy() as (proxy_url, seen):
+        no_proxy_env.setenv("HTTP_PROXY", proxy_url.replace("http://", "http://lab:pw@"))
+        url = _unresolvable(fresh_fake)
+        async with LLMClient(llm_cfg(url, http=http), name="r0") as client:
+            done = await client.complete(MSGS, ActorAnswer, Deadline.after(5))
+            models = await client.list_models(Deadline.after(5))
+            via = client.proxy
+    host = url.removeprefix("http://")
+    assert done.value is not None and models == ["samalm-fake"]
+    assert seen.requests == [("POST", host, "/v1/chat/completions"), ("GET", host, "/v1/models")]
+    assert seen.proxy_users == ["lab", "lab"]  # the proxy's user:password, as Basic auth
+    assert via is not None and via.variable == "HTTP_PROXY" and "pw" not in via.describe()
+
+
+async def test_a_loopback_endpoint_is_reached_directly_whatever_the_proxy(fresh_fake,
+                                                                         no_proxy_env):
+    # the embedded server is on loopback: an HTTP_PROXY set for pip must not take its calls
+    with forward_proxy() as (proxy_url, seen):
+        no_proxy_env.setenv("HTTP_PROXY", proxy_url)
+        no_proxy_env.setenv("ALL_PROXY", proxy_url)
+        async with LLMClient(llm_cfg(fresh_fake), name="r0") as client:
+            done = await client.complete(MSGS, ActorAnswer, Deadline.after(5))
+            via = client.proxy
+    assert done.value is not None and via is None
+    assert seen.requests == [] and fake_stats(fresh_fake)["chat_requests"] >= 1
+
+
+def test_the_embedded_servers_readiness_probe_ignores_the_proxy(fresh_fake, no_proxy_env):
+    # httpx's own get() took HTTP_PROXY for 127.0.0.1 too: a proxy set for pip made `samalm
+    # up` wait for an embedded server that was up, and time out
+    no_proxy_env.setenv("HTTP_PROXY", f"http://127.0.0.1:{free_port()}")  # a proxy that is down
+    wait_ready(fresh_fake, 5.0)  # returns: the fake answered GET /v1/models directly
+
+
+def test_a_proxy_the_client_cannot_speak_is_one_line(no_proxy_env):
+    no_proxy_env.setenv("ALL_PROXY", "socks5://127.0.0.1:1080")
+    with pytest.raises(ConfigError, match=r"^\$ALL_PROXY: the LLM client speaks to http:// and "
+                                          r"https:// proxies, not socks5:// \(set "
+                                          r"NO_PROXY=gpu\.lab\.test"):
+        LLMClient(llm_cfg("http://gpu.lab.test:8000/v1"), name="r0")
+    no_proxy_env.setenv("NO_PROXY", ".lab.test")  # the way past it that the line names
+    assert LLMClient(llm_cfg("http://gpu.lab.test:8000/v1"), name="r0").proxy is None
+
+
+async def test_the_endpoint_check_names_the_proxy_it_asked_through(no_proxy_env):
+    dead = f"http://127.0.0.1:{free_port()}"  # a proxy that is down
+    no_proxy_env.setenv("HTTPS_PROXY", dead)
+    cfg = load_config(None, None, ['llm.base_url="https://llm.samalm.test/v1"'])
+    with pytest.raises(EndpointUnusable) as info:
+        await check_endpoints_async(endpoints_of(cfg), wait_s=0.3)
+    line = str(info.value)
+    assert line.startswith("LLM endpoint https://llm.samalm.test/v1 (robots 0-2): ")
+    assert (f"; it was asked through the proxy {dead} from $HTTPS_PROXY, which "
+            "NO_PROXY=llm.samalm.test bypasses (start it") in line
+
+
+def test_samalm_up_reaches_its_llm_through_the_proxy(tmp_path, no_proxy_env):
+    # the check and every robot process take the proxy from the environment they inherit
+    with fake_llm_server(latency=0.0) as fake, forward_proxy() as (proxy_url, seen):
+        no_proxy_env.setenv("http_proxy", proxy_url)
+        proc = subprocess.run(
+            [sys.executable, "-m", "samalm.cli", "up", "--llm", _unresolvable(fake) + "/v1",
+             "--out", str(tmp_path / "up"), "--no-gif", "--set", 'llm.model="samalm-fake"',
+             "--set", "sim.time_limit=0.75"],
+            capture_output=True, text=True, timeout=300)
+        chats = fake_stats(fake)["chat_requests"]
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    paths = [path for _, _, path in seen.requests]
+    assert paths[0] == "/v1/models" and chats > 0
+    assert paths.count("/v1/chat/completions") == chats  # every call went through it
+    assert "LLM calls failed" not in proc.stdout + proc.stderr
+
+
+def test_proxy_env_docstring_examples() -> None:
+    import doctest
+
+    from samalm.llm import proxy_env
+
+    result = doctest.testmod(proxy_env)
+    assert result.attempted >= 10 and result.failed == 0
