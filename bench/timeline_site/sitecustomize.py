@@ -60,7 +60,7 @@ if _ROLE is not None:
     if _ROLE == "robot":
         import samalm.llm.client as _client
         import samalm.runtime.agent as _agent
-        import samalm.runtime.robot_role as _robot
+        import samalm.runtime.robot_node as _robot
 
         _on_obs = _robot.RobotNode._on_obs
         _world_text = _agent.RobotAgent.world_text

@@ -123,7 +123,7 @@ def summarize(record: Any, case: int | None = None) -> EpisodeSummary:
 def decision_figures(decisions: Iterable[Any]) -> dict[str, Any]:
     """Sum the LLM figures of a list of per-step decision traces.
 
-    The runtime's trace of one step (samalm.runtime.leader + sim_role) holds ``rounds`` (a list
+    The runtime's trace of one step (samalm.runtime.leader + sim_node) holds ``rounds`` (a list
     of ``{"round", "requested", "entries": [{"robot", "actor": ActorResult-as-dict,
     "critic": {...}}], "missed"}``), ``central`` (centralized: ``{"actor", "fallbacks"}``),
     ``rounds_trace`` (core's RoundTrace: per-round Z, ω, ``stop_reason``), ``sim_fallback``

@@ -8,8 +8,10 @@ Modules (one job each)::
     chain         pure chain order (leader = lowest alive id, then nearest neighbour)
     agent         one robot's world model, actor and local critic; the leader's planner
     leader        what the leader does in a step (rounds, global critic, fusion, decision)
-    robot_role    `samalm robot`: the chain protocol of one robot process
-    sim_role      `samalm sim`: the simulator process (lock-step and real-time)
+    robot_node    one robot: the chain protocol it speaks (the node, pure of the command line)
+    robot_role    `samalm robot`: one robot process (flags, its LLM client and transport)
+    sim_node      the simulator node: lock-step and real-time stepping, records, results
+    sim_role      `samalm sim`: the simulator process (flags, seeds, record paths)
     router_role   `samalm router`: a Zenoh router
     launcher      LocalStack (router + LLM) and run_episode (sim + robots of one episode)
     up            `samalm up`: the main job on one machine

@@ -1,7 +1,7 @@
 """What the current leader does within one step: collect rounds, critique, fuse, decide.
 
 ``lead_step(node, st)`` returns the joint action and the step's decision trace. The rounds
-themselves travel over the chain (:mod:`samalm.runtime.robot_role`); here the leader waits for
+themselves travel over the chain (:mod:`samalm.runtime.robot_node`); here the leader waits for
 a round's entries (bounded by the round and step deadlines), and, for ``samalm``, hands the
 loop to ``samalm.core.rounds.run_rounds`` with a ``propose_round`` that sends the re-query down
 the chain and waits for the bundles to come back up.
@@ -21,7 +21,7 @@ from samalm.runtime.messages import Entry, FeedbackWire, RequeryMsg
 from samalm.state import Observation, Velocity
 
 if TYPE_CHECKING:
-    from samalm.runtime.robot_role import RobotNode, RoundState, StepState
+    from samalm.runtime.robot_node import RobotNode, RoundState, StepState
 
 __all__ = ["collect", "entry_trace", "lead_step"]
 

@@ -133,7 +133,7 @@ def _actor(p: int, c: int, fallback: str | None = None) -> dict:
 
 
 def test_decision_figures_from_runtime_traces() -> None:
-    """The trace shape of samalm.runtime.leader/sim_role, figures hand-counted."""
+    """The trace shape of samalm.runtime.leader/sim_node, figures hand-counted."""
     samalm_step = {
         "step": 4, "method": "samalm",
         "rounds": [

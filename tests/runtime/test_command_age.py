@@ -12,7 +12,7 @@ from samalm.llm.fallback import fallback_velocity
 from samalm.runtime.command_age import CommandAges
 from samalm.runtime.messages import CmdMsg
 from samalm.runtime.pacing import decision_budget_s
-from samalm.runtime.sim_role import SimNode
+from samalm.runtime.sim_node import SimNode
 from samalm.state import Velocity
 
 REALTIME = ["method=samalm", "runtime.mode=realtime"]

@@ -30,7 +30,7 @@ from samalm.runtime.detail_merge import (
 )
 from samalm.runtime.leader import entry_trace
 from samalm.runtime.messages import Codec, DetailMsg, Entry
-from samalm.runtime.sim_role import TRACE_WAIT_S, SimNode
+from samalm.runtime.sim_node import TRACE_WAIT_S, SimNode
 from samalm.sim.env import CrowdEnv
 from samalm.state import Velocity
 

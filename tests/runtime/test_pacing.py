@@ -9,7 +9,7 @@ from samalm.config import load_config
 from samalm.errors import ConfigError
 from samalm.runtime.messages import CmdMsg
 from samalm.runtime.pacing import DecisionPacer, decision_budget_s
-from samalm.runtime.sim_role import SimNode
+from samalm.runtime.sim_node import SimNode
 from samalm.state import Velocity
 
 

@@ -6,7 +6,7 @@ import pytest
 
 from samalm.config import load_config
 from samalm.runtime.messages import CmdMsg
-from samalm.runtime.sim_role import SimNode
+from samalm.runtime.sim_node import SimNode
 from samalm.state import Velocity
 
 

@@ -3,7 +3,7 @@ directly)."""
 
 from samalm.config import load_config
 from samalm.runtime.messages import CmdMsg
-from samalm.runtime.sim_role import SimNode
+from samalm.runtime.sim_node import SimNode
 from samalm.state import Velocity
 
 CFG = load_config("fov360_h5_r3", overrides=["method=samalm", "runtime.mode=realtime"])
