@@ -556,6 +556,9 @@ def _transport_error(exc: httpx.HTTPError) -> LLMError:
     # but keeping them short keeps traces readable.
     if _dropped_under_aiohttp(exc):
         return LLMDropped(f"connection dropped: {type(exc.__cause__).__name__}")
+    status = _proxy_status(exc)
+    if status is not None:  # the proxy answered a CONNECT (https) with an error
+        return _http_error(status, "from the proxy")
     if isinstance(exc, httpx.TimeoutException) and not isinstance(exc, httpx.ConnectTimeout):
         return LLMTimeout(f"{type(exc).__name__} before the budget ran out")
     if isinstance(exc, httpx.ConnectError | httpx.ConnectTimeout):
@@ -565,7 +568,27 @@ def _transport_error(exc: httpx.HTTPError) -> LLMError:
     return LLMConnectError(f"transport error: {type(exc).__name__}")
 
 
+def _proxy_status(exc: httpx.HTTPError) -> int | None:
+    """The HTTP status a proxy refused a tunnel with, on either stack (else None).
+
+    >>> import httpx
+    >>> _proxy_status(httpx.ProxyError("407 Proxy Authentication Required"))
+    407
+    >>> _proxy_status(httpx.ProxyError("Cannot connect to host 127.0.0.1:3128")) is None
+    True
+    """
+    if not isinstance(exc, httpx.ProxyError):
+        return None
+    status = getattr(exc.__cause__, "status", None)  # aiohttp's ClientHttpProxyError
+    if isinstance(status, int):
+        return status
+    head = str(exc)[:4]  # httpcore's message is the proxy's status line
+    return int(head[:3]) if len(head) == 4 and head[:3].isdigit() and head[3] == " " else None
+
+
 def _http_error(status: int, detail: str) -> LLMHTTPError:
+    if status == 407:  # only a proxy sends it, and its body is about the proxy, if anything
+        detail = "from the proxy"
     err = LLMHTTPError(f"HTTP {status}: {' '.join(detail.split())[:160]}")
     err.status = status  # type: ignore[attr-defined]
     return err

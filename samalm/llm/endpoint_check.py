@@ -112,6 +112,10 @@ def verdict(endpoint: Endpoint, outcome: list[str] | LLMError) -> tuple[str | No
                 f"${env} (llm.api_key_env)" if env else
                 f"LLM endpoint {where} refused the call ({outcome}); llm.api_key_env names "
                 "the variable that holds its key"), None
+    if status == 407:
+        return (f"LLM endpoint {where}: the proxy wants credentials it was not given ("
+                f"{outcome}); they go in the proxy variable's URL, "
+                "http://user:password@host:port"), None
     if (status is not None and status < 500) or outcome.kind == "parse":
         return None, (f"{where} has no model list at GET /v1/models ({outcome}); not checked "
                       "(an OpenAI-compatible base URL usually ends in /v1)")

@@ -4,8 +4,10 @@ It takes plain-HTTP requests in absolute form (``POST http://llm.lab.test:8080/v
 what a client sends to a proxy), records the host each asked for and its Proxy-Authorization,
 and passes the request on in origin form to **127.0.0.1** at the asked-for port, whatever the
 host name: the test can name an endpoint that does not resolve, and no byte leaves loopback.
-Responses must carry a Content-Length (the fake LLM server's and llama.cpp's do). No CONNECT
-(https): the endpoints under test are plain HTTP.
+Responses must carry a Content-Length (the fake LLM server's and llama.cpp's do). With
+``require_user`` it answers a request without that user's Proxy-Authorization with HTTP 407,
+as a lab proxy does. A CONNECT (an https endpoint) gets that 407, or else 502: the endpoints
+behind it are plain HTTP, so there is nothing to tunnel to.
 
 It runs on its own event loop in a thread, so synchronous tests (a ``samalm up`` subprocess)
 and asynchronous ones use it alike.
@@ -31,6 +33,7 @@ class ProxyLog:
     requests: list[tuple[str, str, str]] = field(default_factory=list)  # (method, host, path)
     proxy_users: list[str | None] = field(default_factory=list)  # per request; None: no auth
     refused: int = 0  # requests not in absolute form (a client that did not use the proxy)
+    connects: list[str] = field(default_factory=list)  # CONNECT targets (host:port)
 
 
 async def _read_head(reader: asyncio.StreamReader) -> tuple[str, list[tuple[str, str]]] | None:
@@ -58,7 +61,11 @@ def _user(headers: list[tuple[str, str]]) -> str | None:
     return base64.b64decode(value[6:]).decode().partition(":")[0]
 
 
-async def _serve(log: ProxyLog, reader: asyncio.StreamReader,
+_407 = (b"HTTP/1.1 407 Proxy Authentication Required\r\nProxy-Authenticate: Basic "
+        b"realm=\"lab\"\r\nContent-Length: 0\r\n\r\n")
+
+
+async def _serve(log: ProxyLog, require_user: str | None, reader: asyncio.StreamReader,
                  writer: asyncio.StreamWriter) -> None:
     upstream: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = None
     try:
@@ -66,6 +73,13 @@ async def _serve(log: ProxyLog, reader: asyncio.StreamReader,
             request_line, headers = head
             method, target, version = request_line.split(" ", 2)
             body = await reader.readexactly(_length(headers))
+            denied = require_user is not None and _user(headers) != require_user
+            if method == "CONNECT":
+                log.connects.append(target)
+                writer.write(_407 if denied else
+                             b"HTTP/1.1 502 Bad Gateway\r\nContent-Length: 0\r\n\r\n")
+                await writer.drain()
+                return
             if not target.startswith("http://"):
                 log.refused += 1
                 writer.write(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n")
@@ -74,6 +88,10 @@ async def _serve(log: ProxyLog, reader: asyncio.StreamReader,
             parts = urlsplit(target)
             log.requests.append((method, parts.netloc, parts.path))
             log.proxy_users.append(_user(headers))
+            if denied:
+                writer.write(_407)
+                await writer.drain()
+                continue
             if upstream is None:
                 upstream = await asyncio.open_connection("127.0.0.1", parts.port or 80)
             up_reader, up_writer = upstream
@@ -101,7 +119,7 @@ async def _serve(log: ProxyLog, reader: asyncio.StreamReader,
 
 
 @contextlib.contextmanager
-def forward_proxy() -> Iterator[tuple[str, ProxyLog]]:
+def forward_proxy(require_user: str | None = None) -> Iterator[tuple[str, ProxyLog]]:
     """Run the proxy on a free loopback port: yields (``http://127.0.0.1:PORT``, its log)."""
     log = ProxyLog()
     loop = asyncio.new_event_loop()
@@ -109,7 +127,8 @@ def forward_proxy() -> Iterator[tuple[str, ProxyLog]]:
     box: dict[str, object] = {}
 
     async def start() -> None:
-        server = await asyncio.start_server(lambda r, w: _serve(log, r, w), "127.0.0.1", 0)
+        server = await asyncio.start_server(lambda r, w: _serve(log, require_user, r, w),
+                                            "127.0.0.1", 0)
         box["server"] = server
         box["port"] = server.sockets[0].getsockname()[1]
         started.set()

@@ -14,7 +14,7 @@ import pytest
 
 from samalm.config import load_config
 from samalm.deadline import Deadline
-from samalm.errors import ConfigError
+from samalm.errors import ConfigError, LLMHTTPError
 from samalm.llm.answers import ActorAnswer
 from samalm.llm.client import LLMClient
 from samalm.llm.embedded import free_port, wait_ready
@@ -115,10 +115,35 @@ def test_samalm_up_reaches_its_llm_through_the_proxy(tmp_path, no_proxy_env):
     assert "LLM calls failed" not in proc.stdout + proc.stderr
 
 
-def test_proxy_env_docstring_examples() -> None:
+@pytest.mark.parametrize("http", ["aiohttp", "httpcore"])
+async def test_a_proxy_that_wants_credentials_is_a_407_on_either_path(no_proxy_env, http):
+    # plain HTTP: the proxy's 407 is the answer to the request; https: it answers the CONNECT,
+    # which each stack raises as its own proxy error. Both are HTTP 407, never retried.
+    with forward_proxy(require_user="lab") as (proxy_url, seen):
+        no_proxy_env.setenv("HTTP_PROXY", proxy_url)
+        no_proxy_env.setenv("HTTPS_PROXY", proxy_url)
+        for url in ("http://llm.samalm.test:8080", "https://llm.samalm.test"):
+            async with LLMClient(llm_cfg(url, http=http, retries=2), name="r0") as client:
+                with pytest.raises(LLMHTTPError) as info:
+                    await client.complete(MSGS, ActorAnswer, Deadline.after(5))
+            assert info.value.status == 407 and str(info.value) == "HTTP 407: from the proxy"
+            assert client.stats.failures == {"http": 1} and client.stats.retries == 0, url
+        cfg = load_config(None, None, ['llm.base_url="https://llm.samalm.test/v1"',
+                                       f'llm.http="{http}"'])
+        with pytest.raises(EndpointUnusable) as check:
+            await check_endpoints_async(endpoints_of(cfg), wait_s=5.0)
+    assert len(seen.requests) == 1  # the http call, once: a 407 is not retried (retries=2)
+    assert seen.connects == ["llm.samalm.test:443"] * 2  # the https call, the check
+    assert ("the proxy wants credentials it was not given (HTTP 407: from the proxy); they go "
+            "in the proxy variable's URL") in str(check.value)
+
+
+def test_proxy_env_and_client_docstring_examples() -> None:
     import doctest
 
-    from samalm.llm import proxy_env
+    from samalm.llm import client, proxy_env
 
     result = doctest.testmod(proxy_env)
     assert result.attempted >= 10 and result.failed == 0
+    result = doctest.testmod(client)  # _split_credentials, _proxy_status
+    assert result.attempted >= 3 and result.failed == 0
