@@ -6,8 +6,8 @@ and passes the request on in origin form to **127.0.0.1** at the asked-for port,
 host name: the test can name an endpoint that does not resolve, and no byte leaves loopback.
 Responses must carry a Content-Length (the fake LLM server's and llama.cpp's do). With
 ``require_user`` it answers a request without that user's Proxy-Authorization with HTTP 407,
-as a lab proxy does. A CONNECT (an https endpoint) gets that 407, or else 502: the endpoints
-behind it are plain HTTP, so there is nothing to tunnel to.
+as a lab proxy does. A CONNECT (an https endpoint) gets that 407, or else a tunnel to
+127.0.0.1 at the asked-for port, where :func:`tls_front` can serve the TLS.
 
 It runs on its own event loop in a thread, so synchronous tests (a ``samalm up`` subprocess)
 and asynchronous ones use it alike.
@@ -18,12 +18,15 @@ from __future__ import annotations
 import asyncio
 import base64
 import contextlib
+import ssl
+import subprocess
 import threading
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from urllib.parse import urlsplit
 
-__all__ = ["ProxyLog", "forward_proxy"]
+__all__ = ["ProxyLog", "forward_proxy", "self_signed_cert", "tls_front"]
 
 
 @dataclass
@@ -76,9 +79,15 @@ async def _serve(log: ProxyLog, require_user: str | None, reader: asyncio.Stream
             denied = require_user is not None and _user(headers) != require_user
             if method == "CONNECT":
                 log.connects.append(target)
-                writer.write(_407 if denied else
-                             b"HTTP/1.1 502 Bad Gateway\r\nContent-Length: 0\r\n\r\n")
+                if denied:
+                    writer.write(_407)
+                    await writer.drain()
+                    return
+                up_reader, up_writer = await asyncio.open_connection(
+                    "127.0.0.1", int(target.rpartition(":")[2]))
+                writer.write(b"HTTP/1.1 200 Connection established\r\n\r\n")
                 await writer.drain()
+                await _pipe_both(reader, writer, up_reader, up_writer)
                 return
             if not target.startswith("http://"):
                 log.refused += 1
@@ -118,37 +127,88 @@ async def _serve(log: ProxyLog, require_user: str | None, reader: asyncio.Stream
         writer.close()
 
 
+async def _pipe(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    try:
+        while chunk := await reader.read(65536):
+            writer.write(chunk)
+            await writer.drain()
+    except ConnectionError:
+        pass
+    finally:
+        writer.close()
+
+
+async def _pipe_both(a_reader: asyncio.StreamReader, a_writer: asyncio.StreamWriter,
+                     b_reader: asyncio.StreamReader, b_writer: asyncio.StreamWriter) -> None:
+    await asyncio.gather(_pipe(a_reader, b_writer), _pipe(b_reader, a_writer))
+
+
+@contextlib.contextmanager
+def _serving(handler: Callable[[asyncio.StreamReader, asyncio.StreamWriter], Awaitable[None]],
+             tls: ssl.SSLContext | None = None) -> Iterator[int]:
+    """``handler`` on a free loopback port, on an event loop of its own in a thread; yields the
+    port. At the end the server closes and its connections are cancelled."""
+    loop = asyncio.new_event_loop()
+    thread = threading.Thread(target=loop.run_forever, name="test-net-helper", daemon=True)
+    thread.start()
+
+    async def start() -> asyncio.Server:
+        return await asyncio.start_server(handler, "127.0.0.1", 0, ssl=tls)
+
+    async def stop(server: asyncio.Server) -> None:
+        server.close()
+        tasks = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+
+    try:
+        server = asyncio.run_coroutine_threadsafe(start(), loop).result(timeout=10)
+        try:
+            yield server.sockets[0].getsockname()[1]
+        finally:
+            asyncio.run_coroutine_threadsafe(stop(server), loop).result(timeout=10)
+    finally:
+        loop.call_soon_threadsafe(loop.stop)
+        thread.join(10)
+        loop.close()
+
+
+@contextlib.contextmanager
+def tls_front(backend: str, cert: Path, key: Path) -> Iterator[int]:
+    """TLS on a free loopback port, passing the plain bytes on to ``backend`` (a base URL on
+    127.0.0.1): the https endpoint behind the proxy's tunnel. Yields the port."""
+    context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+    context.load_cert_chain(cert, key)
+    backend_port = urlsplit(backend).port
+
+    async def serve(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            up_reader, up_writer = await asyncio.open_connection("127.0.0.1", backend_port)
+        except OSError:
+            writer.close()
+            return
+        await _pipe_both(reader, writer, up_reader, up_writer)
+
+    with _serving(serve, context) as port:
+        yield port
+
+
+def self_signed_cert(folder: Path, host: str) -> tuple[Path, Path]:
+    """A certificate for ``host`` and its key (openssl, as deploy/make-certs.sh uses); the
+    certificate is its own CA, for ``SSL_CERT_FILE``."""
+    cert, key = folder / f"{host}.crt", folder / f"{host}.key"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1",
+                    "-keyout", str(key), "-out", str(cert), "-subj", f"/CN={host}",
+                    "-addext", f"subjectAltName=DNS:{host}"],
+                   check=True, capture_output=True, timeout=60)
+    return cert, key
+
+
 @contextlib.contextmanager
 def forward_proxy(require_user: str | None = None) -> Iterator[tuple[str, ProxyLog]]:
     """Run the proxy on a free loopback port: yields (``http://127.0.0.1:PORT``, its log)."""
     log = ProxyLog()
-    loop = asyncio.new_event_loop()
-    started = threading.Event()
-    box: dict[str, object] = {}
 
-    async def start() -> None:
-        server = await asyncio.start_server(lambda r, w: _serve(log, require_user, r, w),
-                                            "127.0.0.1", 0)
-        box["server"] = server
-        box["port"] = server.sockets[0].getsockname()[1]
-        started.set()
-
-    thread = threading.Thread(target=loop.run_forever, name="forward-proxy", daemon=True)
-    thread.start()
-    asyncio.run_coroutine_threadsafe(start(), loop).result(timeout=10)
-    started.wait(10)
-    try:
-        yield f"http://127.0.0.1:{box['port']}", log
-    finally:
-        async def stop() -> None:
-            server = box["server"]
-            server.close()  # type: ignore[attr-defined]
-            tasks = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
-            for task in tasks:
-                task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-
-        asyncio.run_coroutine_threadsafe(stop(), loop).result(timeout=10)
-        loop.call_soon_threadsafe(loop.stop)
-        thread.join(10)
-        loop.close()
+    with _serving(lambda r, w: _serve(log, require_user, r, w)) as port:
+        yield f"http://127.0.0.1:{port}", log

@@ -19,7 +19,7 @@ from samalm.llm.answers import ActorAnswer
 from samalm.llm.client import LLMClient
 from samalm.llm.embedded import free_port, wait_ready
 from samalm.llm.endpoint_check import EndpointUnusable, check_endpoints_async, endpoints_of
-from tests.helpers.forward_proxy import forward_proxy
+from tests.helpers.forward_proxy import forward_proxy, self_signed_cert, tls_front
 from tests.helpers.llm_servers import fake_llm_server, fake_stats
 from tests.llm.conftest import llm_cfg
 
@@ -54,6 +54,24 @@ async def test_calls_go_through_the_proxy_the_environment_names(fresh_fake, no_p
     assert seen.requests == [("POST", host, "/v1/chat/completions"), ("GET", host, "/v1/models")]
     assert seen.proxy_users == ["lab", "lab"]  # the proxy's user:password, as Basic auth
     assert via is not None and via.variable == "HTTP_PROXY" and "pw" not in via.describe()
+
+
+@pytest.mark.parametrize("http", ["aiohttp", "httpcore"])
+async def test_an_https_endpoint_is_reached_through_the_proxys_tunnel(fresh_fake, no_proxy_env,
+                                                                      tmp_path, http):
+    # api.openai.com behind a lab proxy: CONNECT, then TLS end to end (the proxy sees no
+    # request); the endpoint's certificate is trusted through SSL_CERT_FILE
+    cert, key = self_signed_cert(tmp_path, "llm.samalm.test")
+    with tls_front(fresh_fake, cert, key) as tls_port, forward_proxy() as (proxy_url, seen):
+        no_proxy_env.setenv("HTTPS_PROXY", proxy_url)
+        no_proxy_env.setenv("SSL_CERT_FILE", str(cert))
+        url = f"https://llm.samalm.test:{tls_port}"
+        async with LLMClient(llm_cfg(url, http=http), name="r0") as client:
+            done = await client.complete(MSGS, ActorAnswer, Deadline.after(10))
+            models = await client.list_models(Deadline.after(10))
+    assert done.value is not None and models == ["samalm-fake"]
+    assert seen.connects and set(seen.connects) == {f"llm.samalm.test:{tls_port}"}
+    assert seen.requests == []  # inside the tunnel: nothing the proxy can read
 
 
 async def test_a_loopback_endpoint_is_reached_directly_whatever_the_proxy(fresh_fake,
