@@ -28,7 +28,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     fake = sub.add_parser(
         "fake", help="TEST DOUBLE: a fake OpenAI-compatible server with scripted faults"
     )
-    from samalm.llm.fake import FAKE_DIALECTS, FAULTS
+    from samalm.llm.fake import FAKE_DIALECTS, FAKE_PARAMS, FAULTS
 
     fake.add_argument("--host", default="127.0.0.1")
     fake.add_argument("--port", type=int, default=0, help="0 = any free port (printed)")
@@ -38,6 +38,11 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     fake.add_argument("--slow-s", type=float, default=30.0, help="delay of the 'slow' fault")
     fake.add_argument("--slots", type=int, default=0,
                       help="chat requests served at once, the rest queued (0: no limit)")
+    fake.add_argument("--params", default="any", choices=FAKE_PARAMS,
+                      help="'reasoning': refuse max_tokens and temperature != 1 as OpenAI's "
+                      "reasoning models do")
+    fake.add_argument("--reasoning-tokens", type=int, default=0,
+                      help="tokens each answer spends reasoning first (default 0)")
     fake.add_argument("--api-key-env", default=None,
                       help="require 'Authorization: Bearer $VAR' (HTTP 401 otherwise)")
 
@@ -55,11 +60,14 @@ def _run_fake(args: argparse.Namespace) -> int:
         raise ConfigError("--latency and --slow-s must be >= 0")
     if args.slots < 0:
         raise ConfigError(f"--slots: must be >= 0 (0: no limit), got {args.slots}")
+    if args.reasoning_tokens < 0:
+        raise ConfigError(f"--reasoning-tokens: must be >= 0, got {args.reasoning_tokens}")
     if not 0 <= args.port < 65536:
         raise ConfigError(f"--port: must be in 0..65535 (0: any free port), got {args.port}")
     return asyncio.run(main_async(host=args.host, port=args.port, latency=args.latency,
                                   fault=args.fault, dialect=args.dialect, slow_s=args.slow_s,
-                                  api_key_env=args.api_key_env, slots=args.slots))
+                                  api_key_env=args.api_key_env, slots=args.slots,
+                                  params=args.params, reasoning_tokens=args.reasoning_tokens))
 
 
 def _run_serve(args: argparse.Namespace) -> int:

@@ -53,6 +53,8 @@ from samalm.errors import (
     LLMTimeout,
 )
 from samalm.llm.answers import answer_schema, schema_name
+from samalm.llm.param_compat import adapted_body, rejected_param
+from samalm.llm.param_compat import why as param_why
 from samalm.llm.parse import parse_answer
 from samalm.llm.proxy_env import proxy_for
 from samalm.logs import get_logger
@@ -62,6 +64,7 @@ __all__ = [
     "Completion",
     "LLMClient",
     "LLMDropped",
+    "LLMNoText",
     "LLMStats",
     "chat_url",
     "response_format",
@@ -77,6 +80,8 @@ _BACKOFF_S = 0.05  # first retry delay; doubled per retry, never past the budget
 # Process-wide memory of what "auto" found per endpoint, so every client of one server (the
 # robots of one process, the critic beside the actor) pays for the detection once.
 _DETECTED: dict[str, ConcreteDialect] = {}
+# The same for the parameters an endpoint refused, per endpoint and model (param_compat).
+_ADAPTED: dict[tuple[str, str], frozenset[str]] = {}
 
 
 class LLMDropped(LLMConnectError):
@@ -122,6 +127,7 @@ class LLMStats(msgspec.Struct):
     extracted: int = 0
     salvaged: int = 0
     dialect_switches: int = 0
+    param_adaptations: int = 0  # parameters the endpoint refused, changed and sent again
 
     def add_latency(self, seconds: float) -> None:
         self.latencies.append(seconds)
@@ -249,6 +255,7 @@ class LLMClient:
         self._dialect: ConcreteDialect = (
             _DETECTED.get(self.url, "json_schema") if cfg.dialect == "auto" else cfg.dialect
         )
+        self._adapted: frozenset[str] = _ADAPTED.get((self.url, cfg.model), frozenset())
         limits = httpx.Limits(max_connections=8, max_keepalive_connections=4)
         # A plain-HTTP endpoint never uses TLS; building the default SSL context costs
         # ~85 ms of CPU at every robot process start (perf benchmark).
@@ -376,6 +383,10 @@ class LLMClient:
                 attempt -= 1
                 self._next_dialect(rej.detail)
                 continue
+            except _ParamRejected as rej:
+                attempt -= 1  # as the dialect: refused before any generation, so not a retry
+                self._adapt(rej.adaptation)
+                continue
             except LLMError as exc:
                 if attempt > self.cfg.retries or not _retryable(exc):
                     raise
@@ -399,6 +410,8 @@ class LLMClient:
             "seed": self.cfg.seed,
             "stream": False,
         }
+        if self._adapted:
+            body = adapted_body(body, self._adapted)
         rf = _encoded_response_format(self._dialect, answer_type)
         if rf is not None:
             body["response_format"] = rf
@@ -416,6 +429,9 @@ class LLMClient:
                 and ("response_format" in detail or "json_schema" in detail)
             ):
                 raise _DialectRejected(detail)
+            adaptation = rejected_param(status, raw)
+            if adaptation is not None and adaptation not in self._adapted:
+                raise _ParamRejected(adaptation)
             raise _http_error(status, detail)
         try:
             data = msgspec.json.decode(raw, type=_ChatResponse)
@@ -424,6 +440,9 @@ class LLMClient:
         usage = (data.usage.prompt_tokens, data.usage.completion_tokens) if data.usage else (0, 0)
         self.stats.prompt_tokens += usage[0]
         self.stats.completion_tokens += usage[1]
+        if data.choices and data.choices[0].finish_reason == "length" and not (
+                data.choices[0].message.content or "").strip():
+            raise LLMNoText(_no_text_detail(data.usage))
         if not data.choices or data.choices[0].message.content is None:
             raise LLMParseError("response has no message content")
         choice = data.choices[0]
@@ -462,6 +481,39 @@ class LLMClient:
         _DETECTED[self.url] = new
         self.stats.dialect_switches += 1
 
+    def _adapt(self, adaptation: str) -> None:
+        self._adapted = self._adapted | {adaptation}
+        _ADAPTED[(self.url, self.cfg.model)] = self._adapted
+        self.stats.param_adaptations += 1
+        log.warning("llm_params_adapted", client=self.name, model=self.cfg.model,
+                    change=adaptation, why=param_why(adaptation))
+
+
+class LLMNoText(LLMParseError):
+    """The server cut the answer at its token limit before any text: sending the same call
+    again gets the same cut, so it is not retried."""
+
+    kind = "no_text"
+
+
+def _no_text_detail(usage: _Usage | None) -> str:
+    """The error of an answer cut before any text, with the reasoning tokens it spent.
+
+    >>> print(_no_text_detail(_Usage(completion_tokens=96, completion_tokens_details=_Details(90))))
+    cut at the token limit before any text (90 of 96 tokens were reasoning): raise llm.max_tokens
+    """
+    spent = ""
+    details = usage.completion_tokens_details if usage is not None else None
+    if usage is not None and details is not None and details.reasoning_tokens:
+        spent = f" ({details.reasoning_tokens} of {usage.completion_tokens} tokens were reasoning)"
+    return f"cut at the token limit before any text{spent}: raise llm.max_tokens"
+
+
+class _ParamRejected(Exception):
+    def __init__(self, adaptation: str) -> None:
+        super().__init__(adaptation)
+        self.adaptation = adaptation
+
 
 class _DialectRejected(Exception):
     def __init__(self, detail: str) -> None:
@@ -479,9 +531,14 @@ class _Choice(msgspec.Struct):
     finish_reason: str | None = None
 
 
+class _Details(msgspec.Struct):
+    reasoning_tokens: int = 0
+
+
 class _Usage(msgspec.Struct):
     prompt_tokens: int = 0
     completion_tokens: int = 0
+    completion_tokens_details: _Details | None = None
 
 
 class _ChatResponse(msgspec.Struct):
@@ -598,4 +655,4 @@ def _retryable(exc: LLMError) -> bool:
     if isinstance(exc, LLMHTTPError):
         status = getattr(exc, "status", 500)
         return status >= 500 or status in (408, 429)
-    return isinstance(exc, LLMConnectError | LLMParseError)
+    return isinstance(exc, LLMConnectError | LLMParseError) and not isinstance(exc, LLMNoText)

@@ -50,6 +50,13 @@ its Authorization scheme (with a Basic one's user name, never a password or key)
 with an LLM of its own speed, so one fake serves a team of heterogeneous LLMs
 (``samalm bench step --latencies``). Any other ``<seconds>`` is a 404.
 
+``--params reasoning`` mimics OpenAI's reasoning models (the o-series, GPT-5): a request with
+``max_tokens``, or with a ``temperature`` other than 1, gets HTTP 400 with the error body
+OpenAI's API sends (``unsupported_parameter`` / ``unsupported_value``);
+``max_completion_tokens`` is the limit it takes. ``--reasoning-tokens N`` makes each answer
+spend N reasoning tokens first, counted in ``usage.completion_tokens_details`` as OpenAI
+does: a limit of N or less gets no text, ``finish_reason="length"``.
+
 ``--slots K`` serves at most K chat requests at once, the rest waiting in arrival order, as
 a server with K sequences in its batch does (llama.cpp's ``--parallel``, vLLM's
 ``--max-num-seqs``): one LLM server shared by a team whose calls then come in waves. A
@@ -77,6 +84,29 @@ FAULTS = (
     "cutoff", "nan", "inf", "wrongtype", "huge", "bigbody", "slow", "drop", "cookie",
 )
 FAKE_DIALECTS = ("any", "json_schema", "json_object")
+FAKE_PARAMS = ("any", "reasoning")
+
+
+def _reasoning_refusal(req: dict[str, Any]) -> dict[str, Any] | None:
+    """OpenAI's HTTP 400 body for a reasoning model's call that sends what it refuses.
+
+    >>> _reasoning_refusal({"max_completion_tokens": 96, "temperature": 1}) is None
+    True
+    >>> _reasoning_refusal({"max_tokens": 96})["error"]["code"]
+    'unsupported_parameter'
+    """
+    if "max_tokens" in req:
+        return {"error": {"message": "Unsupported parameter: 'max_tokens' is not supported with "
+                          "this model. Use 'max_completion_tokens' instead.",
+                          "type": "invalid_request_error", "param": "max_tokens",
+                          "code": "unsupported_parameter"}}
+    temperature = req.get("temperature", 1)
+    if temperature != 1:
+        return {"error": {"message": f"Unsupported value: 'temperature' does not support "
+                          f"{temperature} with this model. Only the default (1) value is "
+                          "supported.", "type": "invalid_request_error",
+                          "param": "temperature", "code": "unsupported_value"}}
+    return None
 MODEL_ID = "samalm-fake"
 _MAX_BODY = 4_000_000
 _KEEP_FORMATS = 256
@@ -252,6 +282,7 @@ class FakeStats(msgspec.Struct):
     last_cookie: str | None = None  # the Cookie header of the last chat request
     last_auth_scheme: str | None = None  # "Basic" or "Bearer" of its Authorization header
     last_basic_user: str | None = None  # the user name of a Basic one (never the password)
+    param_refusals: int = 0  # HTTP 400s of --params reasoning
 
 
 class _Script(msgspec.Struct, forbid_unknown_fields=True):
@@ -264,7 +295,13 @@ class FakeLLMServer:
 
     def __init__(self, *, host: str = "127.0.0.1", port: int = 0, latency: float = 0.0,
                  fault: str = "none", dialect: str = "any", slow_s: float = 30.0,
-                 api_key: str | None = None, slots: int = 0) -> None:
+                 api_key: str | None = None, slots: int = 0, params: str = "any",
+                 reasoning_tokens: int = 0) -> None:
+        if params not in FAKE_PARAMS:
+            raise ValueError(f"unknown params {params!r}; expected one of {FAKE_PARAMS}")
+        if reasoning_tokens < 0:
+            raise ValueError(f"reasoning_tokens: must be >= 0, got {reasoning_tokens}")
+        self.params, self.reasoning_tokens = params, reasoning_tokens
         if slots < 0:
             raise ValueError(f"slots: must be >= 0 (0: no limit), got {slots}")
         if fault not in FAULTS:
@@ -386,6 +423,10 @@ class FakeLLMServer:
         if self.dialect == "json_schema" and rf_type == "json_object":
             return await _respond(writer, 400, {"error": {"message": (
                 "Invalid value for 'response_format.type': use 'json_schema'")}})
+        refusal = _reasoning_refusal(req) if self.params == "reasoning" else None
+        if refusal is not None:
+            self.stats.param_refusals += 1
+            return await _respond(writer, 400, refusal)
         fault = headers.get("x-fake-fault") or (self.script.popleft() if self.script
                                                   else self.fault)
         if fault not in FAULTS:
@@ -423,14 +464,23 @@ class FakeLLMServer:
         extra = "Set-Cookie: samalm-fake-replica=r1; Path=/\r\n" if fault == "cookie" else ""
         prompt_chars = sum(len(str(m.get("content", ""))) for m in req["messages"]
                            if isinstance(m, dict))
+        completion = max(1, len(content) // 4)
+        usage: dict[str, Any] = {"prompt_tokens": max(1, prompt_chars // 4)}
+        if self.reasoning_tokens:
+            limit = req.get("max_completion_tokens", req.get("max_tokens"))
+            spent = self.reasoning_tokens
+            if isinstance(limit, int) and limit <= spent:  # the limit ran out while reasoning
+                content, finish, completion, spent = "", "length", 0, limit
+            usage["completion_tokens_details"] = {"reasoning_tokens": spent}
+            completion += spent
+        usage["completion_tokens"] = completion
+        usage["total_tokens"] = usage["prompt_tokens"] + completion
         return await _respond(writer, 200, {
             "id": f"fake-{self.stats.chat_requests}", "object": "chat.completion",
             "model": str(req.get("model", MODEL_ID)),
             "choices": [{"index": 0, "message": {"role": "assistant", "content": content},
                          "finish_reason": finish}],
-            "usage": {"prompt_tokens": max(1, prompt_chars // 4),
-                      "completion_tokens": max(1, len(content) // 4),
-                      "total_tokens": max(1, prompt_chars // 4) + max(1, len(content) // 4)},
+            "usage": usage,
         }, extra)
 
 
@@ -506,12 +556,14 @@ async def _respond_raw(writer: asyncio.StreamWriter, status: int, payload: bytes
 
 
 async def main_async(*, host: str, port: int, latency: float, fault: str, dialect: str,
-                     slow_s: float, api_key_env: str | None, slots: int = 0) -> int:
+                     slow_s: float, api_key_env: str | None, slots: int = 0,
+                     params: str = "any", reasoning_tokens: int = 0) -> int:
     from samalm.runtime.procs import install_stop_signals
 
     api_key = os.environ.get(api_key_env, "") if api_key_env else None
     server = FakeLLMServer(host=host, port=port, latency=latency, fault=fault, dialect=dialect,
-                           slow_s=slow_s, api_key=api_key, slots=slots)
+                           slow_s=slow_s, api_key=api_key, slots=slots, params=params,
+                           reasoning_tokens=reasoning_tokens)
     bound = await server.start()
     # The test helper reads this line to learn the port (the server may bind port 0).
     print(f"samalm-fake-llm (TEST DOUBLE) listening on http://{host}:{bound}", flush=True)

@@ -159,7 +159,8 @@ async def _main(cfg: Config, llm: str | None, args: argparse.Namespace, out: Pat
     _print_summary(summary, cfg, llm)
     if args.json:
         print(msgspec.json.encode({k: summary[k] for k in
-                                   ("out", "episodes", "success_rate", "social_score")}).decode())
+                                   ("out", "episodes", "success_rate", "social_score",
+                                    "llm_calls", "llm_failures")}).decode())
     return 0 if all(e["status"] == "completed" for e in summary["per_episode"]) else 1
 
 

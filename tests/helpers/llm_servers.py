@@ -34,11 +34,14 @@ def fake_llm_server(
     api_key_env: str | None = None,
     env: dict[str, str] | None = None,
     slots: int = 0,
+    params: str = "any",
+    reasoning_tokens: int = 0,
 ) -> Iterator[str]:
     """Run ``samalm llm fake`` on a free port; yields its base URL (no ``/v1``)."""
     cmd = [sys.executable, "-m", "samalm.cli", "llm", "fake", "--port", "0",
            "--latency", str(latency), "--fault", fault, "--dialect", dialect,
-           "--slow-s", str(slow_s), "--slots", str(slots)]
+           "--slow-s", str(slow_s), "--slots", str(slots), "--params", params,
+           "--reasoning-tokens", str(reasoning_tokens)]
     if api_key_env:
         cmd += ["--api-key-env", api_key_env]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,

@@ -1,0 +1,89 @@
+"""An endpoint that refuses sampling parameters, as OpenAI's reasoning models do (the o-series,
+GPT-5): the client changes the body once and goes on. Over real HTTP against the fake LLM
+server (TEST DOUBLE) with ``--params reasoning``, which answers with OpenAI's error bodies.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from samalm.deadline import Deadline
+from samalm.llm.answers import ActorAnswer
+from samalm.llm.client import LLMClient, LLMNoText
+from tests.helpers.llm_servers import fake_llm_server, fake_stats
+from tests.llm.conftest import llm_cfg
+
+MSGS = [{"role": "user", "content": "Answer with a velocity."}]
+
+
+@pytest.mark.parametrize("http", ["aiohttp", "httpcore"])
+async def test_a_reasoning_model_gets_max_completion_tokens_and_no_temperature(http):
+    with fake_llm_server(params="reasoning") as url:
+        async with LLMClient(llm_cfg(url, http=http, max_tokens=64, retries=0),
+                             name="r0") as first:
+            done = await first.complete(MSGS, ActorAnswer, Deadline.after(5))
+            stats = first.stats
+        sent = fake_stats(url)
+        # another client of this process (a robot's critic, the next episode's actor) sends
+        # the changed body at once
+        async with LLMClient(llm_cfg(url, http=http, max_tokens=64), name="r1") as second:
+            again = await second.complete(MSGS, ActorAnswer, Deadline.after(5))
+            adapted_again = second.stats.param_adaptations
+        after = fake_stats(url)
+    assert done.value is not None and again.value is not None
+    # two refusals (max_tokens, then temperature), each sent again at once: no retry spent
+    assert (stats.param_adaptations, stats.retries, stats.ok) == (2, 0, 1)
+    assert sent["param_refusals"] == 2 and sent["chat_requests"] == 3
+    body = sent["last_request"]
+    assert body["max_completion_tokens"] == 64 and "max_tokens" not in body
+    assert "temperature" not in body and body["seed"] == 0
+    assert adapted_again == 0 and after["param_refusals"] == 2 and after["chat_requests"] == 4
+
+
+async def test_an_answer_cut_while_reasoning_is_one_error_that_says_why():
+    # the limit ran out in the reasoning: the same call again would be cut the same way
+    with fake_llm_server(params="reasoning", reasoning_tokens=200) as url:
+        async with LLMClient(llm_cfg(url, max_tokens=96, retries=2), name="r0") as client:
+            with pytest.raises(LLMNoText) as info:
+                await client.complete(MSGS, ActorAnswer, Deadline.after(5))
+            failures, retries = dict(client.stats.failures), client.stats.retries
+        async with LLMClient(llm_cfg(url, max_tokens=400), name="r1") as roomy:
+            done = await roomy.complete(MSGS, ActorAnswer, Deadline.after(5))
+        sent = fake_stats(url)
+    assert str(info.value) == ("cut at the token limit before any text (96 of 96 tokens were "
+                               "reasoning): raise llm.max_tokens")
+    assert failures == {"no_text": 1} and retries == 0
+    assert done.value is not None and done.completion_tokens > 200  # reasoning counted in
+    assert sent["chat_requests"] == 2 + 1 + 1  # two refusals, the cut call once, the roomy one
+
+
+def test_samalm_up_on_a_reasoning_model_runs_on_its_answers(tmp_path):
+    # Before, every call of such a run was an HTTP 400 and every robot drove on its fallback.
+    with fake_llm_server(params="reasoning") as url:
+        proc = subprocess.run(
+            [sys.executable, "-m", "samalm.cli", "up", "--llm", url + "/v1", "--out",
+             str(tmp_path / "up"), "--no-gif", "--json", "--set", 'llm.model="samalm-fake"',
+             "--set", "sim.time_limit=0.75"],
+            capture_output=True, text=True, timeout=300)
+        sent = fake_stats(url)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["llm_calls"] > 0 and summary["llm_failures"] == {}
+    # each of the 3 robot processes learns the two changes once, on its first call
+    assert sent["param_refusals"] == 2 * 3
+    assert sent["chat_requests"] == summary["llm_calls"] + sent["param_refusals"]
+
+
+def test_param_compat_docstring_examples() -> None:
+    import doctest
+
+    from samalm.llm import fake, param_compat
+
+    result = doctest.testmod(param_compat)
+    assert result.attempted >= 6 and result.failed == 0
+    result = doctest.testmod(fake)  # _reasoning_refusal among them
+    assert result.attempted >= 2 and result.failed == 0
