@@ -43,6 +43,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                       "reasoning models do")
     fake.add_argument("--reasoning-tokens", type=int, default=0,
                       help="tokens each answer spends reasoning first (default 0)")
+    fake.add_argument("--retry-after-s", type=float, default=0.3,
+                      help="the wait that the 'ratelimit' fault asks for (default 0.3)")
     fake.add_argument("--api-key-env", default=None,
                       help="require 'Authorization: Bearer $VAR' (HTTP 401 otherwise)")
 
@@ -56,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
 def _run_fake(args: argparse.Namespace) -> int:
     from samalm.llm.fake import main_async
 
-    if args.latency < 0 or args.slow_s < 0:
-        raise ConfigError("--latency and --slow-s must be >= 0")
+    if args.latency < 0 or args.slow_s < 0 or args.retry_after_s < 0:
+        raise ConfigError("--latency, --slow-s and --retry-after-s must be >= 0")
     if args.slots < 0:
         raise ConfigError(f"--slots: must be >= 0 (0: no limit), got {args.slots}")
     if args.reasoning_tokens < 0:
@@ -67,7 +69,8 @@ def _run_fake(args: argparse.Namespace) -> int:
     return asyncio.run(main_async(host=args.host, port=args.port, latency=args.latency,
                                   fault=args.fault, dialect=args.dialect, slow_s=args.slow_s,
                                   api_key_env=args.api_key_env, slots=args.slots,
-                                  params=args.params, reasoning_tokens=args.reasoning_tokens))
+                                  params=args.params, reasoning_tokens=args.reasoning_tokens,
+                                  retry_after_s=args.retry_after_s))
 
 
 def _run_serve(args: argparse.Namespace) -> int:

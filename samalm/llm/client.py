@@ -57,6 +57,7 @@ from samalm.llm.param_compat import adapted_body, rejected_param
 from samalm.llm.param_compat import why as param_why
 from samalm.llm.parse import parse_answer
 from samalm.llm.proxy_env import proxy_for
+from samalm.llm.retry_after import retry_after_s
 from samalm.logs import get_logger
 
 __all__ = [
@@ -391,6 +392,11 @@ class LLMClient:
                 if attempt > self.cfg.retries or not _retryable(exc):
                     raise
                 delay = min(_BACKOFF_S * 2 ** (attempt - 1), budget.remaining() / 4)
+                asked = getattr(exc, "retry_after_s", None)
+                if asked is not None:  # a rate limit's Retry-After (retry_after.py)
+                    if asked >= budget.remaining():
+                        raise _past_budget(exc, asked, budget.remaining()) from None
+                    delay = max(delay, asked)
                 self.stats.retries += 1
                 log.info("llm_retry", client=self.name, kind=exc.kind, attempt=attempt)
                 await asyncio.sleep(delay)
@@ -417,7 +423,7 @@ class LLMClient:
             body["response_format"] = rf
         timeout = max(0.01, budget.remaining())
         try:
-            status, raw = await self._send_chat(msgspec.json.encode(body), timeout)
+            status, raw, asked_wait = await self._send_chat(msgspec.json.encode(body), timeout)
         except httpx.HTTPError as exc:
             raise _transport_error(exc) from None
         if status != 200:
@@ -432,7 +438,9 @@ class LLMClient:
             adaptation = rejected_param(status, raw)
             if adaptation is not None and adaptation not in self._adapted:
                 raise _ParamRejected(adaptation)
-            raise _http_error(status, detail)
+            err = _http_error(status, detail)
+            err.retry_after_s = asked_wait  # type: ignore[attr-defined]
+            raise err
         try:
             data = msgspec.json.decode(raw, type=_ChatResponse)
         except msgspec.MsgspecError:
@@ -448,8 +456,10 @@ class LLMClient:
         choice = data.choices[0]
         return choice.message.content or "", choice.finish_reason or "", usage
 
-    async def _send_chat(self, content: bytes, timeout: float) -> tuple[int, bytes]:
-        """POST ``content`` to the chat URL through the client's transport: (status, body).
+    async def _send_chat(self, content: bytes, timeout: float
+                         ) -> tuple[int, bytes, float | None]:
+        """POST ``content`` to the chat URL through the client's transport: (status, body,
+        the wait a 429 or 503 asks for).
 
         httpx's client layers around a transport (the request built from the client's
         defaults, the auth and redirect flows, cookie adapters, event hooks) cost ~0.06 ms
@@ -470,7 +480,8 @@ class LLMClient:
             raw = await _read_limited(resp)
         finally:
             await resp.aclose()
-        return resp.status_code, raw
+        asked = retry_after_s(resp.headers) if resp.status_code in (429, 503) else None
+        return resp.status_code, raw, asked
 
     def _next_dialect(self, detail: str) -> None:
         i = DIALECTS.index(self._dialect)
@@ -648,6 +659,14 @@ def _http_error(status: int, detail: str) -> LLMHTTPError:
         detail = "from the proxy"
     err = LLMHTTPError(f"HTTP {status}: {' '.join(detail.split())[:160]}")
     err.status = status  # type: ignore[attr-defined]
+    return err
+
+
+def _past_budget(exc: LLMError, asked: float, left: float) -> LLMHTTPError:
+    """The refusal, saying that its Retry-After does not fit the budget (so no retry waits)."""
+    err = LLMHTTPError(f"{exc}; the server asks to wait {asked:.3g} s, more than the call's "
+                       f"{left:.3g} s left")
+    err.status = getattr(exc, "status", 429)  # type: ignore[attr-defined]
     return err
 
 

@@ -22,6 +22,8 @@ drops what was queued before):
 none            a valid answer
 http500         HTTP 500 with an error body
 http429         HTTP 429 (rate limited)
+ratelimit       HTTP 429 with ``Retry-After`` and ``retry-after-ms`` (``--retry-after-s``,
+                default 0.3), as OpenAI's rate limits answer
 http401         HTTP 401 (bad key)
 badbody         HTTP 200 whose body is not JSON
 garbage         content is prose without any JSON
@@ -82,6 +84,7 @@ __all__ = ["FAULTS", "FakeLLMServer", "answer_for", "main_async"]
 FAULTS = (
     "none", "http500", "http429", "http401", "badbody", "garbage", "prose", "truncated",
     "cutoff", "nan", "inf", "wrongtype", "huge", "bigbody", "slow", "drop", "cookie",
+    "ratelimit",
 )
 FAKE_DIALECTS = ("any", "json_schema", "json_object")
 FAKE_PARAMS = ("any", "reasoning")
@@ -296,12 +299,13 @@ class FakeLLMServer:
     def __init__(self, *, host: str = "127.0.0.1", port: int = 0, latency: float = 0.0,
                  fault: str = "none", dialect: str = "any", slow_s: float = 30.0,
                  api_key: str | None = None, slots: int = 0, params: str = "any",
-                 reasoning_tokens: int = 0) -> None:
+                 reasoning_tokens: int = 0, retry_after_s: float = 0.3) -> None:
         if params not in FAKE_PARAMS:
             raise ValueError(f"unknown params {params!r}; expected one of {FAKE_PARAMS}")
         if reasoning_tokens < 0:
             raise ValueError(f"reasoning_tokens: must be >= 0, got {reasoning_tokens}")
         self.params, self.reasoning_tokens = params, reasoning_tokens
+        self.retry_after_s = retry_after_s
         if slots < 0:
             raise ValueError(f"slots: must be >= 0 (0: no limit), got {slots}")
         if fault not in FAULTS:
@@ -457,6 +461,12 @@ class FakeLLMServer:
         if fault in ("http500", "http429", "http401"):
             code = int(fault[4:])
             return await _respond(writer, code, {"error": {"message": f"fake {fault}"}})
+        if fault == "ratelimit":
+            wait = self.retry_after_s
+            return await _respond(writer, 429, {"error": {
+                "message": "Rate limit reached for requests (fake)", "type": "requests",
+                "code": "rate_limit_exceeded"}},
+                f"Retry-After: {max(1, round(wait))}\r\nretry-after-ms: {round(wait * 1000)}\r\n")
         if fault == "badbody":
             return await _respond_raw(writer, 200, b"<html>fake bad gateway</html>", "text/html")
         answer = answer_for(answer_kind(req), req["messages"])
@@ -557,13 +567,14 @@ async def _respond_raw(writer: asyncio.StreamWriter, status: int, payload: bytes
 
 async def main_async(*, host: str, port: int, latency: float, fault: str, dialect: str,
                      slow_s: float, api_key_env: str | None, slots: int = 0,
-                     params: str = "any", reasoning_tokens: int = 0) -> int:
+                     params: str = "any", reasoning_tokens: int = 0,
+                     retry_after_s: float = 0.3) -> int:
     from samalm.runtime.procs import install_stop_signals
 
     api_key = os.environ.get(api_key_env, "") if api_key_env else None
     server = FakeLLMServer(host=host, port=port, latency=latency, fault=fault, dialect=dialect,
                            slow_s=slow_s, api_key=api_key, slots=slots, params=params,
-                           reasoning_tokens=reasoning_tokens)
+                           reasoning_tokens=reasoning_tokens, retry_after_s=retry_after_s)
     bound = await server.start()
     # The test helper reads this line to learn the port (the server may bind port 0).
     print(f"samalm-fake-llm (TEST DOUBLE) listening on http://{host}:{bound}", flush=True)

@@ -1,6 +1,7 @@
-"""An endpoint that refuses sampling parameters, as OpenAI's reasoning models do (the o-series,
-GPT-5): the client changes the body once and goes on. Over real HTTP against the fake LLM
-server (TEST DOUBLE) with ``--params reasoning``, which answers with OpenAI's error bodies.
+"""What a hosted API answers that a local server does not, over real HTTP against the fake
+LLM server (TEST DOUBLE): parameters refused as OpenAI's reasoning models refuse them (the
+o-series, GPT-5; ``--params reasoning`` answers with OpenAI's error bodies), answers cut while
+reasoning, and rate limits that say how long to wait (the ``ratelimit`` fault).
 """
 
 from __future__ import annotations
@@ -8,13 +9,15 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import pytest
 
 from samalm.deadline import Deadline
+from samalm.errors import LLMHTTPError
 from samalm.llm.answers import ActorAnswer
 from samalm.llm.client import LLMClient, LLMNoText
-from tests.helpers.llm_servers import fake_llm_server, fake_stats
+from tests.helpers.llm_servers import fake_llm_server, fake_script, fake_stats
 from tests.llm.conftest import llm_cfg
 
 MSGS = [{"role": "user", "content": "Answer with a velocity."}]
@@ -78,12 +81,41 @@ def test_samalm_up_on_a_reasoning_model_runs_on_its_answers(tmp_path):
     assert sent["chat_requests"] == summary["llm_calls"] + sent["param_refusals"]
 
 
-def test_param_compat_docstring_examples() -> None:
+def test_param_compat_and_retry_after_docstring_examples() -> None:
     import doctest
 
-    from samalm.llm import fake, param_compat
+    from samalm.llm import fake, param_compat, retry_after
 
     result = doctest.testmod(param_compat)
     assert result.attempted >= 6 and result.failed == 0
+    result = doctest.testmod(retry_after)
+    assert result.attempted >= 4 and result.failed == 0
     result = doctest.testmod(fake)  # _reasoning_refusal among them
     assert result.attempted >= 2 and result.failed == 0
+
+
+async def test_a_rate_limit_is_waited_out_as_the_server_asks(fresh_fake):
+    # OpenAI's 429 carries retry-after-ms (0.3 s here); the client's own backoff is 50 ms,
+    # which would spend its one retry inside the limit's window
+    fake_script(fresh_fake, ["ratelimit"])
+    async with LLMClient(llm_cfg(fresh_fake, retries=1), name="r0") as client:
+        t0 = time.monotonic()
+        done = await client.complete(MSGS, ActorAnswer, Deadline.after(5))
+        waited = time.monotonic() - t0
+        retries = client.stats.retries
+    assert done.value is not None and done.attempts == 2 and retries == 1
+    assert waited >= 0.3  # the asked-for wait, never less
+
+
+async def test_a_rate_limit_that_outlasts_the_budget_fails_at_once():
+    with fake_llm_server(retry_after_s=30.0) as url:
+        fake_script(url, ["ratelimit"])
+        async with LLMClient(llm_cfg(url, retries=3), name="r0") as client:
+            t0 = time.monotonic()
+            with pytest.raises(LLMHTTPError) as info:
+                await client.complete(MSGS, ActorAnswer, Deadline.after(5))
+            spent = time.monotonic() - t0
+        sent = fake_stats(url)
+    assert info.value.status == 429 and "the server asks to wait 30 s, more than the call's" \
+        in str(info.value)
+    assert sent["chat_requests"] == 1 and spent < 4.0  # no retry, no sleep into the budget
