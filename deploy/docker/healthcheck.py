@@ -52,6 +52,8 @@ def http(url: str, timeout: float) -> str | None:
 
 
 def _local(url: str) -> bool:
+    # samalm.llm.proxy_env's rule, written again because this probe runs on the standard
+    # library alone; tests/deploy/test_deploy_files.py holds the two to the same answers.
     host = (urllib.parse.urlsplit(url).hostname or "").lower().rstrip(".")
     if host == "localhost" or host.endswith(".localhost"):
         return True

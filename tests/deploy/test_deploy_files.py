@@ -171,5 +171,10 @@ def test_healthcheck_http_reaches_a_local_server_past_the_environments_proxy(mon
     finally:
         server.shutdown()
         server.server_close()
-    assert [healthcheck._local(u) for u in ("http://llm:8080/v1", "http://[::1]:8/v1",
-                                            "http://10.1.2.3/v1")] == [True, True, False]
+    from samalm.llm.proxy_env import _is_local
+
+    hosts = ["llm", "[::1]", "10.1.2.3", "localhost", "a.localhost", "127.9.9.9", "gpu.lab.org",
+             "LLM.", "[fd00::1]"]
+    probe = [healthcheck._local(f"http://{h}:8/v1") for h in hosts]
+    assert probe == [_is_local(h.strip("[]")) for h in hosts]  # the client's rule, the same
+    assert probe == [True, True, False, True, True, True, False, True, False]
