@@ -5,6 +5,12 @@ module             job
 =================  ============================================================================
 ``client``         :class:`LLMClient`: async ``/v1/chat/completions`` with structured output in
                    the server's dialect, a total deadline, bounded retries, per-robot counters
+``proxy_env``      the proxy an endpoint is reached through, from the environment as curl reads
+                   it (never for a local endpoint)
+``param_compat``   the sampling parameters an endpoint refused (OpenAI's reasoning models) and
+                   the request body without them
+``retry_after``    how long a rate-limited server asks the client to wait
+``endpoint_check`` ``GET /v1/models`` of every endpoint a run names, before the run
 ``answers``        the answer Structs (numbers first) and their JSON schemas
 ``parse``          answer text -> validated Struct, or ``LLMParseError``
 ``prompts``        every prompt text, versioned (``PROMPT_VERSION``), few-shot examples
