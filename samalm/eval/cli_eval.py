@@ -266,7 +266,7 @@ def _pictures(args: argparse.Namespace, cfg: Config, folder: EvalFolder, cases: 
 
 def _report(args: argparse.Namespace, folder: EvalFolder, cases: list[int], result) -> int:
     from samalm.eval.cli_table import emit
-    from samalm.eval.summary import llm_failure_note, sum_counts
+    from samalm.eval.summary import llm_adapted_note, llm_failure_note, sum_counts
     from samalm.eval.table import aggregate, json_payload, markdown
 
     summaries = [result.summaries[k] for k in cases if k in result.summaries]
@@ -285,6 +285,11 @@ def _report(args: argparse.Namespace, folder: EvalFolder, cases: list[int], resu
     note = llm_failure_note(sum(one.llm_calls for one in ran), failures)
     if note is not None:  # this run's episodes only: a resumed folder's were reported then
         print(f"samalm eval: warning: {note} (the records hold each call's error)",
+              file=sys.stderr)
+    note = llm_adapted_note(sum(one.llm_calls for one in ran),
+                            sum_counts(one.llm_adapted for one in ran))
+    if note is not None:
+        print(f"samalm eval: warning: {note} (each call's record says so: actor.adapted)",
               file=sys.stderr)
     if args.json:
         payload = json_payload([row])

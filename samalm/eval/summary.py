@@ -54,6 +54,9 @@ class EpisodeSummary(msgspec.Struct, kw_only=True):
     requery_rounds: int = 0  # rounds after the first (Algorithm 1's re-queries)
     fallbacks: int = 0
     llm_failures: dict[str, int] = {}  # failed actor calls by error kind (connect, timeout..)
+    # answered actor calls whose body the endpoint's refusals changed, by change
+    # (llm.param_compat: "no_temperature" means sampled at the server's default, not greedy)
+    llm_adapted: dict[str, int] = {}
     deadline_misses: int = 0
     missing_commands: int = 0
     shield_interventions: int = 0
@@ -137,6 +140,7 @@ def decision_figures(decisions: Iterable[Any]) -> dict[str, Any]:
                                step_wall_s=0.0)
     stops: dict[str, int] = {}
     failures: dict[str, int] = {}
+    adapted: dict[str, int] = {}
     for d in decisions:
         if not isinstance(d, Mapping):
             d = msgspec.to_builtins(d) if isinstance(d, msgspec.Struct) else {}
@@ -144,7 +148,7 @@ def decision_figures(decisions: Iterable[Any]) -> dict[str, Any]:
         rounds = _rounds_of(d)
         out["rounds"] += rounds
         out["requery_rounds"] += _int(d.get("requery_rounds"), max(rounds - 1, 0))
-        calls, p_tok, c_tok, fb, missed, latency = _trace_calls(d, failures)
+        calls, p_tok, c_tok, fb, missed, latency = _trace_calls(d, failures, adapted)
         out["llm_latency_s"] += latency
         out["step_wall_s"] += _num(_mapping(d.get("sim")).get("wait_s")) or 0.0
         for key, walked in (("llm_calls", calls), ("prompt_tokens", p_tok),
@@ -161,6 +165,7 @@ def decision_figures(decisions: Iterable[Any]) -> dict[str, Any]:
             stops[stop] = stops.get(stop, 0) + 1
     out["stop_reasons"] = stops
     out["llm_failures"] = failures
+    out["llm_adapted"] = adapted
     return out
 
 
@@ -196,6 +201,29 @@ def llm_failure_note(calls: int, failures: Mapping[str, int]) -> str | None:
     kinds = ", ".join(f"{k} {n}" for k, n in by_count)
     return (f"{failed} of the run's {max(calls, failed)} LLM calls failed ({kinds}); each was "
             "the robot's fallback velocity")
+
+
+def llm_adapted_note(calls: int, adapted: Mapping[str, int]) -> str | None:
+    """One line when the endpoint's refusals made a run's answers other than configured (None
+    otherwise): sampled at the server's temperature, or without the seed.
+
+    >>> print(llm_adapted_note(72, {"no_temperature": 70, "max_completion_tokens": 70}))
+    ... # doctest: +NORMALIZE_WHITESPACE
+    the endpoint refused llm.temperature, so 70 of the run's 72 LLM calls were sampled at its
+    default temperature: not greedy, not repeatable
+    >>> llm_adapted_note(72, {"max_completion_tokens": 70}) is None  # the same answers
+    True
+    """
+    parts = []
+    n = adapted.get("no_temperature", 0)
+    if n > 0:
+        parts.append(f"the endpoint refused llm.temperature, so {n} of the run's {max(calls, n)} "
+                     "LLM calls were sampled at its default temperature: not greedy, not "
+                     "repeatable")
+    n = adapted.get("no_seed", 0)
+    if n > 0:
+        parts.append(f"the endpoint refused llm.seed, so {n} LLM calls were sent without it")
+    return "; ".join(parts) or None
 
 
 def step_series(record: Any) -> list[StepPoint]:
@@ -292,10 +320,12 @@ def _tokens(call: Mapping) -> tuple[int, int]:
     return (_int(call.get("prompt_tokens"), 0), _int(call.get("completion_tokens"), 0))
 
 
-def _trace_calls(d: Mapping, failures: dict[str, int]) -> tuple[int, int, int, int, int, float]:
+def _trace_calls(d: Mapping, failures: dict[str, int], adapted: dict[str, int]
+                 ) -> tuple[int, int, int, int, int, float]:
     """(LLM calls, prompt and completion tokens, fallbacks, deadline misses, latency) of a step.
 
-    Each failed actor call is counted into ``failures`` by its error kind.
+    Each failed actor call is counted into ``failures`` by its error kind, and each changed
+    one into ``adapted`` by its changes.
     """
     calls = p_tok = c_tok = fallbacks = missed = 0
     latency = 0.0
@@ -312,6 +342,7 @@ def _trace_calls(d: Mapping, failures: dict[str, int]) -> tuple[int, int, int, i
                 p_tok, c_tok = p_tok + p, c_tok + c
                 fallbacks += 1 if actor.get("fallback_used") else 0
                 _count_failure(actor, failures)
+                _count_adapted(actor, adapted)
             critic = _mapping(e.get("critic"))
             if critic.get("messages"):  # the LLM/hybrid critic asked its model
                 calls += 1
@@ -324,6 +355,7 @@ def _trace_calls(d: Mapping, failures: dict[str, int]) -> tuple[int, int, int, i
             calls += 1
             latency += _num(actor.get("latency_s")) or 0.0
             _count_failure(actor, failures)
+            _count_adapted(actor, adapted)
             n = max(1, len(_mapping(central.get("actions"))))
             if "prompt_tokens" in central:  # the call's totals, when the runtime gives them
                 p, c = _tokens(central)
@@ -335,6 +367,13 @@ def _trace_calls(d: Mapping, failures: dict[str, int]) -> tuple[int, int, int, i
     missed += len(d.get("sim_fallback") or []) if isinstance(d.get("sim_fallback"), list) else 0
     missed += len(_mapping(d.get("sim_expired")))  # real time: too old to execute
     return calls, p_tok, c_tok, fallbacks, missed, latency
+
+
+def _count_adapted(actor: Mapping, adapted: dict[str, int]) -> None:
+    changes = actor.get("adapted")
+    for change in changes if isinstance(changes, list) else []:
+        if isinstance(change, str):
+            adapted[change] = adapted.get(change, 0) + 1
 
 
 def _count_failure(actor: Mapping, failures: dict[str, int]) -> None:

@@ -46,6 +46,9 @@ class ActorResult(msgspec.Struct, kw_only=True):
     clamped: bool = False
     how: str = ""
     prompt_version: str = PROMPT_VERSION
+    # The changes the endpoint's refusals made to the call (llm.param_compat), e.g.
+    # "no_temperature": the answer was sampled at the server's default, not greedily.
+    adapted: list[str] = []
 
 
 def result_trace(result: ActorResult, *, static_prompt: bool = False) -> dict[str, Any]:
@@ -55,6 +58,8 @@ def result_trace(result: ActorResult, *, static_prompt: bool = False) -> dict[st
     call of one prompt version) are left out and only the final user turn is kept.
     """
     out = msgspec.to_builtins(result)
+    if not result.adapted:
+        del out["adapted"]  # almost every call: the record keeps its keys as they were
     if not static_prompt and result.messages:
         out["messages"] = [result.messages[-1]]
     return out
@@ -123,4 +128,5 @@ class LLMActor:
             raw_action=Velocity(answer.vx, answer.vy),
             clamped=clamped,
             how=done.how,
+            adapted=list(done.adapted),
         )

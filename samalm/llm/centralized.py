@@ -71,7 +71,8 @@ class CentralizedActor:
             share_p = done.prompt_tokens // n + (done.prompt_tokens % n if i == 0 else 0)
             share_c = done.completion_tokens // n + (done.completion_tokens % n if i == 0 else 0)
             common = dict(messages=messages, answer_text=done.text, prompt_tokens=share_p,
-                          completion_tokens=share_c, latency_s=done.latency_s, how=done.how)
+                          completion_tokens=share_c, latency_s=done.latency_s, how=done.how,
+                          adapted=list(done.adapted))
             raw = by_id.get(rid)
             if raw is None:
                 out[rid] = ActorResult(

@@ -107,6 +107,7 @@ class Completion(msgspec.Struct, frozen=True):
     how: str = "json"
     finish_reason: str = ""
     dialect: str = ""
+    adapted: tuple[str, ...] = ()  # the body changes in effect (param_compat), sorted
 
 
 # Latencies kept for p50: the latest 1 000 to 2 000 successful calls. A robot calls its LLM
@@ -378,6 +379,7 @@ class LLMClient:
                     how=parsed.how,
                     finish_reason=finish,
                     dialect=self._dialect,
+                    adapted=tuple(sorted(self._adapted)),
                 )
             except _DialectRejected as rej:
                 # Not a retry: the request was refused for its form, before any generation.

@@ -81,6 +81,7 @@ def summarize(records: list[Any], out: Path) -> dict[str, Any]:
         "social_score": (sum(e["social_score"] for e in eps) / n) if n else 0.0,
         "llm_calls": sum(f["llm_calls"] for f in figures),
         "llm_failures": sum_counts(f["llm_failures"] for f in figures),
+        "llm_adapted": sum_counts(f["llm_adapted"] for f in figures),
         "per_episode": eps,
     }
 
@@ -160,7 +161,7 @@ async def _main(cfg: Config, llm: str | None, args: argparse.Namespace, out: Pat
     if args.json:
         print(msgspec.json.encode({k: summary[k] for k in
                                    ("out", "episodes", "success_rate", "social_score",
-                                    "llm_calls", "llm_failures")}).decode())
+                                    "llm_calls", "llm_failures", "llm_adapted")}).decode())
     return 0 if all(e["status"] == "completed" for e in summary["per_episode"]) else 1
 
 
@@ -251,9 +252,12 @@ def _print_summary(summary: dict[str, Any], cfg: Config, llm: str | None) -> Non
     print(f"success rate {summary['success_rate']:.2f}, mean social score "
           f"{summary['social_score']:.1f} over {summary['episodes']} episode(s)")
     print(f"results: {summary['out']}")
-    from samalm.eval.summary import llm_failure_note
+    from samalm.eval.summary import llm_adapted_note, llm_failure_note
 
     note = llm_failure_note(summary["llm_calls"], summary["llm_failures"])
     if note is not None:
         print(f"samalm up: warning: {note} (the robots' logs: {summary['out']}/logs)",
               file=sys.stderr)
+    note = llm_adapted_note(summary["llm_calls"], summary["llm_adapted"])
+    if note is not None:
+        print(f"samalm up: warning: {note}", file=sys.stderr)

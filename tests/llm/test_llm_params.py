@@ -17,6 +17,7 @@ from samalm.deadline import Deadline
 from samalm.errors import LLMHTTPError
 from samalm.llm.answers import ActorAnswer
 from samalm.llm.client import LLMClient, LLMNoText
+from samalm.sim.records import read_record
 from tests.helpers.llm_servers import fake_llm_server, fake_script, fake_stats
 from tests.llm.conftest import llm_cfg
 
@@ -75,10 +76,20 @@ def test_samalm_up_on_a_reasoning_model_runs_on_its_answers(tmp_path):
         sent = fake_stats(url)
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert summary["llm_calls"] > 0 and summary["llm_failures"] == {}
+    calls = summary["llm_calls"]
+    assert calls > 0 and summary["llm_failures"] == {}
     # each of the 3 robot processes learns the two changes once, on its first call
     assert sent["param_refusals"] == 2 * 3
-    assert sent["chat_requests"] == summary["llm_calls"] + sent["param_refusals"]
+    assert sent["chat_requests"] == calls + sent["param_refusals"]
+    # and the run says that its answers were not greedy: at the end, and in every call's record
+    assert summary["llm_adapted"] == {"max_completion_tokens": calls, "no_temperature": calls}
+    assert (f"samalm up: warning: the endpoint refused llm.temperature, so {calls} of the run's "
+            f"{calls} LLM calls were sampled at its default temperature: not greedy, not "
+            "repeatable") in proc.stderr
+    record = read_record(tmp_path / "up" / "episode_0.msgpack")
+    actors = [e["actor"] for d in record.decisions for r in d["rounds"] for e in r["entries"]]
+    assert actors and all(a["adapted"] == ["max_completion_tokens", "no_temperature"]
+                          for a in actors)
 
 
 def test_param_compat_and_retry_after_docstring_examples() -> None:
@@ -119,3 +130,18 @@ async def test_a_rate_limit_that_outlasts_the_budget_fails_at_once():
     assert info.value.status == 429 and "the server asks to wait 30 s, more than the call's" \
         in str(info.value)
     assert sent["chat_requests"] == 1 and spent < 4.0  # no retry, no sleep into the budget
+
+
+def test_an_eval_on_a_reasoning_model_says_its_answers_were_not_greedy(tmp_path, capsys):
+    # samalm eval, centralized (one call per decision): the table's row came from sampled
+    # answers, and the end of the command says so
+    from samalm.cli import main
+
+    with fake_llm_server(params="reasoning") as url:
+        rc = main(["eval", "--preset", "fov90_h5_r3", "--method", "centralized", "--cases", "0:1",
+                   "--llm", url, "--out", str(tmp_path / "runs"), "--no-progress", "--set",
+                   'llm.model="samalm-fake"', "--set", "sim.time_limit=0.75"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "samalm eval: warning: the endpoint refused llm.temperature, so " in err
+    assert "(each call's record says so: actor.adapted)" in err and "LLM calls failed" not in err

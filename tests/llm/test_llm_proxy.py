@@ -19,6 +19,7 @@ from samalm.llm.answers import ActorAnswer
 from samalm.llm.client import LLMClient
 from samalm.llm.embedded import free_port, wait_ready
 from samalm.llm.endpoint_check import EndpointUnusable, check_endpoints_async, endpoints_of
+from samalm.sim.records import read_record
 from tests.helpers.forward_proxy import forward_proxy, self_signed_cert, tls_front
 from tests.helpers.llm_servers import fake_llm_server, fake_stats
 from tests.llm.conftest import llm_cfg
@@ -131,6 +132,10 @@ def test_samalm_up_reaches_its_llm_through_the_proxy(tmp_path, no_proxy_env):
     assert paths[0] == "/v1/models" and chats > 0
     assert paths.count("/v1/chat/completions") == chats  # every call went through it
     assert "LLM calls failed" not in proc.stdout + proc.stderr
+    # a call the endpoint took as it was sent leaves the record's keys as they were
+    record = read_record(tmp_path / "up" / "episode_0.msgpack")
+    actors = [e["actor"] for d in record.decisions for r in d["rounds"] for e in r["entries"]]
+    assert actors and not any("adapted" in a for a in actors)
 
 
 @pytest.mark.parametrize("http", ["aiohttp", "httpcore"])
