@@ -19,6 +19,7 @@ from collections.abc import Iterable
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
+from urllib.parse import urlsplit
 
 import msgspec
 
@@ -69,6 +70,28 @@ def _require(cond: bool, key: str, msg: str) -> None:
     if not cond:
         # msgspec turns a ValueError from __post_init__ into a ValidationError with the path.
         raise ValueError(f"{key}: {msg}")
+
+
+def _url_problem(url: str) -> str | None:
+    """Why ``url`` cannot be an endpoint, found here rather than at the first call.
+
+    >>> _url_problem("http://h:port/v1")
+    "Port could not be cast to integer value as 'port'"
+    >>> _url_problem("http:///v1"), _url_problem("http://h:0"), _url_problem("http://h:1")
+    ('no host', 'port 0', None)
+    """
+    if not url:
+        return None
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError as exc:
+        return str(exc)
+    if not parts.hostname:
+        return "no host"
+    if port == 0:
+        return "port 0"
+    return None
 
 
 class SimConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
@@ -190,6 +213,8 @@ class LLMConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     def __post_init__(self) -> None:
         _require(self.base_url == "" or self.base_url.startswith(("http://", "https://")),
                  "llm.base_url", "must start with http:// or https:// (or be empty)")
+        problem = _url_problem(self.base_url)
+        _require(problem is None, "llm.base_url", f"not a URL ({problem})")
         _require(0.0 <= self.temperature <= 2.0, "llm.temperature", "must be in [0, 2]")
         _require(self.max_tokens >= 8, "llm.max_tokens", "must be >= 8")
         _require(self.timeout_s > 0, "llm.timeout_s", "must be > 0")

@@ -7,12 +7,13 @@ be shared (records are 0644 and committed as results), so they get it through he
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
-from urllib.parse import urlsplit, urlunsplit
+from urllib.parse import SplitResult, parse_qsl, urlencode, urlsplit, urlunsplit
 
 import msgspec
 
-__all__ = ["redact_url", "redact_urls", "redacted_config"]
+__all__ = ["mask_url", "masked_config", "redact_url", "redact_urls", "redacted_config"]
 
 
 def redact_url(url: str | None) -> str:
@@ -20,16 +21,16 @@ def redact_url(url: str | None) -> str:
 
     >>> redact_url("https://bob:pw@proxy.example:8443/v1?token=t")
     'https://proxy.example:8443/v1'
+    >>> redact_url("http://h:port/v1"), redact_url("http://u:p@[::1]:80/v1")
+    ('<unparsable url>', 'http://[::1]:80/v1')
     """
     if not url:
         return ""
     try:
         parts = urlsplit(url)
+        host = _host_port(parts)
     except ValueError:
         return "<unparsable url>"
-    host = parts.hostname or ""
-    if parts.port:
-        host = f"{host}:{parts.port}"
     return urlunsplit((parts.scheme, host, parts.path, "", ""))
 
 
@@ -38,6 +39,33 @@ def redact_urls(text: str | None) -> str:
     if not text:
         return ""
     return ",".join(redact_url(u.strip()) for u in text.split(","))
+
+
+def mask_url(url: str | None) -> str:
+    """An endpoint URL with its secrets starred, but still visible as present.
+
+    This is for what a person reads to check a configuration (``samalm config``). Unlike
+    :func:`redact_url` it keeps the user name and the query's keys, so that one can see the
+    credentials were merged in, and the output is still safe to paste into a bug report.
+
+    >>> mask_url("https://bob:pw@proxy.example:8443/v1?token=t&x=")
+    'https://bob:***@proxy.example:8443/v1?token=***&x=***'
+    >>> mask_url("http://127.0.0.1:8080/v1")
+    'http://127.0.0.1:8080/v1'
+    """
+    if not url:
+        return ""
+    try:
+        parts = urlsplit(url)
+        host = _host_port(parts)
+    except ValueError:
+        return "<unparsable url>"
+    if parts.username is not None:
+        secret = ":***" if parts.password is not None else ""
+        host = f"{parts.username}{secret}@{host}"
+    query = urlencode([(k, "***") for k, _ in parse_qsl(parts.query, keep_blank_values=True)],
+                      safe="*")
+    return urlunsplit((parts.scheme, host, parts.path, query, ""))
 
 
 def redacted_config(cfg: Any) -> dict[str, Any]:
@@ -50,8 +78,32 @@ def redacted_config(cfg: Any) -> dict[str, Any]:
     >>> data["llm"]["base_url"], data["robot_llm"][1]["base_url"]
     ('http://h:1/v1', 'http://g:2')
     """
+    return _with_urls(cfg, redact_url)
+
+
+def masked_config(cfg: Any) -> dict[str, Any]:
+    """A Config as plain data, each endpoint's secrets starred by :func:`mask_url`.
+
+    >>> from samalm.config import load_config
+    >>> cfg = load_config(None, None, ['robot_llm.1.base_url="http://v:pw@g:2"'])
+    >>> masked_config(cfg)["robot_llm"][1]["base_url"]
+    'http://v:***@g:2'
+    """
+    return _with_urls(cfg, mask_url)
+
+
+def _host_port(parts: SplitResult) -> str:
+    host = parts.hostname or ""
+    if ":" in host:  # an IPv6 address, which urlsplit hands back without its brackets
+        host = f"[{host}]"
+    if parts.port:  # raises ValueError on a port that is not a number
+        host = f"{host}:{parts.port}"
+    return host
+
+
+def _with_urls(cfg: Any, rewrite: Callable[[str | None], str]) -> dict[str, Any]:
     data = msgspec.to_builtins(cfg)
-    data["llm"]["base_url"] = redact_url(data["llm"].get("base_url"))
+    data["llm"]["base_url"] = rewrite(data["llm"].get("base_url"))
     for sub in (data.get("robot_llm") or {}).values():
-        sub["base_url"] = redact_url(sub.get("base_url"))
+        sub["base_url"] = rewrite(sub.get("base_url"))
     return data

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -113,6 +114,8 @@ def test_unknown_preset() -> None:
         ["config", "--set", "sim.robots=0"],
         ["config", "--set", "garbage-without-equals"],
         ["config", "--no-such-flag"],
+        ["config", "--set", 'llm.base_url="http://llm:port/v1"'],
+        ["config", "--set", 'robot_llm.2.base_url="http:///v1"'],
     ],
 )
 def test_cli_rejects_bad_input_with_status_2(argv: list[str]) -> None:
@@ -131,3 +134,28 @@ def test_cli_prints_valid_config() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert '"humans": 10' in proc.stdout
+
+
+def test_cli_config_stars_endpoint_secrets_unless_asked() -> None:
+    url = "http://bob:s3cret@llm.example:8000/v1?token=t0k"
+    argv = [sys.executable, "-m", "samalm.cli", "config", "--set", f'llm.base_url="{url}"',
+            "--set", f'robot_llm.1.base_url="{url}"']
+    shown = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+    assert shown.returncode == 0, shown.stderr
+    data = json.loads(shown.stdout)
+    masked = "http://bob:***@llm.example:8000/v1?token=***"
+    assert data["llm"]["base_url"] == masked
+    assert data["robot_llm"]["1"]["base_url"] == masked
+    assert "s3cret" not in shown.stdout and "t0k" not in shown.stdout
+    whole = subprocess.run([*argv, "--show-secrets"], capture_output=True, text=True, timeout=60)
+    assert whole.returncode == 0, whole.stderr
+    assert json.loads(whole.stdout)["llm"]["base_url"] == url
+
+
+def test_config_doctests() -> None:
+    import doctest
+
+    import samalm.config
+
+    result = doctest.testmod(samalm.config)
+    assert result.attempted >= 3 and result.failed == 0
