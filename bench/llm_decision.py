@@ -35,7 +35,7 @@ from samalm.config import LLMConfig
 from samalm.core.world_model import build_world_model, render_text
 from samalm.deadline import Deadline
 from samalm.llm.actor import LLMActor
-from samalm.llm.client import LLMClient, chat_url
+from samalm.llm.client import LLMClient, endpoint_url
 from samalm.llm.embedded import EmbeddedServer
 from samalm.llm.prompts import actor_messages
 from samalm.logs import configure_logging
@@ -118,7 +118,7 @@ def _prefill(url: str, texts: list[tuple[Observation, str]], *, salt: bool) -> l
                 msgs[0] = {"role": "system", "content": f"[run {time.time_ns()}-{k}] "
                            + msgs[0]["content"]}
             t0 = time.monotonic()
-            r = http.post(chat_url(url), json={"messages": msgs, "max_tokens": 1,
+            r = http.post(endpoint_url(url), json={"messages": msgs, "max_tokens": 1,
                                                "temperature": 0.0})
             r.raise_for_status()
             out.append(time.monotonic() - t0)

@@ -63,6 +63,14 @@ def _local(url: str) -> bool:
         return "." not in host
 
 
+def models_url(base_url: str) -> str:
+    """The model list of a base URL, by the LLM client's rule (samalm.llm.client.endpoint_url):
+    the route after the URL's path, and ``/v1`` first where it has none."""
+    parts = urllib.parse.urlsplit(base_url)
+    path = parts.path.rstrip("/") or "/v1"
+    return urllib.parse.urlunsplit((parts.scheme, parts.netloc, f"{path}/models", parts.query, ""))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("kind", choices=["tcp", "http", "llm"])
@@ -75,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         port = os.environ.get("SAMALM_LLM_PORT", "8080")
         base = (os.environ.get("SAMALM_LLM_URL") if external else None) or \
             f"http://127.0.0.1:{port}/v1"
-        err = http(base.rstrip("/") + "/models", args.timeout)
+        err = http(models_url(base), args.timeout)
     elif args.target is None:
         p.error(f"{args.kind} needs a target")
     else:

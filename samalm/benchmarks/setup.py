@@ -167,12 +167,12 @@ def robot_latencies(latencies: list[float], robots: int) -> list[float]:
 
 
 def with_robot_latencies(cfg: Config, url: str, latencies: list[float]) -> Config:
-    """``cfg`` with robot i's LLM at the fake server's ``/lat/<latencies[i]>`` route (pure):
+    """``cfg`` with robot i's LLM at the fake server's ``/lat/<latencies[i]>/v1`` route (pure):
     one fake server (TEST DOUBLE) plays a team of LLMs of different speeds."""
     import msgspec
 
     per = robot_latencies(latencies, cfg.sim.robots)
-    llms = {r: msgspec.structs.replace(cfg.llm_for(r), base_url=f"{url.rstrip('/')}/lat/{x:g}")
+    llms = {r: msgspec.structs.replace(cfg.llm_for(r), base_url=f"{url.rstrip('/')}/lat/{x:g}/v1")
             for r, x in enumerate(per)}
     return msgspec.structs.replace(cfg, robot_llm=llms)
 

@@ -45,6 +45,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                       help="tokens each answer spends reasoning first (default 0)")
     fake.add_argument("--retry-after-s", type=float, default=0.3,
                       help="the wait that the 'ratelimit' fault asks for (default 0.3)")
+    fake.add_argument("--base-path", default="/v1",
+                      help="the API's path: /v1/models, /v1/chat/completions by default")
     fake.add_argument("--api-key-env", default=None,
                       help="require 'Authorization: Bearer $VAR' (HTTP 401 otherwise)")
 
@@ -64,13 +66,16 @@ def _run_fake(args: argparse.Namespace) -> int:
         raise ConfigError(f"--slots: must be >= 0 (0: no limit), got {args.slots}")
     if args.reasoning_tokens < 0:
         raise ConfigError(f"--reasoning-tokens: must be >= 0, got {args.reasoning_tokens}")
+    if not args.base_path.startswith("/"):
+        raise ConfigError(f"--base-path: must start with '/', got {args.base_path!r}")
     if not 0 <= args.port < 65536:
         raise ConfigError(f"--port: must be in 0..65535 (0: any free port), got {args.port}")
     return asyncio.run(main_async(host=args.host, port=args.port, latency=args.latency,
                                   fault=args.fault, dialect=args.dialect, slow_s=args.slow_s,
                                   api_key_env=args.api_key_env, slots=args.slots,
                                   params=args.params, reasoning_tokens=args.reasoning_tokens,
-                                  retry_after_s=args.retry_after_s))
+                                  retry_after_s=args.retry_after_s,
+                                  base_path=args.base_path))
 
 
 def _run_serve(args: argparse.Namespace) -> int:

@@ -35,6 +35,7 @@ import math
 import os
 import time
 from typing import Any, Literal
+from urllib.parse import urlsplit, urlunsplit
 
 from samalm.lean_imports import hidden
 
@@ -59,6 +60,7 @@ from samalm.llm.parse import parse_answer
 from samalm.llm.proxy_env import proxy_for
 from samalm.llm.retry_after import retry_after_s
 from samalm.logs import get_logger
+from samalm.redact import redact_url
 
 __all__ = [
     "DIALECTS",
@@ -67,7 +69,7 @@ __all__ = [
     "LLMDropped",
     "LLMNoText",
     "LLMStats",
-    "chat_url",
+    "endpoint_url",
     "response_format",
 ]
 
@@ -151,18 +153,26 @@ class LLMStats(msgspec.Struct):
         return out
 
 
-def chat_url(base_url: str) -> str:
-    """``http://h:p`` or ``http://h:p/v1`` (the OpenAI convention) -> ``.../v1/chat/completions``.
+def endpoint_url(base_url: str, route: str = "chat/completions") -> str:
+    """The URL of ``route`` (``chat/completions``, ``models``) of an OpenAI-compatible base URL.
 
-    >>> chat_url("http://127.0.0.1:8080")
+    As in the OpenAI SDK, the route goes after the base URL's path, whatever that path is
+    (``.../v1``; Gemini's ``.../v1beta/openai``). A URL with no path gets ``/v1`` first, the
+    convention of llama.cpp, vLLM and Ollama, so that ``http://gpu-box:8000`` works too. A
+    query string (``?api-version=``) stays at the end.
+
+    >>> endpoint_url("http://127.0.0.1:8080")
     'http://127.0.0.1:8080/v1/chat/completions'
-    >>> chat_url("https://api.example.com/v1/")
-    'https://api.example.com/v1/chat/completions'
+    >>> endpoint_url("https://api.example.com/v1/", "models")
+    'https://api.example.com/v1/models'
+    >>> endpoint_url("https://generativelanguage.googleapis.com/v1beta/openai/")
+    'https://generativelanguage.googleapis.com/v1beta/openai/chat/completions'
+    >>> endpoint_url("https://r.openai.azure.com/openai/v1?api-version=preview")
+    'https://r.openai.azure.com/openai/v1/chat/completions?api-version=preview'
     """
-    base = base_url.rstrip("/")
-    if not base.endswith("/v1"):
-        base += "/v1"
-    return base + "/chat/completions"
+    parts = urlsplit(base_url)
+    path = parts.path.rstrip("/") or "/v1"
+    return urlunsplit((parts.scheme, parts.netloc, f"{path}/{route}", parts.query, ""))
 
 
 def response_format(dialect: ConcreteDialect, answer_type: type) -> dict[str, Any] | None:
@@ -251,7 +261,8 @@ class LLMClient:
             headers["Authorization"] = basic
         self.cfg = cfg
         self.name = name
-        self.url = chat_url(url)  # without the credentials: it names the client in logs
+        self.url = endpoint_url(url)  # without the credentials: it names the client in logs
+        self._models_url = endpoint_url(url, "models")
         self._chat_url = httpx.URL(self.url)  # parsed once: httpx re-parses a str per call
         self.stats = LLMStats()
         self._dialect: ConcreteDialect = (
@@ -269,7 +280,8 @@ class LLMClient:
             transport = (_aiohttp_transport(verify, limits, proxy) if cfg.http == "aiohttp"
                          else httpx.AsyncHTTPTransport(verify=verify, limits=limits, proxy=proxy))
             if self.proxy is not None:
-                log.info("llm_proxy", client=name, url=self.url, via=self.proxy.describe())
+                log.info("llm_proxy", client=name, url=redact_url(self.url),
+                         via=self.proxy.describe())
         self._transport = transport
         self._http = _AsyncClient(  # owns the transport; the chat call goes to it directly
             headers=headers,
@@ -337,7 +349,7 @@ class LLMClient:
 
     async def list_models(self, deadline: Deadline) -> list[str]:
         """``GET /v1/models`` ids; raises LLMError like :meth:`complete` (readiness checks)."""
-        url = self.url.rsplit("/chat/completions", 1)[0] + "/models"
+        url = self._models_url
         try:
             async with asyncio.timeout(deadline.remaining()):
                 resp = await self._http.get(url, timeout=max(0.01, deadline.remaining()))

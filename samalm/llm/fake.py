@@ -48,9 +48,11 @@ answers 401 to chat and model-list requests unless they carry ``Authorization: B
 its Authorization scheme (with a Basic one's user name, never a password or key).
 
 ``POST /lat/<seconds>/v1/chat/completions`` answers after ``<seconds>`` instead of
-``--latency`` (0 to 600): a client whose base URL is ``http://HOST:PORT/lat/0.3`` is a robot
+``--latency`` (0 to 600): a client whose base URL is ``http://HOST:PORT/lat/0.3/v1`` is a robot
 with an LLM of its own speed, so one fake serves a team of heterogeneous LLMs
-(``samalm bench step --latencies``). Any other ``<seconds>`` is a 404.
+(``samalm bench step --latencies``). Any other ``<seconds>`` is a 404. ``--base-path P``
+serves the API at ``P/models`` and ``P/chat/completions`` instead of under ``/v1`` (Gemini's
+OpenAI endpoint is at ``/v1beta/openai``), and nothing under ``/v1``.
 
 ``--params reasoning`` mimics OpenAI's reasoning models (the o-series, GPT-5): a request with
 ``max_tokens``, or with a ``temperature`` other than 1, gets HTTP 400 with the error body
@@ -248,10 +250,7 @@ def faulty_content(fault: str, answer: dict[str, Any]) -> tuple[str, str]:
 # --- the server ---------------------------------------------------------------------------------
 
 
-_CHAT = "/v1/chat/completions"
-
-
-def path_latency(path: str) -> float | None:
+def path_latency(path: str, chat: str = "/v1/chat/completions") -> float | None:
     """The answer latency a ``/lat/<seconds>/v1/chat/completions`` path asks for (pure).
 
     >>> path_latency("/lat/0.25/v1/chat/completions")
@@ -260,7 +259,7 @@ def path_latency(path: str) -> float | None:
     ...                            "/lat/1e9/v1/chat/completions", "/lat//v1/chat/completions")]
     [None, None, None, None]
     """
-    text = path.removeprefix("/lat/").removesuffix(_CHAT)
+    text = path.removeprefix("/lat/").removesuffix(chat)
     try:
         seconds = float(text)
     except ValueError:
@@ -299,7 +298,13 @@ class FakeLLMServer:
     def __init__(self, *, host: str = "127.0.0.1", port: int = 0, latency: float = 0.0,
                  fault: str = "none", dialect: str = "any", slow_s: float = 30.0,
                  api_key: str | None = None, slots: int = 0, params: str = "any",
-                 reasoning_tokens: int = 0, retry_after_s: float = 0.3) -> None:
+                 reasoning_tokens: int = 0, retry_after_s: float = 0.3,
+                 base_path: str = "/v1") -> None:
+        if not base_path.startswith("/"):
+            raise ValueError(f"base_path: must start with '/', got {base_path!r}")
+        # Gemini's OpenAI endpoint lives at /v1beta/openai: a test can serve there too.
+        self.base_path = base_path.rstrip("/")
+        self._chat_path = f"{self.base_path}/chat/completions"
         if params not in FAKE_PARAMS:
             raise ValueError(f"unknown params {params!r}; expected one of {FAKE_PARAMS}")
         if reasoning_tokens < 0:
@@ -359,7 +364,7 @@ class FakeLLMServer:
     async def _dispatch(self, method: str, path: str, headers: dict[str, str], body: bytes,
                         reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> bool:
         path = path.split("?", 1)[0].rstrip("/")
-        if method == "GET" and path == "/v1/models":
+        if method == "GET" and path == f"{self.base_path}/models":
             if not self._authorized(headers):  # as OpenAI's: the model list needs the key too
                 return await _respond(writer, 401, {"error": {"message": "invalid api key"}})
             data = {"object": "list", "data": [
@@ -381,10 +386,10 @@ class FakeLLMServer:
                 self.script.clear()
             self.script.extend(script.faults)
             return await _respond(writer, 200, {"queued": len(self.script)})
-        if method == "POST" and path == _CHAT:
+        if method == "POST" and path == self._chat_path:
             return await self._chat(headers, body, reader, writer, self.latency)
-        if method == "POST" and path.startswith("/lat/") and path.endswith(_CHAT):
-            latency = path_latency(path)
+        if method == "POST" and path.startswith("/lat/") and path.endswith(self._chat_path):
+            latency = path_latency(path, self._chat_path)
             if latency is not None:
                 return await self._chat(headers, body, reader, writer, latency)
         return await _respond(writer, 404, {"error": {"message": f"no route {method} {path}"}})
@@ -568,13 +573,14 @@ async def _respond_raw(writer: asyncio.StreamWriter, status: int, payload: bytes
 async def main_async(*, host: str, port: int, latency: float, fault: str, dialect: str,
                      slow_s: float, api_key_env: str | None, slots: int = 0,
                      params: str = "any", reasoning_tokens: int = 0,
-                     retry_after_s: float = 0.3) -> int:
+                     retry_after_s: float = 0.3, base_path: str = "/v1") -> int:
     from samalm.runtime.procs import install_stop_signals
 
     api_key = os.environ.get(api_key_env, "") if api_key_env else None
     server = FakeLLMServer(host=host, port=port, latency=latency, fault=fault, dialect=dialect,
                            slow_s=slow_s, api_key=api_key, slots=slots, params=params,
-                           reasoning_tokens=reasoning_tokens, retry_after_s=retry_after_s)
+                           reasoning_tokens=reasoning_tokens, retry_after_s=retry_after_s,
+                           base_path=base_path)
     bound = await server.start()
     # The test helper reads this line to learn the port (the server may bind port 0).
     print(f"samalm-fake-llm (TEST DOUBLE) listening on http://{host}:{bound}", flush=True)

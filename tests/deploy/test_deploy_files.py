@@ -178,3 +178,12 @@ def test_healthcheck_http_reaches_a_local_server_past_the_environments_proxy(mon
     probe = [healthcheck._local(f"http://{h}:8/v1") for h in hosts]
     assert probe == [_is_local(h.strip("[]")) for h in hosts]  # the client's rule, the same
     assert probe == [True, True, False, True, True, True, False, True, False]
+
+
+def test_healthcheck_asks_the_model_list_where_the_llm_client_does() -> None:
+    from samalm.llm.client import endpoint_url
+
+    bases = ["http://gpu:8000", "http://gpu:8000/", "https://api.example.com/v1",
+             "https://g.example.com/v1beta/openai/", "https://r.example.com/openai/v1?api-version=p"]
+    assert [healthcheck.models_url(b) for b in bases] == [endpoint_url(b, "models") for b in bases]
+    assert healthcheck.models_url("http://gpu:8000") == "http://gpu:8000/v1/models"

@@ -37,12 +37,14 @@ def fake_llm_server(
     params: str = "any",
     reasoning_tokens: int = 0,
     retry_after_s: float = 0.3,
+    base_path: str = "/v1",
 ) -> Iterator[str]:
     """Run ``samalm llm fake`` on a free port; yields its base URL (no ``/v1``)."""
     cmd = [sys.executable, "-m", "samalm.cli", "llm", "fake", "--port", "0",
            "--latency", str(latency), "--fault", fault, "--dialect", dialect,
            "--slow-s", str(slow_s), "--slots", str(slots), "--params", params,
-           "--reasoning-tokens", str(reasoning_tokens), "--retry-after-s", str(retry_after_s)]
+           "--reasoning-tokens", str(reasoning_tokens), "--retry-after-s", str(retry_after_s),
+           "--base-path", base_path]
     if api_key_env:
         cmd += ["--api-key-env", api_key_env]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,

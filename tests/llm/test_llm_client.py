@@ -22,7 +22,7 @@ from samalm.errors import (
 )
 from samalm.llm import client as client_mod
 from samalm.llm.answers import ActorAnswer, CriticAnswer
-from samalm.llm.client import LLMClient, LLMDropped, chat_url, response_format
+from samalm.llm.client import LLMClient, LLMDropped, endpoint_url, response_format
 from samalm.llm.embedded import free_port
 from tests.helpers.llm_servers import fake_llm_server, fake_script, fake_stats
 from tests.llm import conftest
@@ -314,9 +314,9 @@ async def test_a_latency_route_gives_one_base_url_its_own_speed():
                 assert (done.value.vx, done.value.vy) == (0.3, -0.4)
                 return time.monotonic() - t0
 
-        slow, _ = await asyncio.gather(call(url + "/lat/0.5", "slow"), call(url, "fast"))
+        slow, _ = await asyncio.gather(call(url + "/lat/0.5/v1", "slow"), call(url, "fast"))
         assert slow >= 0.5 and finished == ["fast", "slow"]
-        err, _ = await _fail(url + "/lat/-1", LLMHTTPError)  # not a latency: no such route
+        err, _ = await _fail(url + "/lat/-1/v1", LLMHTTPError)  # not a latency: no such route
         assert err.status == 404
 
 
@@ -324,8 +324,10 @@ async def test_a_latency_route_gives_one_base_url_its_own_speed():
 
 
 def test_base_url_forms():
-    assert chat_url("http://h:1") == "http://h:1/v1/chat/completions"
-    assert chat_url("http://h:1/v1") == "http://h:1/v1/chat/completions"
+    assert endpoint_url("http://h:1") == "http://h:1/v1/chat/completions"
+    assert endpoint_url("http://h:1/v1") == "http://h:1/v1/chat/completions"
+    # any other path is the base as given, as in the OpenAI SDK (Gemini's OpenAI endpoint)
+    assert endpoint_url("http://h:1/v1beta/openai", "models") == "http://h:1/v1beta/openai/models"
     with pytest.raises(ConfigError):
         LLMClient(llm_cfg(""), name="r0")
     with pytest.raises(ConfigError):
