@@ -445,6 +445,9 @@ def _layers(preset: str | None, path: str | Path | None, overrides: list[str] | 
 def _one_line(msg: str) -> str:
     # "sim.fov_deg: must be in (0, 360] - at `$.sim`" -> keep the key named once, one line.
     msg = " ".join(msg.split())
+    if " - at `key` in `$" in msg:  # a table's key, as robot_llm's robot ids
+        text, _, where = msg.partition(" - at `key` in `$")
+        return f"{where.rstrip('`').lstrip('.')}: a key: {text}"
     if " - at `$" in msg:
         text, _, where = msg.partition(" - at `$")
         where = where.rstrip("`").lstrip(".")

@@ -56,6 +56,8 @@ def test_robot_types_follow_paper() -> None:
         ("runtime.resend_s=-1", "runtime.resend_s"),
         ("runtime.resend_s=0.001", "runtime.resend_s"),
         ("llm.base_url='ftp://x'", "llm.base_url"),
+        ("llm.base_url='http://h:port/v1'", "llm.base_url"),
+        ("robot_llm.x.model='a'", "robot_llm: a key"),
         ("method='magic'", "method"),
         ("profile='faithful'", "shield"),  # only bad together with the next line
     ],
@@ -116,6 +118,7 @@ def test_unknown_preset() -> None:
         ["config", "--no-such-flag"],
         ["config", "--set", 'llm.base_url="http://llm:port/v1"'],
         ["config", "--set", 'robot_llm.2.base_url="http:///v1"'],
+        ["config", "--set", 'robot_llm.x.model="a"'],
     ],
 )
 def test_cli_rejects_bad_input_with_status_2(argv: list[str]) -> None:
