@@ -40,7 +40,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                       help="chat requests served at once, the rest queued (0: no limit)")
     fake.add_argument("--params", default="any", choices=FAKE_PARAMS,
                       help="'reasoning': refuse max_tokens and temperature != 1 as OpenAI's "
-                      "reasoning models do")
+                      "reasoning models do; 'strict_schema': refuse length keywords in a "
+                      "strict json_schema")
     fake.add_argument("--reasoning-tokens", type=int, default=0,
                       help="tokens each answer spends reasoning first (default 0)")
     fake.add_argument("--retry-after-s", type=float, default=0.3,

@@ -175,11 +175,15 @@ def endpoint_url(base_url: str, route: str = "chat/completions") -> str:
     return urlunsplit((parts.scheme, parts.netloc, f"{path}/{route}", parts.query, ""))
 
 
-def response_format(dialect: ConcreteDialect, answer_type: type) -> dict[str, Any] | None:
-    """The ``response_format`` request field of ``dialect`` for ``answer_type``."""
+def response_format(dialect: ConcreteDialect, answer_type: type,
+                    lengths: bool = True) -> dict[str, Any] | None:
+    """The ``response_format`` request field of ``dialect`` for ``answer_type``; without the
+    schema's length limits where ``lengths`` is false (a strict mode that refuses them)."""
     if dialect == "none":
         return None
     schema = answer_schema(answer_type)
+    if not lengths:
+        schema = _without_lengths(schema)
     if dialect == "json_object":
         return {"type": "json_object", "schema": schema}
     return {
@@ -188,11 +192,26 @@ def response_format(dialect: ConcreteDialect, answer_type: type) -> dict[str, An
     }
 
 
+def _without_lengths(node: Any) -> Any:
+    """A copy of a JSON schema without ``maxLength``/``minLength`` anywhere (pure).
+
+    >>> _without_lengths({"properties": {"r": {"type": "string", "maxLength": 9}}})
+    {'properties': {'r': {'type': 'string'}}}
+    """
+    if isinstance(node, dict):
+        return {k: _without_lengths(v) for k, v in node.items()
+                if k not in ("maxLength", "minLength")}
+    if isinstance(node, list):
+        return [_without_lengths(v) for v in node]
+    return node
+
+
 @functools.lru_cache(maxsize=64)
-def _encoded_response_format(dialect: ConcreteDialect, answer_type: type) -> msgspec.Raw | None:
+def _encoded_response_format(dialect: ConcreteDialect, answer_type: type,
+                             lengths: bool = True) -> msgspec.Raw | None:
     # The schema is the same in every call; building and encoding it each time was ~10 % of
     # the client's CPU per call (copying the schema dict, then encoding it).
-    rf = response_format(dialect, answer_type)
+    rf = response_format(dialect, answer_type, lengths)
     return None if rf is None else msgspec.Raw(msgspec.json.encode(rf))
 
 
@@ -432,7 +451,8 @@ class LLMClient:
         }
         if self._adapted:
             body = adapted_body(body, self._adapted)
-        rf = _encoded_response_format(self._dialect, answer_type)
+        rf = _encoded_response_format(self._dialect, answer_type,
+                                      "no_length_limits" not in self._adapted)
         if rf is not None:
             body["response_format"] = rf
         timeout = max(0.01, budget.remaining())
@@ -442,6 +462,11 @@ class LLMClient:
             raise _transport_error(exc) from None
         if status != 200:
             detail = raw[:400].decode("utf-8", "replace")
+            # A refused parameter first: a strict schema mode's refusal of a length limit
+            # names response_format too, and needs the schema changed, not the dialect.
+            adaptation = rejected_param(status, raw)
+            if adaptation is not None and adaptation not in self._adapted:
+                raise _ParamRejected(adaptation)
             if (
                 self.cfg.dialect == "auto"
                 and self._dialect != "none"
@@ -449,9 +474,6 @@ class LLMClient:
                 and ("response_format" in detail or "json_schema" in detail)
             ):
                 raise _DialectRejected(detail)
-            adaptation = rejected_param(status, raw)
-            if adaptation is not None and adaptation not in self._adapted:
-                raise _ParamRejected(adaptation)
             err = _http_error(status, detail)
             err.retry_after_s = asked_wait  # type: ignore[attr-defined]
             raise err

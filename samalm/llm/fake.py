@@ -59,7 +59,9 @@ OpenAI endpoint is at ``/v1beta/openai``), and nothing under ``/v1``.
 OpenAI's API sends (``unsupported_parameter`` / ``unsupported_value``);
 ``max_completion_tokens`` is the limit it takes. ``--reasoning-tokens N`` makes each answer
 spend N reasoning tokens first, counted in ``usage.completion_tokens_details`` as OpenAI
-does: a limit of N or less gets no text, ``finish_reason="length"``.
+does: a limit of N or less gets no text, ``finish_reason="length"``. ``--params
+strict_schema`` refuses a strict ``json_schema`` whose properties carry ``maxLength`` or
+``minLength`` (HTTP 400 naming ``response_format``), as a strict mode without them does.
 
 ``--slots K`` serves at most K chat requests at once, the rest waiting in arrival order, as
 a server with K sequences in its batch does (llama.cpp's ``--parallel``, vLLM's
@@ -89,7 +91,38 @@ FAULTS = (
     "ratelimit",
 )
 FAKE_DIALECTS = ("any", "json_schema", "json_object")
-FAKE_PARAMS = ("any", "reasoning")
+FAKE_PARAMS = ("any", "reasoning", "strict_schema")
+
+
+def _strict_schema_refusal(req: dict[str, Any]) -> dict[str, Any] | None:
+    """The HTTP 400 of a strict structured-output mode that refuses length keywords.
+
+    Worded as OpenAI's strict mode words a keyword it does not take (the form that public
+    threads quote for ``minLength``/``maxLength``; not checked against the API here).
+
+    >>> _strict_schema_refusal({"response_format": {"type": "json_schema", "json_schema": {
+    ...     "name": "a", "strict": True, "schema": {"properties": {"reasoning": {
+    ...     "type": "string", "maxLength": 120}}}}}})["error"]["message"].split(": ", 1)
+    ["Invalid schema for response_format 'a'", "In context=('properties', 'reasoning'), \
+'maxLength' is not permitted."]
+    >>> _strict_schema_refusal({"response_format": {"type": "json_object"}}) is None
+    True
+    """
+    rf = req.get("response_format")
+    spec = rf.get("json_schema") if isinstance(rf, dict) else None
+    if not isinstance(spec, dict) or not spec.get("strict"):
+        return None
+    props = (spec.get("schema") or {}).get("properties") or {}
+    for name, prop in props.items():
+        for keyword in ("maxLength", "minLength"):
+            if isinstance(prop, dict) and keyword in prop:
+                return {"error": {
+                    "message": f"Invalid schema for response_format '{spec.get('name')}': In "
+                               f"context=('properties', '{name}'), '{keyword}' is not "
+                               "permitted.",
+                    "type": "invalid_request_error", "param": "response_format",
+                    "code": None}}
+    return None
 
 
 def _reasoning_refusal(req: dict[str, Any]) -> dict[str, Any] | None:
@@ -284,7 +317,7 @@ class FakeStats(msgspec.Struct):
     last_cookie: str | None = None  # the Cookie header of the last chat request
     last_auth_scheme: str | None = None  # "Basic" or "Bearer" of its Authorization header
     last_basic_user: str | None = None  # the user name of a Basic one (never the password)
-    param_refusals: int = 0  # HTTP 400s of --params reasoning
+    param_refusals: int = 0  # HTTP 400s of --params reasoning / strict_schema
 
 
 class _Script(msgspec.Struct, forbid_unknown_fields=True):
@@ -432,7 +465,8 @@ class FakeLLMServer:
         if self.dialect == "json_schema" and rf_type == "json_object":
             return await _respond(writer, 400, {"error": {"message": (
                 "Invalid value for 'response_format.type': use 'json_schema'")}})
-        refusal = _reasoning_refusal(req) if self.params == "reasoning" else None
+        refusal = (_reasoning_refusal(req) if self.params == "reasoning" else
+                   _strict_schema_refusal(req) if self.params == "strict_schema" else None)
         if refusal is not None:
             self.stats.param_refusals += 1
             return await _respond(writer, 400, refusal)

@@ -1,6 +1,9 @@
 """Which sampling parameters an endpoint refuses, read from its HTTP 400, and the request
 body without them (pure).
 
+A strict structured-output mode may also refuse the length limit (``maxLength``) that the
+answer schemas put on a reason; the schema is then sent without it.
+
 OpenAI's reasoning models (the o-series, GPT-5 and later) refuse two of the parameters every
 chat call sends. ``max_tokens`` is "not supported with this model. Use 'max_completion_tokens'
 instead", and a ``temperature`` other than 1 is an "Unsupported value". Azure's deployments
@@ -23,7 +26,7 @@ import msgspec
 __all__ = ["ADAPTATIONS", "adapted_body", "rejected_param", "why"]
 
 # What a body can be changed by, in the order a body may need them.
-ADAPTATIONS = ("max_completion_tokens", "no_temperature", "no_seed")
+ADAPTATIONS = ("max_completion_tokens", "no_temperature", "no_seed", "no_length_limits")
 
 _WHY = {
     "max_completion_tokens": "the endpoint takes max_completion_tokens instead of max_tokens "
@@ -32,6 +35,9 @@ _WHY = {
     "no_temperature": "the endpoint refuses llm.temperature; it samples at its own default "
                       "now, so the answers are no longer greedy or repeatable",
     "no_seed": "the endpoint refuses llm.seed; calls are sent without it",
+    "no_length_limits": "the endpoint's strict structured outputs refuse the reasons' length "
+                        "limit (maxLength); the schema is sent without it, and the prompt "
+                        "still asks for a short reason",
 }
 
 
@@ -60,6 +66,10 @@ def rejected_param(status: int, body: bytes) -> str | None:
     'no_temperature'
     >>> rejected_param(400, b"Unsupported parameter: 'seed' is not supported with this model.")
     'no_seed'
+    >>> rejected_param(400, b'{"error": {"message": "Invalid schema for response_format \\'a\\': '
+    ...     b'In context=(\\'properties\\', \\'reasoning\\'), \\'maxLength\\' is not permitted.", '
+    ...     b'"param": "response_format"}}')
+    'no_length_limits'
     >>> rejected_param(400, b'{"error": {"message": "messages: field required"}}') is None
     True
     >>> rejected_param(500, b"Unsupported parameter: 'max_tokens'") is None  # not a refusal
@@ -85,6 +95,9 @@ def rejected_param(status: int, body: bytes) -> str | None:
         return "no_temperature"
     if unsupported and (param == "seed" or "'seed'" in text):
         return "no_seed"
+    refused = unsupported or "not permitted" in lowered or "not allowed" in lowered
+    if refused and ("maxlength" in lowered or "minlength" in lowered):
+        return "no_length_limits"  # a strict schema mode's; checked before the dialect's
     return None
 
 

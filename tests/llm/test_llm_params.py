@@ -48,6 +48,25 @@ async def test_a_reasoning_model_gets_max_completion_tokens_and_no_temperature(h
     assert adapted_again == 0 and after["param_refusals"] == 2 and after["chat_requests"] == 4
 
 
+async def test_a_strict_mode_that_refuses_length_limits_keeps_the_schema_without_them():
+    # Such a refusal names response_format; before, the client took it for the dialect's and
+    # went on to json_object (an extra "schema" key on OpenAI), then to no schema at all.
+    with fake_llm_server(params="strict_schema") as url:
+        async with LLMClient(llm_cfg(url, retries=0), name="r0") as client:
+            done = await client.complete(MSGS, ActorAnswer, Deadline.after(5))
+            again = await client.complete(MSGS, ActorAnswer, Deadline.after(5))
+            stats, dialect = client.stats, client.dialect
+        sent = fake_stats(url)
+    assert done.value is not None and again.value is not None
+    assert done.adapted == ("no_length_limits",) and done.dialect == "json_schema"
+    assert (stats.param_adaptations, stats.dialect_switches, stats.retries) == (1, 0, 0)
+    assert dialect == "json_schema" and sent["param_refusals"] == 1
+    assert sent["chat_requests"] == 3
+    spec = sent["last_request"]["response_format"]["json_schema"]
+    assert spec["strict"] is True and "maxLength" not in json.dumps(spec)
+    assert spec["schema"]["properties"]["reasoning"] == {"type": "string"}
+
+
 async def test_an_answer_cut_while_reasoning_is_one_error_that_says_why():
     # the limit ran out in the reasoning: the same call again would be cut the same way
     with fake_llm_server(params="reasoning", reasoning_tokens=200) as url:
