@@ -117,7 +117,10 @@ def verdict(endpoint: Endpoint, outcome: list[str] | LLMError) -> tuple[str | No
                 f"{outcome}); they go in the proxy variable's URL, "
                 "http://user:password@host:port"), None
     if (status is not None and status < 500) or outcome.kind == "parse":
-        return None, (f"{where} has no model list at GET /v1/models ({outcome}); not checked "
+        from samalm.llm.client import endpoint_url  # httpx: only on this path
+
+        path = urlsplit(endpoint_url(redact_url(endpoint.base_url), "models")).path
+        return None, (f"{where} has no model list at GET {path} ({outcome}); not checked "
                       "(an OpenAI-compatible base URL usually ends in /v1)")
     return f"LLM endpoint {where}: {outcome}", None
 

@@ -86,7 +86,8 @@ def test_a_path_without_a_model_list_only_warns() -> None:
     # a gateway that serves chat only, or a base URL off the /v1 root: 404, not checked
     with fake_llm_server() as url:
         [warning] = check_endpoints(endpoints_of(_cfg(), [url + "/gateway"]))
-    assert "has no model list at GET /v1/models (HTTP 404" in warning
+    # the path it asked: the routes go after the base URL's own path
+    assert "has no model list at GET /gateway/models (HTTP 404" in warning
 
 
 def test_each_robot_endpoint_is_asked_once() -> None:
