@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Install SAMALM's systemd units for the checkout they are in (or --prefix DIR).
 #
-#   deploy/systemd/install.sh [--prefix DIR] [--units DIR] [--etc DIR] [--check]
+#   deploy/systemd/install.sh [--prefix DIR] [--user NAME] [--units DIR] [--etc DIR] [--check]
 #
 #   --prefix DIR  the SAMALM checkout whose .venv the units run (default: this one)
+#   --user NAME   who the units run as (default: the owner of the checkout, who can read it
+#                 and its .venv wherever they are, a home folder included)
 #   --units DIR   where the units go (default /etc/systemd/system)
 #   --etc DIR     where samalm.env and router.env go (default /etc/samalm); existing ones are
 #                 kept, so a re-install after `git pull` does not undo your settings
@@ -17,16 +19,17 @@ HERE=$(cd "$(dirname "$0")" && pwd)
 PREFIX=$(cd "$HERE/../.." && pwd)
 UNITS=/etc/systemd/system
 ETC=/etc/samalm
+RUN_AS=
 CHECK=0
 while [ $# -gt 0 ]; do
   case "$1" in
-    --prefix|--units|--etc)
-      [ $# -ge 2 ] || { echo "install.sh: $1 needs a folder" >&2; exit 2; }
-      case "$1" in --prefix) PREFIX=$2 ;; --units) UNITS=$2 ;; --etc) ETC=$2 ;; esac
+    --prefix|--units|--etc|--user)
+      [ $# -ge 2 ] || { echo "install.sh: $1 needs a value" >&2; exit 2; }
+      case "$1" in --prefix) PREFIX=$2 ;; --units) UNITS=$2 ;; --etc) ETC=$2 ;; --user) RUN_AS=$2 ;; esac
       shift 2 ;;
     --check) CHECK=1; shift ;;
-    -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
-    *) echo "install.sh: unknown argument '$1' (--prefix DIR, --units DIR, --etc DIR, --check)" >&2
+    -h|--help) sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *) echo "install.sh: unknown argument '$1' (--prefix DIR, --user NAME, --units DIR, --etc DIR, --check)" >&2
        exit 2 ;;
   esac
 done
@@ -45,11 +48,14 @@ done
   echo "install.sh: $PREFIX/.venv/bin/samalm not found: run 'make setup' in $PREFIX, or give --prefix" >&2
   exit 2
 }
+RUN_AS=${RUN_AS:-$(stat -c %U "$PREFIX")}
+id -u "$RUN_AS" >/dev/null 2>&1 || { echo "install.sh: --user: no such user '$RUN_AS'" >&2; exit 2; }
 mkdir -p "$UNITS" "$ETC"
 for unit in "$HERE"/*.service; do
   name=$(basename "$unit")
   # written whole, then renamed: systemd never reads half a unit
-  sed -e "s|@PREFIX@|$PREFIX|g" -e "s|@ETC@|$ETC|g" "$unit" > "$UNITS/.$name.tmp"
+  sed -e "s|@PREFIX@|$PREFIX|g" -e "s|@ETC@|$ETC|g" -e "s|@USER@|$RUN_AS|g" "$unit" \
+    > "$UNITS/.$name.tmp"
   mv "$UNITS/.$name.tmp" "$UNITS/$name"
   echo "installed $UNITS/$name"
 done

@@ -42,7 +42,9 @@ def test_installed_units_pass_systemd_analyze_verify(tmp_path):
     for name in UNITS:
         [line] = unit_values(tmp_path / "units" / name, "ExecStart")
         assert line.startswith(f"{ROOT}/.venv/bin/samalm "), line
-        assert "@" not in unit_values(tmp_path / "units" / name, "EnvironmentFile")[0][:1]
+        assert unit_values(tmp_path / "units" / name, "EnvironmentFile")[0].startswith(
+            str(tmp_path / "etc"))
+        assert unit_values(tmp_path / "units" / name, "User") == [ROOT.owner()]
     # a unit that systemd would only warn about is a failure of the check
     robot = tmp_path / "units" / "samalm-robot@.service"
     robot.write_text(robot.read_text().replace("Restart=always", "Restartt=always"))
@@ -59,7 +61,7 @@ def test_a_reinstall_keeps_the_hosts_settings_and_bad_flags_are_one_line(tmp_pat
     assert again.returncode == 0 and f"kept {mine}" in again.stdout
     assert mine.read_text() == "SAMALM_RUN=mine\n"
     for argv in (["--etc", "relative"], ["--prefix", "/no/such/checkout"], ["--units"],
-                 ["--bogus"]):
+                 ["--bogus"], ["--user", "no-such-user-here"]):
         bad = subprocess.run([str(INSTALL), *argv], capture_output=True, text=True, timeout=60)
         assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
 
