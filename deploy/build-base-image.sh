@@ -6,7 +6,8 @@
 # reachable here) into a root filesystem, which `docker import` turns into an image.
 # The result is cached: the script does nothing if the image already exists (use --force).
 #
-# Usage: deploy/build-base-image.sh [--force] [IMAGE]   (default IMAGE: samalm-base:bookworm)
+# Usage: [EXTRA_PACKAGES=a,b] deploy/build-base-image.sh [--force] [IMAGE]
+#        (default IMAGE: samalm-base:bookworm)
 # Needs: root (debootstrap chroots), debootstrap (installed with apt-get when missing).
 set -euo pipefail
 
@@ -18,6 +19,9 @@ SUITE=bookworm
 # python3 (3.11 in bookworm) and venv for the app; ca-certificates for TLS to external LLM
 # endpoints; libgomp1 because llama.cpp is built with OpenMP; tini reaps zombies as PID 1.
 PACKAGES=python3,python3-venv,ca-certificates,libgomp1,tini
+# More packages for a derived use, comma-separated: tests/deploy/test_systemd_container.py
+# adds systemd,systemd-sysv,dbus for an image that boots systemd as PID 1.
+if [[ -n "${EXTRA_PACKAGES:-}" ]]; then PACKAGES="$PACKAGES,$EXTRA_PACKAGES"; fi
 
 if [[ $FORCE -eq 0 ]] && docker image inspect "$IMAGE" >/dev/null 2>&1; then
   echo "base image $IMAGE exists (cached); use --force to rebuild"

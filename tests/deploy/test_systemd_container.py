@@ -1,0 +1,152 @@
+"""The systemd units under a real systemd: a container of the registry-free Debian base with
+systemd as PID 1 (deploy/build-base-image.sh with EXTRA_PACKAGES, cached), this checkout and
+its Python mounted read-only at their own paths, the units installed by install.sh.
+
+What systemd itself does with them: a robot SIGKILLed mid-episode is restarted and, with the
+shipped ``runtime.rejoin``, navigates again in the same episode; each robot is restarted after
+its episode ends (exit 0), ready for the next; a bad robot id (exit 2) fails its unit without
+a restart, its one line in the journal; the simulator unit writes its record in
+/var/lib/samalm. The robots' LLM is the fake server (TEST DOUBLE), started in the container.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+IMAGE = "samalm-systemd-test:bookworm"
+
+pytestmark = [pytest.mark.slow, pytest.mark.docker]
+
+_ENV = """SAMALM_RUN=fleet
+SAMALM_CONNECT=tcp/127.0.0.1:7447
+SAMALM_LLM_URL=http://127.0.0.1:8080/v1
+SAMALM_ARGS=--preset fov360_h5_r3 --set llm.model=samalm-fake --set sim.time_limit=10.0
+SAMALM_SIM_ARGS=--set runtime.rejoin=true
+SAMALM_RECORDS=/var/lib/samalm
+"""
+
+_READ_RECORD = """
+import json, sys
+from samalm.sim.records import read_record
+r = read_record(sys.argv[1])
+print(json.dumps({"status": r.status, "steps": r.metrics.steps,
+                  "failed_robots": r.metrics.failed_robots,
+                  "events": [[e.kind, e.robot, e.step] for e in r.events or []],
+                  "commands": [len(d["commands"]) for d in r.decisions]}))
+"""
+
+
+def _docker_ok() -> bool:
+    return shutil.which("docker") is not None and subprocess.run(
+        ["docker", "info"], capture_output=True, timeout=30).returncode == 0
+
+
+@pytest.fixture(scope="module")
+def systemd_container():
+    if not _docker_ok():
+        pytest.skip("docker engine not available")
+    if os.geteuid() != 0:
+        pytest.skip("building the base image needs root (debootstrap)")
+    built = subprocess.run([str(ROOT / "deploy/build-base-image.sh"), IMAGE],
+                           env={**os.environ, "EXTRA_PACKAGES": "systemd,systemd-sysv,dbus"},
+                           capture_output=True, text=True, timeout=1200)
+    assert built.returncode == 0, built.stdout[-2000:] + built.stderr[-2000:]
+    name = f"samalm-systemd-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+    python = Path(sys.base_prefix)
+    mounts = [f"{ROOT}:{ROOT}:ro"]
+    if not python.is_relative_to(ROOT):
+        mounts.append(f"{python}:{python}:ro")  # the interpreter .venv links to
+    argv = ["docker", "run", "-d", "--name", name, "-e", "container=docker",
+            "--cgroupns=host", "-v", "/sys/fs/cgroup:/sys/fs/cgroup:rw", "--cap-add",
+            "SYS_ADMIN", "--tmpfs", "/run", "--tmpfs", "/run/lock"]
+    for m in mounts:
+        argv += ["-v", m]
+    started = subprocess.run([*argv, IMAGE, "/sbin/init"], capture_output=True, text=True,
+                             timeout=120)
+    assert started.returncode == 0, started.stderr
+    try:
+        state = ""
+        for _ in range(60):
+            state = _exec(name, "systemctl is-system-running", check=False).stdout.strip()
+            if state in ("running", "degraded"):
+                break
+            time.sleep(1)
+        else:
+            logs = subprocess.run(["docker", "logs", name], capture_output=True, text=True)
+            pytest.skip(f"systemd did not boot in a container here ({state!r}): "
+                        f"{(logs.stdout + logs.stderr)[-300:]}")
+        yield name
+    finally:
+        subprocess.run(["docker", "rm", "-f", name], capture_output=True, timeout=120)
+
+
+def _exec(name: str, script: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    done = subprocess.run(["docker", "exec", name, "bash", "-c", script], capture_output=True,
+                          text=True, timeout=300)
+    if check:
+        assert done.returncode == 0, f"{script}\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}"
+    return done
+
+
+def _show(name: str, unit: str, prop: str) -> str:
+    return _exec(name, f"systemctl show -p {prop} --value {unit}").stdout.strip()
+
+
+def _wait_inactive(name: str, unit: str, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while _exec(name, f"systemctl is-active {unit}", check=False).stdout.strip() in (
+            "active", "activating"):
+        assert time.monotonic() < deadline, f"{unit} still active after {timeout_s} s"
+        time.sleep(0.5)
+
+
+@pytest.mark.timeout(1500)
+def test_systemd_restarts_a_killed_robot_into_its_episode(systemd_container):
+    c = systemd_container
+    samalm = f"{ROOT}/.venv/bin/samalm"
+    _exec(c, f"{ROOT}/deploy/systemd/install.sh --check")
+    _exec(c, f"cat > /etc/samalm/samalm.env <<'EOF'\n{_ENV}EOF\n"
+             "echo 'SAMALM_ROUTER_ARGS=--listen tcp/127.0.0.1:7447' > /etc/samalm/router.env\n"
+             "systemctl daemon-reload\n"
+             f"systemd-run --unit=fake-llm {samalm} llm fake --port 8080 --latency 0.05\n"
+             "systemctl start samalm-router\n")
+    _exec(c, f"{ROOT}/.venv/bin/python -c 'from samalm.runtime.procs import wait_port; "
+             "assert wait_port(\"127.0.0.1\", 7447, 10.0)'")
+    robots = [f"samalm-robot@{i}" for i in range(3)]
+    _exec(c, f"systemctl start {' '.join(robots)}")
+    time.sleep(3)  # the robots join the router and wait for a simulator
+    _exec(c, "systemctl start samalm-sim@5")
+    time.sleep(2.5)  # some steps into the 40-step episode
+    killed = _show(c, "samalm-robot@1", "MainPID")
+    _exec(c, f"kill -9 {killed}")
+    _wait_inactive(c, "samalm-sim@5", 120)
+    assert _show(c, "samalm-sim@5", "Result") == "success"
+    record = json.loads(_exec(c, f"{ROOT}/.venv/bin/python -c '{_READ_RECORD}' "
+                                 "/var/lib/samalm/episode_5.msgpack").stdout)
+    assert record["status"] == "completed" and record["steps"] == 40
+    kinds = [(kind, robot) for kind, robot, _ in record["events"]]
+    # failed when its process vanished, back in the same episode once systemd restarted it
+    assert kinds.index(("robot_failed", 1)) < kinds.index(("robot_rejoined", 1))
+    assert record["failed_robots"] == 0 and record["commands"][-1] == 3
+    time.sleep(3)  # each robot exits 0 after the result and is restarted for the next episode
+    restarts = [int(_show(c, r, "NRestarts")) for r in robots]
+    assert restarts[0] >= 1 and restarts[2] >= 1 and restarts[1] >= 2, restarts
+    assert _show(c, "samalm-robot@1", "MainPID") != killed
+    # a bad id is exit 2: the unit fails at once, with no restart loop
+    _exec(c, "systemctl start samalm-robot@9")
+    _wait_inactive(c, "samalm-robot@9", 30)
+    assert _exec(c, "systemctl is-failed samalm-robot@9", check=False).stdout.strip() == "failed"
+    assert _show(c, "samalm-robot@9", "NRestarts") == "0"
+    assert _show(c, "samalm-robot@9", "ExecMainStatus") == "2"
+    journal = _exec(c, "journalctl -u samalm-robot@9 --no-pager -o cat").stdout
+    assert "samalm robot: error: --id: 9 outside 0..2 (sim.robots)" in journal
