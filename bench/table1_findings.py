@@ -61,6 +61,9 @@ def main(argv: list[str]) -> int:
         print(f"{method}: {dict(outcomes)}{where}")
     total = sum(fallbacks.values())
     print(f"fallbacks of the sweep: {total}, by method {dict(fallbacks)}")
+    episodes = [r for cases in rows.values() for r in cases]
+    misses = sum(int(r["Deadline misses"] or 0) for r in episodes)
+    print(f"{len(episodes)} episodes, {misses} steps that missed their deadline")
     size = sum(p.stat().st_size for r in roots for p in Path(r).rglob("*") if p.is_file())
     print(f"records: {size / 1e6:.1f} MB in {len(roots)} folders")
     return 0
