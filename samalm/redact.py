@@ -24,14 +24,7 @@ def redact_url(url: str | None) -> str:
     >>> redact_url("http://h:port/v1"), redact_url("http://u:p@[::1]:80/v1")
     ('<unparsable url>', 'http://[::1]:80/v1')
     """
-    if not url:
-        return ""
-    try:
-        parts = urlsplit(url)
-        host = _host_port(parts)
-    except ValueError:
-        return "<unparsable url>"
-    return urlunsplit((parts.scheme, host, parts.path, "", ""))
+    return _rebuilt(url, masked=False)
 
 
 def redact_urls(text: str | None) -> str:
@@ -53,19 +46,7 @@ def mask_url(url: str | None) -> str:
     >>> mask_url("http://127.0.0.1:8080/v1")
     'http://127.0.0.1:8080/v1'
     """
-    if not url:
-        return ""
-    try:
-        parts = urlsplit(url)
-        host = _host_port(parts)
-    except ValueError:
-        return "<unparsable url>"
-    if parts.username is not None:
-        secret = ":***" if parts.password is not None else ""
-        host = f"{parts.username}{secret}@{host}"
-    query = urlencode([(k, "***") for k, _ in parse_qsl(parts.query, keep_blank_values=True)],
-                      safe="*")
-    return urlunsplit((parts.scheme, host, parts.path, query, ""))
+    return _rebuilt(url, masked=True)
 
 
 def redacted_config(cfg: Any) -> dict[str, Any]:
@@ -90,6 +71,25 @@ def masked_config(cfg: Any) -> dict[str, Any]:
     'http://v:***@g:2'
     """
     return _with_urls(cfg, mask_url)
+
+
+def _rebuilt(url: str | None, *, masked: bool) -> str:
+    """``url`` without its secrets: dropped with the query, or starred (``masked``)."""
+    if not url:
+        return ""
+    try:
+        parts = urlsplit(url)
+        host = _host_port(parts)
+    except ValueError:
+        return "<unparsable url>"
+    if not masked:
+        return urlunsplit((parts.scheme, host, parts.path, "", ""))
+    if parts.username is not None:
+        secret = ":***" if parts.password is not None else ""
+        host = f"{parts.username}{secret}@{host}"
+    query = urlencode([(k, "***") for k, _ in parse_qsl(parts.query, keep_blank_values=True)],
+                      safe="*")
+    return urlunsplit((parts.scheme, host, parts.path, query, ""))
 
 
 def _host_port(parts: SplitResult) -> str:

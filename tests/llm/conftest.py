@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
 import pytest
 
 from samalm.config import LLMConfig
@@ -22,6 +28,18 @@ def llm_cfg(url: str = "", **kw) -> LLMConfig:
     base = dict(base_url=url, model="samalm-fake", timeout_s=5.0, retries=0)
     base.update(kw)
     return LLMConfig(**base)
+
+
+def samalm_up_on(llm: str, out: Path) -> tuple[subprocess.CompletedProcess[str], dict[str, Any]]:
+    """``samalm up --json`` of a short episode (3 steps) on the endpoint ``llm``: the process
+    and the summary of its last line."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "samalm.cli", "up", "--llm", llm, "--out", str(out),
+         "--no-gif", "--json", "--set", 'llm.model="samalm-fake"', "--set",
+         "sim.time_limit=0.75"],
+        capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc, json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 @pytest.fixture(scope="module")

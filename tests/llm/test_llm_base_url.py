@@ -8,16 +8,12 @@ to ``.../v1beta/openai/v1/chat/completions``, a 404.
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
-
 from samalm.deadline import Deadline
 from samalm.errors import LLMHTTPError
 from samalm.llm.answers import ActorAnswer
 from samalm.llm.client import LLMClient
 from tests.helpers.llm_servers import fake_llm_server, fake_stats
-from tests.llm.conftest import llm_cfg
+from tests.llm.conftest import llm_cfg, samalm_up_on
 
 MSGS = [{"role": "user", "content": "Answer with a velocity."}]
 GEMINI_PATH = "/v1beta/openai"
@@ -43,14 +39,8 @@ async def test_a_base_url_with_its_own_path_is_used_as_given():
 
 def test_samalm_up_on_a_gemini_style_base_url(tmp_path):
     with fake_llm_server(base_path=GEMINI_PATH) as url:
-        proc = subprocess.run(
-            [sys.executable, "-m", "samalm.cli", "up", "--llm", url + GEMINI_PATH, "--out",
-             str(tmp_path / "up"), "--no-gif", "--json", "--set", 'llm.model="samalm-fake"',
-             "--set", "sim.time_limit=0.75"],
-            capture_output=True, text=True, timeout=300)
+        proc, summary = samalm_up_on(url + GEMINI_PATH, tmp_path / "up")
         sent = fake_stats(url)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["llm_calls"] > 0 and summary["llm_failures"] == {}
     assert sent["chat_requests"] == summary["llm_calls"]
     # the endpoint check found the model list where the calls go

@@ -7,8 +7,6 @@ reasoning, and rate limits that say how long to wait (the ``ratelimit`` fault).
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import time
 
 import pytest
@@ -19,7 +17,7 @@ from samalm.llm.answers import ActorAnswer
 from samalm.llm.client import LLMClient, LLMNoText
 from samalm.sim.records import read_record
 from tests.helpers.llm_servers import fake_llm_server, fake_script, fake_stats
-from tests.llm.conftest import llm_cfg
+from tests.llm.conftest import llm_cfg, samalm_up_on
 
 MSGS = [{"role": "user", "content": "Answer with a velocity."}]
 
@@ -87,14 +85,8 @@ async def test_an_answer_cut_while_reasoning_is_one_error_that_says_why():
 def test_samalm_up_on_a_reasoning_model_runs_on_its_answers(tmp_path):
     # Before, every call of such a run was an HTTP 400 and every robot drove on its fallback.
     with fake_llm_server(params="reasoning") as url:
-        proc = subprocess.run(
-            [sys.executable, "-m", "samalm.cli", "up", "--llm", url + "/v1", "--out",
-             str(tmp_path / "up"), "--no-gif", "--json", "--set", 'llm.model="samalm-fake"',
-             "--set", "sim.time_limit=0.75"],
-            capture_output=True, text=True, timeout=300)
+        proc, summary = samalm_up_on(url + "/v1", tmp_path / "up")
         sent = fake_stats(url)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    summary = json.loads(proc.stdout.strip().splitlines()[-1])
     calls = summary["llm_calls"]
     assert calls > 0 and summary["llm_failures"] == {}
     # each of the 3 robot processes learns the two changes once, on its first call
