@@ -42,7 +42,8 @@ r = read_record(sys.argv[1])
 print(json.dumps({"status": r.status, "steps": r.metrics.steps,
                   "failed_robots": r.metrics.failed_robots,
                   "events": [[e.kind, e.robot, e.step] for e in r.events or []],
-                  "commands": [len(d["commands"]) for d in r.decisions]}))
+                  "commanded": [[d["step"], sorted(d["commands"]), d.get("missing")]
+                                for d in r.decisions]}))
 """
 
 
@@ -137,7 +138,12 @@ def test_systemd_restarts_a_killed_robot_into_its_episode(systemd_container):
     kinds = [(kind, robot) for kind, robot, _ in record["events"]]
     # failed when its process vanished, back in the same episode once systemd restarted it
     assert kinds.index(("robot_failed", 1)) < kinds.index(("robot_rejoined", 1))
-    assert record["failed_robots"] == 0 and record["commands"][-1] == 3
+    rejoined = next(step for kind, robot, step in record["events"]
+                    if (kind, robot) == ("robot_rejoined", 1))
+    assert record["failed_robots"] == 0
+    # and it commands again after it is back (the robots' own commands, not the simulator's)
+    after = [ids for step, ids, _ in record["commanded"] if step > rejoined]
+    assert after and any("1" in ids for ids in after), record["commanded"][-5:]
     time.sleep(3)  # each robot exits 0 after the result and is restarted for the next episode
     restarts = [int(_show(c, r, "NRestarts")) for r in robots]
     assert restarts[0] >= 1 and restarts[2] >= 1 and restarts[1] >= 2, restarts
