@@ -7,6 +7,10 @@ shipped ``runtime.rejoin``, navigates again in the same episode; each robot is r
 its episode ends (exit 0), ready for the next; a bad robot id (exit 2) fails its unit without
 a restart, its one line in the journal; the simulator unit writes its record in
 /var/lib/samalm. The robots' LLM is the fake server (TEST DOUBLE), started in the container.
+
+And the embedded model's own unit: samalm-llm.service serves SmolLM2-135M under
+ProtectSystem=strict, and two robots and the simulator run an episode on it, every unit as an
+unprivileged user (``install.sh --user``), the record in the StateDirectory made for that user.
 """
 
 from __future__ import annotations
@@ -156,3 +160,81 @@ def test_systemd_restarts_a_killed_robot_into_its_episode(systemd_container):
     assert _show(c, "samalm-robot@9", "ExecMainStatus") == "2"
     journal = _exec(c, "journalctl -u samalm-robot@9 --no-pager -o cat").stdout
     assert "samalm robot: error: --id: 9 outside 0..2 (sim.robots)" in journal
+
+
+_EMBEDDED_ENV = """SAMALM_RUN=fleet
+SAMALM_CONNECT=tcp/127.0.0.1:7447
+SAMALM_LLM_URL=http://127.0.0.1:8080/v1
+SAMALM_ARGS={args}
+SAMALM_SIM_ARGS=--set runtime.rejoin=true
+SAMALM_RECORDS=/var/lib/samalm
+SAMALM_LLM_SERVE_ARGS=--host 127.0.0.1 --port 8080 --ready-timeout 600
+""".format(args=" ".join([
+    # two robots, two steps, no re-query, the short prompt; budgets for a loaded 2-core VM
+    "--preset fov360_h5_r3 --set sim.robots=2 --set sim.time_limit=0.5 --set profile=faithful",
+    "--set critic.round_limit=0 --set llm.timeout_s=400 --set runtime.round_deadline_s=420",
+    "--set runtime.step_deadline_s=420"]))
+
+_READ_ANSWERS = """
+import json, sys
+from samalm.sim.records import read_record
+r = read_record(sys.argv[1])
+print(json.dumps({"status": r.status, "steps": r.metrics.steps,
+                  "missing": r.metrics.missing_commands,
+                  "answers": [e["actor"]["answer_text"] for d in r.decisions
+                              for e in d["rounds"][0]["entries"]]}))
+"""
+
+
+def _uid_of(name: str, unit: str) -> int:
+    pid = _show(name, unit, "MainPID")
+    status = _exec(name, f"cat /proc/{pid}/status").stdout
+    return int(next(line.split()[1] for line in status.splitlines() if line.startswith("Uid:")))
+
+
+@pytest.mark.embedded
+@pytest.mark.timeout(1500)
+def test_systemd_runs_the_embedded_model_and_a_team_as_a_user(systemd_container):
+    """samalm-llm.service (the real embedded model, under ProtectSystem=strict) and a team of
+    two robots and the simulator, every unit as an unprivileged user (install.sh --user)."""
+    pytest.importorskip("llama_cpp")
+    c = systemd_container
+    # whatever the other test left standing in this container
+    _exec(c, "systemctl stop 'samalm-robot@*' 'samalm-sim@*' samalm-router fake-llm "
+             "samalm-llm 2>/dev/null; systemctl reset-failed; true")
+    _exec(c, "id samalm >/dev/null 2>&1 || useradd --system --no-create-home "
+             "--shell /usr/sbin/nologin samalm")
+    # The container's own /root (0700), on the way to this machine's interpreter when it is
+    # pyenv's under /root: a user could not start the .venv's python at all. On a host the
+    # checkout and its Python sit where the service user can read them.
+    _exec(c, f"d={sys.base_prefix}; while [ \"$d\" != / ]; do chmod o+x \"$d\"; "
+             "d=$(dirname \"$d\"); done")
+    _exec(c, f"{ROOT}/deploy/systemd/install.sh --user samalm --check")
+    _exec(c, f"cat > /etc/samalm/samalm.env <<'EOF'\n{_EMBEDDED_ENV}EOF\n"
+             "echo 'SAMALM_ROUTER_ARGS=--listen tcp/127.0.0.1:7447' > /etc/samalm/router.env\n"
+             "rm -f /var/lib/samalm/episode_3.msgpack\n"
+             "systemctl daemon-reload\nsystemctl start samalm-llm samalm-router\n")
+    _exec(c, f"{ROOT}/.venv/bin/python -c 'from samalm.runtime.procs import wait_port; "
+             "assert wait_port(\"127.0.0.1\", 8080, 600.0) and "
+             "wait_port(\"127.0.0.1\", 7447, 10.0)'", check=True)
+    assert _show(c, "samalm-llm", "ActiveState") == "active"
+    robots = ["samalm-robot@0", "samalm-robot@1"]
+    _exec(c, f"systemctl start {' '.join(robots)}")
+    time.sleep(3)  # the robots join the router and wait for a simulator
+    _exec(c, "systemctl start samalm-sim@3")
+    uid = int(_exec(c, "id -u samalm").stdout)
+    for unit in ("samalm-llm", "samalm-router", *robots, "samalm-sim@3"):
+        assert _uid_of(c, unit) == uid, unit
+    _wait_inactive(c, "samalm-sim@3", 1200)
+    assert _show(c, "samalm-sim@3", "Result") == "success", _exec(
+        c, "journalctl -u samalm-sim@3 --no-pager -o cat | tail -20").stdout
+    # the record, in the StateDirectory systemd made for the user
+    owner = _exec(c, "stat -c %U /var/lib/samalm /var/lib/samalm/episode_3.msgpack").stdout
+    assert owner.split() == ["samalm", "samalm"], owner
+    record = json.loads(_exec(c, f"{ROOT}/.venv/bin/python -c '{_READ_ANSWERS}' "
+                                 "/var/lib/samalm/episode_3.msgpack").stdout)
+    assert record["status"] == "completed" and record["steps"] == 2
+    assert record["missing"] == 0
+    assert record["answers"] and any(record["answers"]), "the embedded model answered"
+    served = _exec(c, "journalctl -u samalm-llm --no-pager -o cat").stdout
+    assert "POST /v1/chat/completions" in served, served[-1500:]
