@@ -1,4 +1,4 @@
-"""Async client for OpenAI-compatible ``/v1/chat/completions`` endpoints (httpx only here).
+"""Async client for OpenAI-compatible ``/v1/chat/completions`` endpoints.
 
 One :class:`LLMClient` per robot (its own base URL, model and API key), so a team can mix
 backends. A call (:meth:`LLMClient.complete`) sends the answer's JSON schema in the server's
@@ -21,6 +21,10 @@ Dialects (``LLMConfig.dialect``): ``json_schema`` (vLLM, OpenAI, llama.cpp's C++
 the server rejects the ``response_format`` (HTTP 400/422/500 naming it), moves to the next
 dialect once and remembers it for that endpoint in this process.
 
+The request and response shapes are :mod:`samalm.llm.wire`'s, and the mapping of a failed
+call to its error is :mod:`samalm.llm.http_errors`'; this module holds the connection, the
+attempts and what the client learned about its endpoint (dialect, refused parameters).
+
 The API key is read from the environment variable named by ``LLMConfig.api_key_env`` when the
 client is built; it lives only in the httpx client's headers and is never logged, recorded or
 put in an exception message.
@@ -30,12 +34,10 @@ from __future__ import annotations
 
 import asyncio
 import base64
-import functools
 import math
 import os
 import time
-from typing import Any, Literal
-from urllib.parse import urlsplit, urlunsplit
+from typing import Any
 
 from samalm.lean_imports import hidden
 
@@ -45,20 +47,29 @@ import msgspec
 
 from samalm.config import LLMConfig
 from samalm.deadline import Deadline
-from samalm.errors import (
-    ConfigError,
-    LLMConnectError,
-    LLMError,
-    LLMHTTPError,
-    LLMParseError,
-    LLMTimeout,
+from samalm.errors import ConfigError, LLMError, LLMParseError, LLMTimeout
+from samalm.llm.http_errors import (
+    LLMDropped,
+    LLMNoText,
+    http_error,
+    no_text_detail,
+    past_budget,
+    retryable,
+    transport_error,
 )
-from samalm.llm.answers import answer_schema, schema_name
 from samalm.llm.param_compat import adapted_body, rejected_param
 from samalm.llm.param_compat import why as param_why
 from samalm.llm.parse import parse_answer
 from samalm.llm.proxy_env import proxy_for
 from samalm.llm.retry_after import retry_after_s
+from samalm.llm.wire import (
+    ChatResponse,
+    ConcreteDialect,
+    ModelList,
+    encoded_response_format,
+    endpoint_url,
+    response_format,
+)
 from samalm.logs import get_logger
 from samalm.redact import redact_url
 
@@ -75,7 +86,6 @@ __all__ = [
 
 log = get_logger("samalm.llm.client")
 
-ConcreteDialect = Literal["json_schema", "json_object", "none"]
 DIALECTS: tuple[ConcreteDialect, ...] = ("json_schema", "json_object", "none")
 MAX_RESPONSE_BYTES = 1_000_000
 _BACKOFF_S = 0.05  # first retry delay; doubled per retry, never past the budget
@@ -85,12 +95,6 @@ _BACKOFF_S = 0.05  # first retry delay; doubled per retry, never past the budget
 _DETECTED: dict[str, ConcreteDialect] = {}
 # The same for the parameters an endpoint refused, per endpoint and model (param_compat).
 _ADAPTED: dict[tuple[str, str], frozenset[str]] = {}
-
-
-class LLMDropped(LLMConnectError):
-    """The connection closed (or broke) before the whole response arrived."""
-
-    kind = "dropped"
 
 
 class Completion(msgspec.Struct, frozen=True):
@@ -151,68 +155,6 @@ class LLMStats(msgspec.Struct):
         out = msgspec.to_builtins(self)
         out["p50_s"] = None if not self.latencies else self.p50
         return out
-
-
-def endpoint_url(base_url: str, route: str = "chat/completions") -> str:
-    """The URL of ``route`` (``chat/completions``, ``models``) of an OpenAI-compatible base URL.
-
-    As in the OpenAI SDK, the route goes after the base URL's path, whatever that path is
-    (``.../v1``; Gemini's ``.../v1beta/openai``). A URL with no path gets ``/v1`` first, the
-    convention of llama.cpp, vLLM and Ollama, so that ``http://gpu-box:8000`` works too. A
-    query string (``?api-version=``) stays at the end.
-
-    >>> endpoint_url("http://127.0.0.1:8080")
-    'http://127.0.0.1:8080/v1/chat/completions'
-    >>> endpoint_url("https://api.example.com/v1/", "models")
-    'https://api.example.com/v1/models'
-    >>> endpoint_url("https://generativelanguage.googleapis.com/v1beta/openai/")
-    'https://generativelanguage.googleapis.com/v1beta/openai/chat/completions'
-    >>> endpoint_url("https://r.openai.azure.com/openai/v1?api-version=preview")
-    'https://r.openai.azure.com/openai/v1/chat/completions?api-version=preview'
-    """
-    parts = urlsplit(base_url)
-    path = parts.path.rstrip("/") or "/v1"
-    return urlunsplit((parts.scheme, parts.netloc, f"{path}/{route}", parts.query, ""))
-
-
-def response_format(dialect: ConcreteDialect, answer_type: type,
-                    lengths: bool = True) -> dict[str, Any] | None:
-    """The ``response_format`` request field of ``dialect`` for ``answer_type``; without the
-    schema's length limits where ``lengths`` is false (a strict mode that refuses them)."""
-    if dialect == "none":
-        return None
-    schema = answer_schema(answer_type)
-    if not lengths:
-        schema = _without_lengths(schema)
-    if dialect == "json_object":
-        return {"type": "json_object", "schema": schema}
-    return {
-        "type": "json_schema",
-        "json_schema": {"name": schema_name(answer_type), "schema": schema, "strict": True},
-    }
-
-
-def _without_lengths(node: Any) -> Any:
-    """A copy of a JSON schema without ``maxLength``/``minLength`` anywhere (pure).
-
-    >>> _without_lengths({"properties": {"r": {"type": "string", "maxLength": 9}}})
-    {'properties': {'r': {'type': 'string'}}}
-    """
-    if isinstance(node, dict):
-        return {k: _without_lengths(v) for k, v in node.items()
-                if k not in ("maxLength", "minLength")}
-    if isinstance(node, list):
-        return [_without_lengths(v) for v in node]
-    return node
-
-
-@functools.lru_cache(maxsize=64)
-def _encoded_response_format(dialect: ConcreteDialect, answer_type: type,
-                             lengths: bool = True) -> msgspec.Raw | None:
-    # The schema is the same in every call; building and encoding it each time was ~10 % of
-    # the client's CPU per call (copying the schema dict, then encoding it).
-    rf = response_format(dialect, answer_type, lengths)
-    return None if rf is None else msgspec.Raw(msgspec.json.encode(rf))
 
 
 class _SetCookieOnly(httpx.Cookies):
@@ -375,11 +317,11 @@ class LLMClient:
         except TimeoutError:
             raise LLMTimeout("no /v1/models answer before the deadline") from None
         except httpx.HTTPError as exc:
-            raise _transport_error(exc) from None
+            raise transport_error(exc) from None
         if resp.status_code != 200:
-            raise _http_error(resp.status_code, resp.text)
+            raise http_error(resp.status_code, resp.text)
         try:
-            data = msgspec.json.decode(resp.content, type=_ModelList)
+            data = msgspec.json.decode(resp.content, type=ModelList)
         except msgspec.MsgspecError:
             raise LLMParseError("/v1/models: not an OpenAI model list") from None
         return [m.id for m in data.data]
@@ -422,13 +364,13 @@ class LLMClient:
                 self._adapt(rej.adaptation)
                 continue
             except LLMError as exc:
-                if attempt > self.cfg.retries or not _retryable(exc):
+                if attempt > self.cfg.retries or not retryable(exc):
                     raise
                 delay = min(_BACKOFF_S * 2 ** (attempt - 1), budget.remaining() / 4)
                 asked = getattr(exc, "retry_after_s", None)
                 if asked is not None:  # a rate limit's Retry-After (retry_after.py)
                     if asked >= budget.remaining():
-                        raise _past_budget(exc, asked, budget.remaining()) from None
+                        raise past_budget(exc, asked, budget.remaining()) from None
                     delay = max(delay, asked)
                 self.stats.retries += 1
                 log.info("llm_retry", client=self.name, kind=exc.kind, attempt=attempt)
@@ -451,7 +393,7 @@ class LLMClient:
         }
         if self._adapted:
             body = adapted_body(body, self._adapted)
-        rf = _encoded_response_format(self._dialect, answer_type,
+        rf = encoded_response_format(self._dialect, answer_type,
                                       "no_length_limits" not in self._adapted)
         if rf is not None:
             body["response_format"] = rf
@@ -459,7 +401,7 @@ class LLMClient:
         try:
             status, raw, asked_wait = await self._send_chat(msgspec.json.encode(body), timeout)
         except httpx.HTTPError as exc:
-            raise _transport_error(exc) from None
+            raise transport_error(exc) from None
         if status != 200:
             detail = raw[:400].decode("utf-8", "replace")
             # A refused parameter first: a strict schema mode's refusal of a length limit
@@ -474,11 +416,11 @@ class LLMClient:
                 and ("response_format" in detail or "json_schema" in detail)
             ):
                 raise _DialectRejected(detail)
-            err = _http_error(status, detail)
+            err = http_error(status, detail)
             err.retry_after_s = asked_wait  # type: ignore[attr-defined]
             raise err
         try:
-            data = msgspec.json.decode(raw, type=_ChatResponse)
+            data = msgspec.json.decode(raw, type=ChatResponse)
         except msgspec.MsgspecError:
             raise LLMParseError("response is not an OpenAI chat completion") from None
         usage = (data.usage.prompt_tokens, data.usage.completion_tokens) if data.usage else (0, 0)
@@ -486,7 +428,7 @@ class LLMClient:
         self.stats.completion_tokens += usage[1]
         if data.choices and data.choices[0].finish_reason == "length" and not (
                 data.choices[0].message.content or "").strip():
-            raise LLMNoText(_no_text_detail(data.usage))
+            raise LLMNoText(no_text_detail(data.usage))
         if not data.choices or data.choices[0].message.content is None:
             raise LLMParseError("response has no message content")
         choice = data.choices[0]
@@ -536,26 +478,6 @@ class LLMClient:
                     change=adaptation, why=param_why(adaptation))
 
 
-class LLMNoText(LLMParseError):
-    """The server cut the answer at its token limit before any text: sending the same call
-    again gets the same cut, so it is not retried."""
-
-    kind = "no_text"
-
-
-def _no_text_detail(usage: _Usage | None) -> str:
-    """The error of an answer cut before any text, with the reasoning tokens it spent.
-
-    >>> print(_no_text_detail(_Usage(completion_tokens=96, completion_tokens_details=_Details(90))))
-    cut at the token limit before any text (90 of 96 tokens were reasoning): raise llm.max_tokens
-    """
-    spent = ""
-    details = usage.completion_tokens_details if usage is not None else None
-    if usage is not None and details is not None and details.reasoning_tokens:
-        spent = f" ({details.reasoning_tokens} of {usage.completion_tokens} tokens were reasoning)"
-    return f"cut at the token limit before any text{spent}: raise llm.max_tokens"
-
-
 class _ParamRejected(Exception):
     def __init__(self, adaptation: str) -> None:
         super().__init__(adaptation)
@@ -566,39 +488,6 @@ class _DialectRejected(Exception):
     def __init__(self, detail: str) -> None:
         super().__init__(detail)
         self.detail = detail
-
-
-class _Message(msgspec.Struct):
-    content: str | None = None
-    role: str = "assistant"
-
-
-class _Choice(msgspec.Struct):
-    message: _Message
-    finish_reason: str | None = None
-
-
-class _Details(msgspec.Struct):
-    reasoning_tokens: int = 0
-
-
-class _Usage(msgspec.Struct):
-    prompt_tokens: int = 0
-    completion_tokens: int = 0
-    completion_tokens_details: _Details | None = None
-
-
-class _ChatResponse(msgspec.Struct):
-    choices: list[_Choice]
-    usage: _Usage | None = None
-
-
-class _Model(msgspec.Struct):
-    id: str
-
-
-class _ModelList(msgspec.Struct):
-    data: list[_Model]
 
 
 async def _read_limited(resp: httpx.Response) -> bytes:
@@ -620,20 +509,6 @@ def _aiohttp_transport(verify: bool, limits: httpx.Limits,
     return AiohttpTransport(verify=verify, limits=limits, proxy=proxy)
 
 
-def _dropped_under_aiohttp(exc: httpx.HTTPError) -> bool:
-    """httpx-aiohttp maps a server that hung up mid-answer to ``ConnectError``; the cause
-    says whether a connection was ever made (refused: connect) or broke (dropped)."""
-    cause = exc.__cause__
-    if cause is None or type(cause).__module__.split(".")[0] != "aiohttp":
-        return False
-    import aiohttp
-
-    if isinstance(cause, aiohttp.ClientConnectorError):
-        return False
-    return isinstance(cause, aiohttp.ServerDisconnectedError | aiohttp.ClientOSError
-                      | aiohttp.ClientPayloadError)
-
-
 def _split_credentials(url: str) -> tuple[str, str | None]:
     """The URL without its ``user:password@`` part, and that part as a Basic header.
 
@@ -653,61 +528,3 @@ def _split_credentials(url: str) -> tuple[str, str | None]:
         return url, None
     token = base64.b64encode(f"{parsed.username}:{parsed.password}".encode()).decode()
     return str(parsed.copy_with(userinfo=b"")), f"Basic {token}"
-
-
-def _transport_error(exc: httpx.HTTPError) -> LLMError:
-    # Messages name the failure class only: httpx messages can carry the URL, never headers,
-    # but keeping them short keeps traces readable.
-    if _dropped_under_aiohttp(exc):
-        return LLMDropped(f"connection dropped: {type(exc.__cause__).__name__}")
-    status = _proxy_status(exc)
-    if status is not None:  # the proxy answered a CONNECT (https) with an error
-        return _http_error(status, "from the proxy")
-    if isinstance(exc, httpx.TimeoutException) and not isinstance(exc, httpx.ConnectTimeout):
-        return LLMTimeout(f"{type(exc).__name__} before the budget ran out")
-    if isinstance(exc, httpx.ConnectError | httpx.ConnectTimeout):
-        return LLMConnectError(f"cannot connect: {type(exc).__name__}")
-    if isinstance(exc, httpx.RemoteProtocolError | httpx.ReadError | httpx.WriteError):
-        return LLMDropped(f"connection dropped: {type(exc).__name__}")
-    return LLMConnectError(f"transport error: {type(exc).__name__}")
-
-
-def _proxy_status(exc: httpx.HTTPError) -> int | None:
-    """The HTTP status a proxy refused a tunnel with, on either stack (else None).
-
-    >>> import httpx
-    >>> _proxy_status(httpx.ProxyError("407 Proxy Authentication Required"))
-    407
-    >>> _proxy_status(httpx.ProxyError("Cannot connect to host 127.0.0.1:3128")) is None
-    True
-    """
-    if not isinstance(exc, httpx.ProxyError):
-        return None
-    status = getattr(exc.__cause__, "status", None)  # aiohttp's ClientHttpProxyError
-    if isinstance(status, int):
-        return status
-    head = str(exc)[:4]  # httpcore's message is the proxy's status line
-    return int(head[:3]) if len(head) == 4 and head[:3].isdigit() and head[3] == " " else None
-
-
-def _http_error(status: int, detail: str) -> LLMHTTPError:
-    if status == 407:  # only a proxy sends it, and its body is about the proxy, if anything
-        detail = "from the proxy"
-    err = LLMHTTPError(f"HTTP {status}: {' '.join(detail.split())[:160]}")
-    err.status = status  # type: ignore[attr-defined]
-    return err
-
-
-def _past_budget(exc: LLMError, asked: float, left: float) -> LLMHTTPError:
-    """The refusal, saying that its Retry-After does not fit the budget (so no retry waits)."""
-    err = LLMHTTPError(f"{exc}; the server asks to wait {asked:.3g} s, more than the call's "
-                       f"{left:.3g} s left")
-    err.status = getattr(exc, "status", 429)  # type: ignore[attr-defined]
-    return err
-
-
-def _retryable(exc: LLMError) -> bool:
-    if isinstance(exc, LLMHTTPError):
-        status = getattr(exc, "status", 500)
-        return status >= 500 or status in (408, 429)
-    return isinstance(exc, LLMConnectError | LLMParseError) and not isinstance(exc, LLMNoText)

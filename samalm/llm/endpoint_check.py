@@ -117,7 +117,7 @@ def verdict(endpoint: Endpoint, outcome: list[str] | LLMError) -> tuple[str | No
                 f"{outcome}); they go in the proxy variable's URL, "
                 "http://user:password@host:port"), None
     if (status is not None and status < 500) or outcome.kind == "parse":
-        from samalm.llm.client import endpoint_url  # httpx: only on this path
+        from samalm.llm.wire import endpoint_url
 
         path = urlsplit(endpoint_url(redact_url(endpoint.base_url), "models")).path
         return None, (f"{where} has no model list at GET {path} ({outcome}); not checked "

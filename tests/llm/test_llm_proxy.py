@@ -164,9 +164,13 @@ async def test_a_proxy_that_wants_credentials_is_a_407_on_either_path(no_proxy_e
 def test_proxy_env_and_client_docstring_examples() -> None:
     import doctest
 
-    from samalm.llm import client, proxy_env
+    from samalm.llm import client, http_errors, proxy_env, wire
 
     result = doctest.testmod(proxy_env)
     assert result.attempted >= 10 and result.failed == 0
-    result = doctest.testmod(client)  # _split_credentials, _proxy_status
-    assert result.attempted >= 3 and result.failed == 0
+    result = doctest.testmod(client)  # _split_credentials
+    assert result.attempted >= 2 and result.failed == 0
+    result = doctest.testmod(http_errors)  # proxy_status, no_text_detail
+    assert result.attempted >= 4 and result.failed == 0
+    result = doctest.testmod(wire)  # endpoint_url, _without_lengths
+    assert result.attempted >= 5 and result.failed == 0
