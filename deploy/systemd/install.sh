@@ -67,6 +67,30 @@ for env in samalm.env router.env; do
     echo "wrote $ETC/$env (edit it for this host)"
   fi
 done
+# The simulator's records: /var/lib/samalm is its StateDirectory; under ProtectSystem=strict
+# any other folder is read-only unless a drop-in names it (re-run install.sh after changing
+# SAMALM_RECORDS in samalm.env).
+RECORDS=$(sed -n 's/^[[:space:]]*SAMALM_RECORDS=//p' "$ETC/samalm.env" | tail -n 1)
+RECORDS=${RECORDS%\"}; RECORDS=${RECORDS#\"}
+DROPIN="$UNITS/samalm-sim@.service.d"
+case "$RECORDS" in
+  ""|/var/lib/samalm|/var/lib/samalm/*)
+    rm -f "$DROPIN/records.conf"
+    rmdir "$DROPIN" 2>/dev/null || true ;;
+  *[[:space:]\|%\$]*)
+    echo "install.sh: SAMALM_RECORDS='$RECORDS' in $ETC/samalm.env: a path with spaces, |, % or \$ cannot go in a unit" >&2
+    exit 2 ;;
+  /*)
+    mkdir -p "$RECORDS" "$DROPIN"
+    if [ "$(id -u)" = 0 ]; then chown "$RUN_AS" "$RECORDS"; fi
+    printf '[Service]\n# SAMALM_RECORDS of %s (install.sh)\nReadWritePaths=%s\n' \
+      "$ETC/samalm.env" "$RECORDS" > "$DROPIN/.records.conf.tmp"
+    mv "$DROPIN/.records.conf.tmp" "$DROPIN/records.conf"
+    echo "installed $DROPIN/records.conf (the simulator may write $RECORDS)" ;;
+  *)
+    echo "install.sh: SAMALM_RECORDS='$RECORDS' in $ETC/samalm.env must be an absolute path" >&2
+    exit 2 ;;
+esac
 if [ "$CHECK" = 1 ]; then
   # Templates are verified through an instance; the output is empty when all is well.
   complaints=$(cd "$UNITS" && systemd-analyze verify samalm-router.service \

@@ -5,8 +5,8 @@ its Python mounted read-only at their own paths, the units installed by install.
 What systemd itself does with them: a robot SIGKILLed mid-episode is restarted and, with the
 shipped ``runtime.rejoin``, navigates again in the same episode; each robot is restarted after
 its episode ends (exit 0), ready for the next; a bad robot id (exit 2) fails its unit without
-a restart, its one line in the journal; the simulator unit writes its record in
-/var/lib/samalm. The robots' LLM is the fake server (TEST DOUBLE), started in the container.
+a restart, its one line in the journal; the simulator unit writes its record in a folder
+outside its StateDirectory, through install.sh's drop-in. The robots' LLM is the fake server (TEST DOUBLE), started in the container.
 
 And the embedded model's own unit: samalm-llm.service serves SmolLM2-135M under
 ProtectSystem=strict, and two robots and the simulator run an episode on it, every unit as an
@@ -36,7 +36,7 @@ SAMALM_CONNECT=tcp/127.0.0.1:7447
 SAMALM_LLM_URL=http://127.0.0.1:8080/v1
 SAMALM_ARGS=--preset fov360_h5_r3 --set llm.model=samalm-fake --set sim.time_limit=10.0
 SAMALM_SIM_ARGS=--set runtime.rejoin=true
-SAMALM_RECORDS=/var/lib/samalm
+SAMALM_RECORDS=/srv/samalm-records
 """
 
 _READ_RECORD = """
@@ -119,9 +119,10 @@ def _wait_inactive(name: str, unit: str, timeout_s: float) -> None:
 def test_systemd_restarts_a_killed_robot_into_its_episode(systemd_container):
     c = systemd_container
     samalm = f"{ROOT}/.venv/bin/samalm"
-    _exec(c, f"{ROOT}/deploy/systemd/install.sh --check")
-    _exec(c, f"cat > /etc/samalm/samalm.env <<'EOF'\n{_ENV}EOF\n"
+    # the records outside the StateDirectory: install.sh's drop-in makes them writable
+    _exec(c, f"mkdir -p /etc/samalm && cat > /etc/samalm/samalm.env <<'EOF'\n{_ENV}EOF\n"
              "echo 'SAMALM_ROUTER_ARGS=--listen tcp/127.0.0.1:7447' > /etc/samalm/router.env\n"
+             f"{ROOT}/deploy/systemd/install.sh --check\n"
              "systemctl daemon-reload\n"
              f"systemd-run --unit=fake-llm {samalm} llm fake --port 8080 --latency 0.05\n"
              "systemctl start samalm-router\n")
@@ -137,7 +138,7 @@ def test_systemd_restarts_a_killed_robot_into_its_episode(systemd_container):
     _wait_inactive(c, "samalm-sim@5", 120)
     assert _show(c, "samalm-sim@5", "Result") == "success"
     record = json.loads(_exec(c, f"{ROOT}/.venv/bin/python -c '{_READ_RECORD}' "
-                                 "/var/lib/samalm/episode_5.msgpack").stdout)
+                                 "/srv/samalm-records/episode_5.msgpack").stdout)
     assert record["status"] == "completed" and record["steps"] == 40
     kinds = [(kind, robot) for kind, robot, _ in record["events"]]
     # failed when its process vanished, back in the same episode once systemd restarted it
@@ -209,9 +210,10 @@ def test_systemd_runs_the_embedded_model_and_a_team_as_a_user(systemd_container)
     # checkout and its Python sit where the service user can read them.
     _exec(c, f"d={sys.base_prefix}; while [ \"$d\" != / ]; do chmod o+x \"$d\"; "
              "d=$(dirname \"$d\"); done")
-    _exec(c, f"{ROOT}/deploy/systemd/install.sh --user samalm --check")
-    _exec(c, f"cat > /etc/samalm/samalm.env <<'EOF'\n{_EMBEDDED_ENV}EOF\n"
+    _exec(c, f"mkdir -p /etc/samalm && cat > /etc/samalm/samalm.env <<'EOF'\n"
+             f"{_EMBEDDED_ENV}EOF\n"
              "echo 'SAMALM_ROUTER_ARGS=--listen tcp/127.0.0.1:7447' > /etc/samalm/router.env\n"
+             f"{ROOT}/deploy/systemd/install.sh --user samalm --check\n"
              "rm -f /var/lib/samalm/episode_3.msgpack\n"
              "systemctl daemon-reload\nsystemctl start samalm-llm samalm-router\n")
     _exec(c, f"{ROOT}/.venv/bin/python -c 'from samalm.runtime.procs import wait_port; "

@@ -66,6 +66,29 @@ def test_a_reinstall_keeps_the_hosts_settings_and_bad_flags_are_one_line(tmp_pat
         assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
 
 
+def test_records_outside_the_state_directory_get_a_drop_in(tmp_path):
+    """Under ProtectSystem=strict the simulator can write only /var/lib/samalm, so another
+    SAMALM_RECORDS gets a ReadWritePaths= drop-in, gone again once the default is back."""
+    etc, records = tmp_path / "etc", tmp_path / "data" / "records"
+    etc.mkdir()
+    (etc / "samalm.env").write_text(f"SAMALM_RUN=fleet\nSAMALM_RECORDS={records}\n")
+    done = _install(tmp_path)
+    assert done.returncode == 0, done.stderr
+    dropin = tmp_path / "units" / "samalm-sim@.service.d" / "records.conf"
+    assert unit_values(dropin, "ReadWritePaths") == [str(records)] and records.is_dir()
+    if shutil.which("systemd-analyze") is not None:
+        assert _install(tmp_path, "--check").returncode == 0
+    (etc / "samalm.env").write_text("SAMALM_RECORDS=/var/lib/samalm\n")
+    assert _install(tmp_path).returncode == 0
+    assert not dropin.parent.exists()
+    for bad, why in (("records", "must be an absolute path"),
+                     ("/srv/my records", "a path with spaces")):
+        (etc / "samalm.env").write_text(f"SAMALM_RECORDS={bad}\n")
+        refused = _install(tmp_path)
+        assert refused.returncode == 2 and why in refused.stderr, refused.stderr
+        assert len(refused.stderr.strip().splitlines()) == 1
+
+
 def test_the_units_command_lines_run_an_episode(tmp_path):
     assert _install(tmp_path).returncode == 0
     units, etc = tmp_path / "units", tmp_path / "etc"
