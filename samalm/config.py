@@ -66,6 +66,13 @@ ROBOT_TYPES: dict[str, RobotType] = {
 }
 
 
+# Far past what one process per robot and a chain of N - 1 hops run well (50 robots: 216 ms
+# steps on 2 cores, README "Performance"), but they stop a slip of the keyboard, --robots
+# 100000, from spinning on the scenario's placement and then starting 100 000 processes.
+MAX_ROBOTS = 256
+MAX_HUMANS = 1000
+
+
 def _require(cond: bool, key: str, msg: str) -> None:
     if not cond:
         # msgspec turns a ValueError from __post_init__ into a ValidationError with the path.
@@ -118,8 +125,9 @@ class SimConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     orca_max_neighbors: int = 10
 
     def __post_init__(self) -> None:
-        _require(self.humans >= 0, "sim.humans", "must be >= 0")
-        _require(self.robots >= 1, "sim.robots", "must be >= 1")
+        _require(0 <= self.humans <= MAX_HUMANS, "sim.humans", f"must be in 0..{MAX_HUMANS}")
+        _require(1 <= self.robots <= MAX_ROBOTS, "sim.robots",
+                 f"must be in 1..{MAX_ROBOTS} (one process per robot)")
         _require(0.0 < self.fov_deg <= 360.0, "sim.fov_deg", "must be in (0, 360]")
         _require(self.sensor_range > 0, "sim.sensor_range", "must be > 0")
         _require(self.dt > 0 and math.isfinite(self.dt), "sim.dt", "must be > 0")

@@ -40,6 +40,8 @@ def test_robot_types_follow_paper() -> None:
         ("sim.fov_deg=0", "sim.fov_deg"),
         ("sim.fov_deg=360.5", "sim.fov_deg"),
         ("sim.robots=0", "sim.robots"),
+        ("sim.robots=100000", "sim.robots"),
+        ("sim.humans=100000", "sim.humans"),
         ("sim.dt=0", "sim.dt"),
         ("sim.dt=-0.1", "sim.dt"),
         ("sim.human_radius=-0.3", "sim.human_radius"),

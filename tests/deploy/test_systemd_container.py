@@ -6,7 +6,8 @@ What systemd itself does with them: a robot SIGKILLed mid-episode is restarted a
 shipped ``runtime.rejoin``, navigates again in the same episode; each robot is restarted after
 its episode ends (exit 0), ready for the next; a bad robot id (exit 2) fails its unit without
 a restart, its one line in the journal; the simulator unit writes its record in a folder
-outside its StateDirectory, through install.sh's drop-in. The robots' LLM is the fake server (TEST DOUBLE), started in the container.
+outside its StateDirectory, through install.sh's drop-in. The robots' LLM is the fake server
+(TEST DOUBLE), started in the container.
 
 And the embedded model's own unit: samalm-llm.service serves SmolLM2-135M under
 ProtectSystem=strict, and two robots and the simulator run an episode on it, every unit as an

@@ -78,6 +78,9 @@ CASES: list = [
     ("up-llm", ("up", "--set", "method=ablation", "--llm", "bogus", "--out", "{out}"),
      "--llm"),
     ("up-robots", ("up", *G, "--set", "sim.robots=0"), "sim.robots"),
+    # a slip of the keyboard: refused at once, not a scenario placement of minutes
+    ("bench-robots", ("bench", "overhead", "--robots", "100000"),
+     "sim.robots: must be in 1..256"),
     ("up-out-file", ("up", *G, "--out", "{rec}/x"), "--out: cannot create"),
     # nothing listens on port 1: asked for its models for 10 s, then one line, no episode
     ("up-llm-dead", ("up", "--set", "method=samalm", "--llm", "http://127.0.0.1:1/v1",
