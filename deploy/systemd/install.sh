@@ -51,14 +51,6 @@ done
 RUN_AS=${RUN_AS:-$(stat -c %U "$PREFIX")}
 id -u "$RUN_AS" >/dev/null 2>&1 || { echo "install.sh: --user: no such user '$RUN_AS'" >&2; exit 2; }
 mkdir -p "$UNITS" "$ETC"
-for unit in "$HERE"/*.service; do
-  name=$(basename "$unit")
-  # written whole, then renamed: systemd never reads half a unit
-  sed -e "s|@PREFIX@|$PREFIX|g" -e "s|@ETC@|$ETC|g" -e "s|@USER@|$RUN_AS|g" "$unit" \
-    > "$UNITS/.$name.tmp"
-  mv "$UNITS/.$name.tmp" "$UNITS/$name"
-  echo "installed $UNITS/$name"
-done
 for env in samalm.env router.env; do
   if [ -e "$ETC/$env" ]; then
     echo "kept $ETC/$env"
@@ -69,7 +61,7 @@ for env in samalm.env router.env; do
 done
 # The simulator's records: /var/lib/samalm is its StateDirectory; under ProtectSystem=strict
 # any other folder is read-only unless a drop-in names it (re-run install.sh after changing
-# SAMALM_RECORDS in samalm.env).
+# SAMALM_RECORDS in samalm.env). Checked before any unit is written, so a bad one leaves none.
 RECORDS=$(sed -n 's/^[[:space:]]*SAMALM_RECORDS=//p' "$ETC/samalm.env" | tail -n 1)
 RECORDS=${RECORDS%\"}; RECORDS=${RECORDS#\"}
 DROPIN="$UNITS/samalm-sim@.service.d"
@@ -91,6 +83,14 @@ case "$RECORDS" in
     echo "install.sh: SAMALM_RECORDS='$RECORDS' in $ETC/samalm.env must be an absolute path" >&2
     exit 2 ;;
 esac
+for unit in "$HERE"/*.service; do
+  name=$(basename "$unit")
+  # written whole, then renamed: systemd never reads half a unit
+  sed -e "s|@PREFIX@|$PREFIX|g" -e "s|@ETC@|$ETC|g" -e "s|@USER@|$RUN_AS|g" "$unit" \
+    > "$UNITS/.$name.tmp"
+  mv "$UNITS/.$name.tmp" "$UNITS/$name"
+  echo "installed $UNITS/$name"
+done
 if [ "$CHECK" = 1 ]; then
   # Templates are verified through an instance; the output is empty when all is well.
   complaints=$(cd "$UNITS" && systemd-analyze verify samalm-router.service \
