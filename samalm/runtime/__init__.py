@@ -5,10 +5,15 @@ Modules (one job each)::
     transport     the only module importing zenoh: sessions, pub/sub, liveliness, asyncio bridge
     keys          the key-expression schema of one run namespace (samalm/<run>/...)
     messages      versioned msgspec wire messages and the strict codec with drop counters
-    chain         pure chain order (leader = lowest alive id, then nearest neighbour)
+    chain         pure chain order (leader = lowest alive id, then nearest neighbour) and
+                  whom a message goes to next, up or down
     agent         one robot's world model, actor and local critic; the leader's planner
     leader        what the leader does in a step (rounds, global critic, fusion, decision)
+    step_state    what a robot holds about its step and that step's rounds
     robot_node    one robot: the chain protocol it speaks (the node, pure of the command line)
+    detail_merge  a proposal's prompt and answer: split off at the robot, merged at the simulator
+    pacing        which steps start a decision, a decision's budget, and what gives it more
+    command_age   real time: whether a robot's newest command is still young enough to execute
     robot_role    `samalm robot`: one robot process (flags, its LLM client and transport)
     sim_node      the simulator node: lock-step and real-time stepping, records, results
     sim_role      `samalm sim`: the simulator process (flags, seeds, record paths)

@@ -17,9 +17,10 @@ Bundles travel *up* (towards the leader, index 0); re-queries and decisions trav
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Container, Iterable, Mapping, Sequence
 
-__all__ = ["below", "chain_order", "child", "depth", "leader_of", "parent"]
+__all__ = ["below", "chain_order", "child", "depth", "down_targets", "leader_of", "next_live_down",
+           "parent"]
 
 
 def leader_of(alive: Iterable[int]) -> int | None:
@@ -111,3 +112,36 @@ def margins(step_deadline_s: float, n: int, *, fanout: bool = False) -> tuple[fl
     hop = min(0.02, budget / (2 * n))
     commit = min(0.05 + hop * (1 if fanout else n), budget)
     return hop, commit
+
+
+def next_live_down(order: Sequence[int], robot: int, gone: Container[int]) -> int | None:
+    """The first robot below ``robot`` in ``order`` whose token has not vanished: where a
+    re-query or decision goes next on a hop-by-hop downlink; None for the tail or a robot
+    not in the chain.
+
+    >>> next_live_down([0, 2, 1, 3], 0, gone={2}), next_live_down([0, 2, 1], 1, gone=set())
+    (1, None)
+    """
+    if robot not in order:
+        return None
+    for r in order[list(order).index(robot) + 1 :]:
+        if r not in gone:
+            return r
+    return None
+
+
+def down_targets(order: Sequence[int], robot: int, gone: Container[int], *,
+                 fanout: bool) -> list[int]:
+    """Whom ``robot``, leading, sends a re-query or decision to: every other live robot of
+    the chain (``runtime.downlink = "fanout"``, one put that the router copies), or only the
+    next live one ("chain").
+
+    >>> down_targets([0, 2, 1, 3], 0, {1}, fanout=True)
+    [2, 3]
+    >>> down_targets([0, 2, 1], 0, {2}, fanout=False)
+    [1]
+    """
+    if not fanout:
+        nxt = next_live_down(order, robot, gone)
+        return [] if nxt is None else [nxt]
+    return [r for r in order if r != robot and r not in gone]

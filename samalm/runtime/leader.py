@@ -21,7 +21,8 @@ from samalm.runtime.messages import Entry, FeedbackWire, RequeryMsg
 from samalm.state import Observation, Velocity
 
 if TYPE_CHECKING:
-    from samalm.runtime.robot_node import RobotNode, RoundState, StepState
+    from samalm.runtime.robot_node import RobotNode
+    from samalm.runtime.step_state import RoundState, StepState
 
 __all__ = ["collect", "entry_trace", "lead_step"]
 

@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Literal
 if TYPE_CHECKING:
     from samalm.config import Config
 
-__all__ = ["DecisionPacer", "decision_budget_s"]
+__all__ = ["DecisionPacer", "cut_call_advice", "decision_budget_s"]
 
 
 class DecisionPacer:
@@ -95,3 +95,34 @@ def decision_budget_s(cfg: Config) -> float:
     if rt.mode == "realtime" and rt.command_max_age_s > 0:
         budget = min(budget, rt.command_max_age_s)
     return budget
+
+
+def cut_call_advice(cfg: Config) -> str:
+    """What gives a decision more time, in this configuration's terms (pure).
+
+    >>> from samalm.config import load_config
+    >>> cut_call_advice(load_config("default", None, ["runtime.mode=realtime"]))[:55]
+    'every decision has 1 tick of 0.25 s: raise runtime.deci'
+    >>> cut_call_advice(load_config("default", None, ["runtime.mode=realtime",
+    ...                                               "runtime.decision_period=auto"]))[:59]
+    'every decision has runtime.step_deadline_s = 60 s: raise it'
+    >>> cut_call_advice(load_config("default", None, ["runtime.step_deadline_s=2"]))[:51]
+    'every step has 2 s: raise runtime.step_deadline_s, '
+    >>> cut_call_advice(load_config("default", None, ["runtime.mode=realtime",
+    ...     "runtime.decision_period=auto", "runtime.command_max_age_s=0.5"]))[:64]
+    'every decision has runtime.command_max_age_s = 0.5 s (the oldest'
+    """
+    rt = cfg.runtime
+    if rt.mode == "realtime" and 0 < rt.command_max_age_s <= decision_budget_s(cfg):
+        return (f"every decision has runtime.command_max_age_s = {rt.command_max_age_s:g} s (the "
+                "oldest command the simulator executes): raise it, or use a faster LLM")
+    if rt.mode == "realtime" and rt.decision_period == "auto":
+        return (f"every decision has runtime.step_deadline_s = {rt.step_deadline_s:g} s: raise "
+                "it, or use a faster LLM")
+    if rt.mode == "realtime":
+        period = cfg.sim.dt * rt.realtime_rate
+        ticks = "tick" if rt.decision_period == 1 else "ticks"
+        return (f"every decision has {rt.decision_period} {ticks} of {period:g} s: raise "
+                "runtime.decision_period or runtime.realtime_rate, or use a faster LLM")
+    return (f"every step has {rt.step_deadline_s:g} s: raise runtime.step_deadline_s, or use "
+            "a faster LLM")

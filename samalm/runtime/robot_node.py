@@ -76,7 +76,6 @@ from samalm.runtime.messages import (
     DetailMsg,
     Entry,
     EntryDetail,
-    FeedbackWire,
     Hop,
     ObsMsg,
     RecallMsg,
@@ -85,7 +84,8 @@ from samalm.runtime.messages import (
     TraceMsg,
     feedback_from_wire,
 )
-from samalm.runtime.pacing import decision_budget_s
+from samalm.runtime.pacing import cut_call_advice
+from samalm.runtime.step_state import RoundState, StepState
 from samalm.runtime.transport import Transport
 from samalm.state import Observation, Velocity
 
@@ -97,59 +97,6 @@ PENDING_MAX = 256  # chain messages held per future step until its observation a
 # LLM calls in a row cut at their budget before the robot says so (once per such run): its
 # decisions are then on time and made of fallbacks, which no other figure shows.
 CUT_CALLS_WARN = 3
-
-
-class RoundState:
-    """What this robot knows about one round of one step."""
-
-    def __init__(self, index: int, requested: bool, deadline: Deadline) -> None:
-        self.index = index
-        self.requested = requested  # does this robot propose in this round?
-        self.own_done = not requested
-        self.entries: dict[int, Entry] = {}
-        self.hops: list[Hop] = []
-        self.senders: set[int] = set()
-        self.forwarded_to: int | None = None
-        self.sent: set[int] = set()
-        self.deadline = deadline  # the leader's round deadline (relative to receipt here)
-        self.hop_deadline = deadline
-        self.feedback: dict[int, FeedbackWire] = {}
-        self.requested_ids: set[int] | None = None  # leader: who was asked (None: everyone)
-        self.leader = -1  # the leader that opened this round (re-query rounds)
-        self.requery: RequeryMsg | None = None  # leader: as sent, for a RecallMsg
-
-    def add_hops(self, hops: tuple[Hop, ...] | list[Hop]) -> None:
-        for h in hops:
-            if h not in self.hops:
-                self.hops.append(h)
-
-
-class StepState:
-    """One step at this robot."""
-
-    def __init__(self, msg: ObsMsg, prev: Observation | None) -> None:
-        self.step = msg.step
-        self.obs = msg.obs
-        self.prev = prev
-        self.team = {m.id: (m.px, m.py) for m in msg.team}
-        self.deadline = Deadline.after(msg.step_deadline_s)
-        self.budget_s = msg.step_deadline_s
-        self.chain: list[int] = []
-        self.rounds: dict[int, RoundState] = {}
-        self.decided = False
-        self.leading = False
-        self.leaders: list[int] = []  # leaders this robot saw for this step (changes on death)
-        self.changed = asyncio.Event()
-        self.tasks: set[asyncio.Task[Any]] = set()
-        self.timers: list[asyncio.TimerHandle] = []
-        self.details: list[EntryDetail] = []  # to ride with the command
-        self.t0 = time.monotonic()
-        self.obs_repeat = msg.repeat  # >0: the first observation of this step was lost
-        self.cmd: CmdMsg | None = None  # as sent, to send again if the simulator asks
-        self.decision: DecisionMsg | None = None  # leading: as decided, for a RecallMsg
-
-    def latest_round(self) -> RoundState | None:
-        return self.rounds[max(self.rounds)] if self.rounds else None
 
 
 class RobotNode:
@@ -637,12 +584,7 @@ class RobotNode:
         self._execute(st, msg.actions.get(self.id), "decision", leader=msg.leader, hops=hops)
 
     def _next_down(self, chain: tuple[int, ...] | list[int]) -> int | None:
-        if self.id not in chain:
-            return None
-        for r in chain[list(chain).index(self.id) + 1 :]:
-            if r not in self.gone:
-                return r
-        return None
+        return chainlib.next_live_down(chain, self.id, self.gone)
 
     @property
     def direct_uplink(self) -> bool:
@@ -661,10 +603,7 @@ class RobotNode:
         Fanout reaches them all with one put (:meth:`send_down`), and the router delivers
         its copies in its own order: a child's bundle can then reach its parent before the
         parent's own copy; ``_on_bundle`` and ``_on_requery`` handle it."""
-        if not self.fanout:
-            nxt = self._next_down(chain)
-            return [] if nxt is None else [nxt]
-        return [r for r in chain if r != self.id and r not in self.gone]
+        return chainlib.down_targets(chain, self.id, self.gone, fanout=self.fanout)
 
     def _send(self, robot: int, msg: Any) -> None:
         self.t.publish(self.keys.chain(robot, self.id), self.codec.encode(msg))
@@ -840,37 +779,6 @@ def _loop_time(deadline: Deadline) -> float:
     # Deadline uses time.monotonic(); the default asyncio loop clock is the same clock.
     loop = asyncio.get_running_loop()
     return loop.time() + deadline.remaining()
-
-
-def cut_call_advice(cfg: Config) -> str:
-    """What gives a decision more time, in this configuration's terms (pure).
-
-    >>> from samalm.config import load_config
-    >>> cut_call_advice(load_config("default", None, ["runtime.mode=realtime"]))[:55]
-    'every decision has 1 tick of 0.25 s: raise runtime.deci'
-    >>> cut_call_advice(load_config("default", None, ["runtime.mode=realtime",
-    ...                                               "runtime.decision_period=auto"]))[:59]
-    'every decision has runtime.step_deadline_s = 60 s: raise it'
-    >>> cut_call_advice(load_config("default", None, ["runtime.step_deadline_s=2"]))[:51]
-    'every step has 2 s: raise runtime.step_deadline_s, '
-    >>> cut_call_advice(load_config("default", None, ["runtime.mode=realtime",
-    ...     "runtime.decision_period=auto", "runtime.command_max_age_s=0.5"]))[:64]
-    'every decision has runtime.command_max_age_s = 0.5 s (the oldest'
-    """
-    rt = cfg.runtime
-    if rt.mode == "realtime" and 0 < rt.command_max_age_s <= decision_budget_s(cfg):
-        return (f"every decision has runtime.command_max_age_s = {rt.command_max_age_s:g} s (the "
-                "oldest command the simulator executes): raise it, or use a faster LLM")
-    if rt.mode == "realtime" and rt.decision_period == "auto":
-        return (f"every decision has runtime.step_deadline_s = {rt.step_deadline_s:g} s: raise "
-                "it, or use a faster LLM")
-    if rt.mode == "realtime":
-        period = cfg.sim.dt * rt.realtime_rate
-        ticks = "tick" if rt.decision_period == 1 else "ticks"
-        return (f"every decision has {rt.decision_period} {ticks} of {period:g} s: raise "
-                "runtime.decision_period or runtime.realtime_rate, or use a faster LLM")
-    return (f"every step has {rt.step_deadline_s:g} s: raise runtime.step_deadline_s, or use "
-            "a faster LLM")
 
 
 def _human_memory(cfg: Config) -> Any:

@@ -8,7 +8,17 @@ import pytest
 
 import samalm.runtime.chain
 from samalm.errors import ConfigError
-from samalm.runtime.chain import below, chain_order, child, depth, leader_of, margins, parent
+from samalm.runtime.chain import (
+    below,
+    chain_order,
+    child,
+    depth,
+    down_targets,
+    leader_of,
+    margins,
+    next_live_down,
+    parent,
+)
 from samalm.runtime.keys import Keys, validate_run
 
 POS = {0: (0.0, 0.0), 1: (4.0, 0.0), 2: (1.0, 0.0), 3: (1.0, 2.5), 4: (-3.0, 0.0)}
@@ -70,6 +80,19 @@ def test_keys_of_a_run_namespace():
 def test_bad_run_names_are_config_errors(bad):
     with pytest.raises(ConfigError, match="--run"):
         validate_run(bad)
+
+
+def test_down_messages_skip_the_robots_whose_token_vanished():
+    order = [0, 2, 3, 1, 4]
+    assert next_live_down(order, 0, gone=set()) == 2
+    assert next_live_down(order, 0, gone={2, 3}) == 1  # the hop passes over the dead
+    assert next_live_down(order, 2, gone={3, 1, 4}) is None  # nobody live below
+    assert next_live_down(order, 7, gone=set()) is None  # not in the chain
+    # Fanout: everyone live but the sender, in chain order; hop by hop: the next live one.
+    assert down_targets(order, 0, {3}, fanout=True) == [2, 1, 4]
+    assert down_targets(order, 0, {3}, fanout=False) == [2]
+    assert down_targets(order, 3, {1, 4}, fanout=False) == []
+    assert down_targets([0], 0, set(), fanout=True) == []
 
 
 def test_margins_keep_a_quarter_at_most_and_one_hop_down_with_the_fanout():

@@ -1,15 +1,11 @@
-"""The examples in the robot node's and the simulator role's docstrings: keep them true."""
+"""The examples in the simulator role's docstrings: keep them true (the robot's advice on cut
+calls moved with its examples to :mod:`samalm.runtime.pacing`, tests/runtime/test_pacing.py)."""
 
 import doctest
 
-import pytest
-
-import samalm.runtime.robot_node
 import samalm.runtime.sim_role
 
 
-@pytest.mark.parametrize("module", [samalm.runtime.robot_node, samalm.runtime.sim_role],
-                         ids=lambda m: m.__name__)
-def test_docstring_examples(module):
-    result = doctest.testmod(module)
+def test_docstring_examples():
+    result = doctest.testmod(samalm.runtime.sim_role)
     assert result.attempted > 0 and result.failed == 0
