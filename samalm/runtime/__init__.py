@@ -15,7 +15,8 @@ Modules (one job each)::
     pacing        which steps start a decision, a decision's budget, and what gives it more
     command_age   real time: whether a robot's newest command is still young enough to execute
     robot_role    `samalm robot`: one robot process (flags, its LLM client and transport)
-    sim_node      the simulator node: lock-step and real-time stepping, records, results
+    sim_node      the simulator node: lock-step and real-time stepping, the episode's record
+    sim_batch     the simulator process's episodes in turn: each record, then its result
     sim_role      `samalm sim`: the simulator process (flags, seeds, record paths)
     router_role   `samalm router`: a Zenoh router
     launcher      LocalStack (router + LLM) and run_episode (sim + robots of one episode)

@@ -17,7 +17,7 @@ import os
 from pathlib import Path
 
 from samalm.errors import ConfigError
-from samalm.runtime.sim_node import run_batch_process
+from samalm.runtime.sim_batch import run_batch_process
 
 __all__ = ["configure_parser", "parse_seeds", "run"]
 
