@@ -223,7 +223,9 @@ class SimNode:
         self.changed.set()
 
     def _confirm_lost(self, rid: int) -> None:
-        if rid in self.alive or self.env.done:
+        # Stopping, the robots' tokens go with the rest of the run (a launcher stops every
+        # process at once): no robot failed, and failing them all would end the env as done.
+        if rid in self.alive or self.env.done or self.stop.is_set():
             return
         self._note_link()
         now = time.monotonic()
@@ -369,6 +371,10 @@ class SimNode:
             self.changed.clear()
             if not await wait_event(self.changed, end - time.monotonic()):
                 break
+        if self.stop.is_set():
+            # Stopped while it waited: the episode is aborted, and its record must not say
+            # that the robots never came (they were marked so, and the record "completed").
+            return
         for rid in sorted(want - self.alive):
             if self.env.mark_failed(rid, f"robot never joined within {timeout_s:g} s"):
                 self.failed.add(rid)

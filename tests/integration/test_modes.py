@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -180,7 +181,11 @@ def test_samalm_up_ctrl_c_stops_every_child(tmp_path):
         deadline = time.monotonic() + 60
         while not list((out / "logs").glob("*-robot2.log")) and time.monotonic() < deadline:
             time.sleep(0.2)
-        time.sleep(2.0)  # the episode is running
+        # The episode is running: the simulator has stepped twice (on a busy machine the
+        # robots may take seconds more to join after their logs appear).
+        run = next((out / "logs").glob("*-robot2.log")).name.removesuffix("-robot2.log")
+        endpoint = (out / "logs" / "router.log").read_text().split("listening on ")[1].split()[0]
+        asyncio.run(wait_state_step([endpoint], run, 2))
         children = _children_of(proc.pid)
         assert len(children) >= 5  # router, fake LLM, sim, 3 robots
         proc.send_signal(signal.SIGINT)
@@ -189,6 +194,10 @@ def test_samalm_up_ctrl_c_stops_every_child(tmp_path):
         assert "interrupted" in err
         time.sleep(0.5)
         assert [p for p in children if _running(p)] == []
+        # Nothing of the episode is lost: the simulator wrote the steps so far, marked as cut.
+        rec = read_record(out / "episode_0.msgpack")
+        assert rec.status == "aborted" and rec.error == "simulator stopped by signal", rec.error
+        assert len(rec.steps) >= 2 and rec.decisions, (len(rec.steps), len(rec.decisions))
     finally:
         if proc.poll() is None:
             proc.kill()

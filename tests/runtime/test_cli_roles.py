@@ -9,6 +9,7 @@ import time
 import pytest
 
 from samalm.runtime.procs import free_port, samalm_argv, wait_port
+from samalm.sim.records import read_record
 
 
 def _run(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
@@ -132,3 +133,8 @@ def test_a_simulator_stopped_while_it_waits_for_its_robots_exits_at_once(router_
         if proc.stderr is not None:
             proc.stderr.close()
     assert took < 5.0, took
+    # The record says what happened: stopped, not "completed" with every robot failed as one
+    # that never joined (it had waited 3 s of its 60).
+    rec = read_record(tmp_path / "ep.msgpack")
+    assert rec.status == "aborted" and rec.error == "simulator stopped by signal", rec.status
+    assert [e for e in rec.events if e.kind == "robot_failed"] == []
