@@ -53,7 +53,8 @@ class RunResult(msgspec.Struct, kw_only=True):
 
 def plan(folder: EvalFolder, cases: Sequence[int]) -> tuple[dict[int, EpisodeSummary],
                                                           list[int], list[int]]:
-    """Split ``cases`` into done (with their summaries), to-do, and unreadable (also to-do)."""
+    """Split ``cases`` into done (with their summaries), to-do, and unreadable (also to-do);
+    a record of an episode the simulator aborted on a signal is to-do as well."""
     done: dict[int, EpisodeSummary] = {}
     todo: list[int] = []
     unreadable: list[int] = []
@@ -66,6 +67,11 @@ def plan(folder: EvalFolder, cases: Sequence[int]) -> tuple[dict[int, EpisodeSum
         if rec is None:
             _log().warning("rerun_unreadable_record", case=k, path=str(path))
             unreadable.append(k)
+            todo.append(k)
+        elif rec.status == "aborted":
+            # The simulator was stopped by a signal mid-episode: an interruption, not the
+            # method's result (a crash is, and stays).
+            _log().warning("rerun_aborted_record", case=k, path=str(path))
             todo.append(k)
         else:
             done[k] = summarize(rec, case=k)

@@ -6,6 +6,7 @@ import asyncio
 import json
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from samalm.cli import main
@@ -14,7 +15,7 @@ from samalm.eval.backend import crashed_record_fn
 from samalm.eval.cli_eval import prepare_folder
 from samalm.eval.cli_table import collect_rows
 from samalm.eval.runner import run_cases
-from samalm.eval.store import EvalFolder, load_record
+from samalm.eval.store import EvalFolder, load_record, save_record
 from samalm.eval.table import wilson
 from samalm.sim.records import read_record
 
@@ -61,6 +62,22 @@ async def test_unreadable_record_is_rerun_and_reported(tmp_path: Path) -> None:
     again = await run_cases(folder, [0, 1], episode, crashed_record_fn(cfg), progress=False)
     assert again.rerun_unreadable == [1] and again.ran == [1] and again.skipped == [0]
     assert load_record(folder.case_path(1)) is not None
+
+
+async def test_an_aborted_record_is_rerun_and_a_crashed_one_is_kept(tmp_path: Path) -> None:
+    folder, cfg = _folder(tmp_path, "goal")
+
+    async def episode(k: int):
+        return run_inprocess(cfg, k, policy="goal")
+
+    await run_cases(folder, [0, 1, 2], episode, crashed_record_fn(cfg), progress=False)
+    for k, status in ((1, "aborted"), (2, "crashed")):
+        save_record(folder.case_path(k), msgspec.structs.replace(
+            read_record(folder.case_path(k)), status=status))
+    again = await run_cases(folder, [0, 1, 2], episode, crashed_record_fn(cfg), progress=False)
+    assert again.ran == [1] and again.skipped == [0, 2] and again.rerun_unreadable == []
+    assert read_record(folder.case_path(1)).status == "completed"
+    assert read_record(folder.case_path(2)).status == "crashed"
 
 
 async def test_crashed_and_hung_episodes_are_recorded_as_failures(tmp_path: Path) -> None:
