@@ -234,15 +234,17 @@ def test_the_committed_table1_records_pool_with_todays_config() -> None:
     # 10&5, after the proxy, parameter and rate-limit changes of the LLM client) and t1f
     # (cases 13-14, after the adaptations were recorded) and t1g (cases 15-16, while the base
     # URL rule and the schema adaptation came in) and t1h (cases 17-18, while the client's
-    # wire format moved to a module of its own) and t1i (cases 19-20, the same day) are one
-    # row per variant, as the README's table is.
+    # wire format moved to a module of its own) and t1i (cases 19-20, the same day) and t1j
+    # (cases 21-22 of the two 5&3 configurations, while robot_node.py was split and the
+    # simulator's aborted records were mended) are one row per variant, as the README's
+    # table is.
     from samalm.eval.cli_table import collect_rows
 
     root = Path(__file__).resolve().parents[2] / "bench" / "results" / "table1" / "records"
-    rows = collect_rows([root / f"t1{x}" for x in "abcdefghi"], merge=True, warn=False)
+    rows = collect_rows([root / f"t1{x}" for x in "abcdefghij"], merge=True, warn=False)
     assert len(rows) == 3 * 6  # 3 configurations x 6 methods
     assert {(r.preset, r.episodes) for r in rows} == {
-        ("fov90_h5_r3", 21), ("fov360_h5_r3", 21), ("fov360_h10_r5", 21)}
+        ("fov90_h5_r3", 23), ("fov360_h5_r3", 23), ("fov360_h10_r5", 21)}
 
 
 def test_store_docstring_examples() -> None:
