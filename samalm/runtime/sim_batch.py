@@ -20,14 +20,7 @@ from samalm.runtime.messages import ResultMsg
 from samalm.runtime.sim_node import SimNode, log
 from samalm.runtime.transport import Transport
 
-__all__ = ["run_batch_process", "run_episode_process"]
-
-
-async def run_episode_process(cfg: Config, run_ns: str, seed: int, record_path: Path,
-                              wait_robots_s: float, failed_after_s: float = 1.0) -> int:
-    """One episode; 0 if it completed."""
-    return await run_batch_process(cfg, run_ns, [seed], [record_path], wait_robots_s,
-                                   failed_after_s)
+__all__ = ["run_batch_process"]
 
 
 async def run_batch_process(cfg: Config, run_ns: str, seeds: list[int], paths: list[Path],
