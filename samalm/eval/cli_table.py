@@ -144,8 +144,17 @@ def collect_rows(paths: Sequence[str | Path], cases: Sequence[int] | None = None
             man.preset if man else first.preset, man.label if man else first.label, summaries,
             method=man.method if man else "", profile=man.profile if man else "",
             model=man.model if man and man.method not in LLM_FREE else "",
-            source=" + ".join(dict.fromkeys(str(f.root) for f in group))))
+            source=" + ".join(dict.fromkeys(_shown_path(f.root) for f in group))))
     return rows
+
+
+def _shown_path(path: Path) -> str:
+    """A folder below the current one by its relative path, so that a table committed beside
+    its records names them the same on every machine; any other folder by its full path."""
+    try:
+        return str(path.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def episodes_text(paths: Sequence[str | Path], cases: Sequence[int] | None = None,

@@ -210,6 +210,11 @@ def test_table_merge_pools_a_split_sweep(tmp_path: Path,
     recs.append(read_record(b / PRESET / "orca" / "case-2.msgpack"))
     assert row.episodes == 3 and row.successes == sum(r.metrics.success for r in recs)
     assert row.source == f"{a} + {b}"
+    # Read from the folder that holds them (as bench/results/table1 is), the records are
+    # named relative to it, so that the committed table names no machine's paths.
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(tmp_path)
+        assert {r.source for r in collect_rows([a, b], merge=True)} == {"a + b", "b"}
 
     assert main(["table", str(a), str(b), "--merge", "--json", "--episodes"]) == 0
     out = capsys.readouterr().out
