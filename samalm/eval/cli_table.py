@@ -75,19 +75,23 @@ def emit(text: str = "", *, file=None) -> None:
 
 
 def folder_summaries(folder: EvalFolder, cases: Sequence[int] | None = None
-                     ) -> tuple[list[EpisodeSummary], list[int]]:
-    """Summaries of the readable records of a folder, and the unreadable case numbers."""
+                     ) -> tuple[list[EpisodeSummary], list[int], list[int]]:
+    """Summaries of the finished records of a folder, the unreadable case numbers, and the
+    aborted ones (stopped by a signal: `samalm eval` runs them again on resume, so they are
+    work left to do, not a result of the method)."""
     wanted = set(cases) if cases is not None else None
-    out, bad = [], []
+    out, bad, aborted = [], [], []
     for k in folder.record_cases():
         if wanted is not None and k not in wanted:
             continue
         rec = load_record(folder.case_path(k))
         if rec is None:
             bad.append(k)
+        elif getattr(rec, "status", "") == "aborted":
+            aborted.append(k)
         else:
             out.append(summarize(rec, case=k))
-    return out, bad
+    return out, bad, aborted
 
 
 def _pool_key(folder: EvalFolder) -> tuple[str, str, str, bytes]:
@@ -115,11 +119,12 @@ def pooled_summaries(group: Sequence[EvalFolder], cases: Sequence[int] | None = 
     summaries: list[EpisodeSummary] = []
     seen: dict[int, EvalFolder] = {}
     for folder in group:
-        found, bad = folder_summaries(folder, cases)
-        if bad and warn:
-            print(f"samalm table: {folder.path}: {len(bad)} unreadable record(s) left out "
-                  f"(cases {', '.join(map(str, bad))}); rerun samalm eval to redo them",
-                  file=sys.stderr)
+        found, bad, aborted = folder_summaries(folder, cases)
+        for what, ks in (("unreadable", bad), ("aborted", aborted)):
+            if ks and warn:
+                print(f"samalm table: {folder.path}: {len(ks)} {what} record(s) left out "
+                      f"(cases {', '.join(map(str, ks))}); rerun samalm eval to redo them",
+                      file=sys.stderr)
         for s in found:
             if s.case in seen:
                 if warn:

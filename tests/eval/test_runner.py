@@ -64,8 +64,9 @@ async def test_unreadable_record_is_rerun_and_reported(tmp_path: Path) -> None:
     assert load_record(folder.case_path(1)) is not None
 
 
-async def test_an_aborted_record_is_rerun_and_a_crashed_one_is_kept(tmp_path: Path) -> None:
-    folder, cfg = _folder(tmp_path, "goal")
+async def test_an_aborted_record_is_rerun_and_a_crashed_one_is_kept(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    folder, cfg = _folder(tmp_path / "a", "goal")
 
     async def episode(k: int):
         return run_inprocess(cfg, k, policy="goal")
@@ -74,6 +75,16 @@ async def test_an_aborted_record_is_rerun_and_a_crashed_one_is_kept(tmp_path: Pa
     for k, status in ((1, "aborted"), (2, "crashed")):
         save_record(folder.case_path(k), msgspec.structs.replace(
             read_record(folder.case_path(k)), status=status))
+    # Until the eval is resumed, the table counts the crashed case as a failure and leaves the
+    # aborted one out (work left to do, not the method's result), and says so.
+    [row] = collect_rows([tmp_path / "a"])
+    assert (row.cases, row.crashed) == ([0, 2], 1)
+    assert "1 aborted record(s) left out (cases 1)" in capsys.readouterr().err
+    # Pooled with a folder of the same experiment that finished case 1, that one counts.
+    other, _ = _folder(tmp_path / "b", "goal")
+    await run_cases(other, [1], episode, crashed_record_fn(cfg), progress=False)
+    [row] = collect_rows([tmp_path / "a", tmp_path / "b"], merge=True, warn=False)
+    assert row.cases == [0, 1, 2] and row.source == f"{tmp_path / 'a'} + {tmp_path / 'b'}"
     again = await run_cases(folder, [0, 1, 2], episode, crashed_record_fn(cfg), progress=False)
     assert again.ran == [1] and again.skipped == [0, 2] and again.rerun_unreadable == []
     assert read_record(folder.case_path(1)).status == "completed"
