@@ -27,6 +27,7 @@ from samalm.eval.store import (
     comparable_config,
     find_folders,
     load_record,
+    was_interrupted,
 )
 from samalm.eval.summary import EpisodeSummary, summarize
 from samalm.eval.table import Row, aggregate, csv_text, json_payload, markdown, paired_markdown
@@ -87,7 +88,7 @@ def folder_summaries(folder: EvalFolder, cases: Sequence[int] | None = None
         rec = load_record(folder.case_path(k))
         if rec is None:
             bad.append(k)
-        elif getattr(rec, "status", "") == "aborted":
+        elif was_interrupted(rec):
             aborted.append(k)
         else:
             out.append(summarize(rec, case=k))

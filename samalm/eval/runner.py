@@ -24,7 +24,7 @@ from typing import Any
 
 import msgspec
 
-from samalm.eval.store import EvalFolder, load_record, save_record
+from samalm.eval.store import EvalFolder, load_record, save_record, was_interrupted
 from samalm.eval.summary import EpisodeSummary, summarize
 from samalm.logs import get_logger
 
@@ -68,9 +68,7 @@ def plan(folder: EvalFolder, cases: Sequence[int]) -> tuple[dict[int, EpisodeSum
             _log().warning("rerun_unreadable_record", case=k, path=str(path))
             unreadable.append(k)
             todo.append(k)
-        elif rec.status == "aborted":
-            # The simulator was stopped by a signal mid-episode: an interruption, not the
-            # method's result (a crash is, and stays).
+        elif was_interrupted(rec):
             _log().warning("rerun_aborted_record", case=k, path=str(path))
             todo.append(k)
         else:

@@ -365,3 +365,10 @@ def load_record(path: str | Path) -> Any | None:
     except Exception as exc:  # any decode/validation/OS error: the case is simply not done
         _log().warning("unreadable_record", path=str(path), error=f"{type(exc).__name__}: {exc}")
         return None
+
+
+def was_interrupted(record: Any) -> bool:
+    """A record whose simulator was stopped by a signal mid-episode (``aborted``): work left
+    to do, not the method's result (a crash is one). The eval runs it again on resume, and the
+    table leaves it out until then."""
+    return record.status == "aborted"
