@@ -34,6 +34,11 @@ from samalm.errors import LLMParseError
 __all__ = ["Parsed", "first_json_object", "parse_answer", "salvage_truncated"]
 
 MAX_ANSWER_CHARS = 64_000  # longer answers are refused before any decoding
+# Characters that first_json_object may examine over all its tries. Each '{' that never closes
+# costs a scan to the end of the text, so a degenerate answer ("{{{{..." from a small model's
+# repetition loop) would cost len**2: 9 s at 8 000 characters, ~10 minutes at the cap, all of
+# it on the robot's event loop. Four whole scans of the longest answer cover any real one.
+SCAN_BUDGET = 4 * MAX_ANSWER_CHARS
 
 How = Literal["json", "extracted", "salvaged"]
 
@@ -65,13 +70,19 @@ def parse_answer(text: str, answer_type: type, *, truncated: bool = False) -> Pa
     raise LLMParseError(first_error or "no JSON object in the answer")
 
 
-def first_json_object(text: str) -> str | None:
-    """The first balanced ``{...}`` in ``text`` (braces inside JSON strings are skipped)."""
+def first_json_object(text: str, budget: int = SCAN_BUDGET) -> str | None:
+    """The first balanced ``{...}`` in ``text`` (braces inside JSON strings are skipped).
+
+    ``None`` when there is none, or when the braces that never close have cost ``budget``
+    characters of scanning before it (see :data:`SCAN_BUDGET`).
+    """
     start = text.find("{")
     while start != -1:
         depth = 0
         in_str = False
         escape = False
+        if budget <= 0:
+            return None
         for i in range(start, len(text)):
             ch = text[i]
             if in_str:
@@ -89,6 +100,7 @@ def first_json_object(text: str) -> str | None:
                 depth -= 1
                 if depth == 0:
                     return text[start : i + 1]
+        budget -= len(text) - start  # this '{' never closed: its scan ran to the end
         start = text.find("{", start + 1)
     return None
 

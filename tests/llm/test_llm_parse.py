@@ -48,6 +48,22 @@ def test_first_json_object_skips_unbalanced_prefix():
     assert first_json_object("no braces") is None
 
 
+@pytest.mark.timeout(60)  # a hang guard: unbounded, the flood below scans for ~10 minutes
+def test_a_brace_flood_is_a_parse_failure_not_a_hang():
+    # A small model in a repetition loop can answer "{{{{...": every '{' that never closes
+    # costs a scan to the end of the text, so the search for an object gives up after
+    # SCAN_BUDGET characters instead of trying all 60 000 starts.
+    flood = "{" * 60_000 + '{"vx": 1, "vy": 2}'
+    assert first_json_object(flood) is None
+    with pytest.raises(LLMParseError, match="not valid JSON"):
+        parse_answer(flood, ActorAnswer)
+    # within the budget the object after unbalanced braces is still found
+    assert first_json_object("{ " * 3 + "y" * 60_000 + '{"vx": 1, "vy": 2}') == \
+        '{"vx": 1, "vy": 2}'
+    assert first_json_object("{ {" + '{"a": 1}', budget=15) is None  # 11 + 9 characters before it
+    assert first_json_object("{ {" + '{"a": 1}', budget=25) == '{"a": 1}'
+
+
 def test_salvage_only_when_cut_by_length_and_numbers_complete():
     cut = '{"vx": 0.5, "vy": 0.25, "reasoning": "the human is cl'
     with pytest.raises(LLMParseError):
