@@ -313,15 +313,19 @@ class LLMClient:
         url = self._models_url
         try:
             async with asyncio.timeout(deadline.remaining()):
-                resp = await self._http.get(url, timeout=max(0.01, deadline.remaining()))
+                # Streamed under the chat answers' cap: a server that answers this with an
+                # endless body must cost a parse failure, not the deadline's worth of memory.
+                async with self._http.stream(
+                        "GET", url, timeout=max(0.01, deadline.remaining())) as resp:
+                    raw = await _read_limited(resp)
         except TimeoutError:
             raise LLMTimeout("no /v1/models answer before the deadline") from None
         except httpx.HTTPError as exc:
             raise transport_error(exc) from None
         if resp.status_code != 200:
-            raise http_error(resp.status_code, resp.text)
+            raise http_error(resp.status_code, raw.decode("utf-8", "replace"))
         try:
-            data = msgspec.json.decode(resp.content, type=ModelList)
+            data = msgspec.json.decode(raw, type=ModelList)
         except msgspec.MsgspecError:
             raise LLMParseError("/v1/models: not an OpenAI model list") from None
         return [m.id for m in data.data]

@@ -34,7 +34,7 @@ nan             ``"vx": NaN``
 inf             ``"vx": 1e999``
 wrongtype       ``"vx": "fast"``
 huge            a valid answer with speeds of 1e6 m/s (to be clamped)
-bigbody         a 2 MB answer
+bigbody         a 2 MB answer; as ``--fault``, a 2 MB model list too
 slow            sleeps ``--slow-s`` (default 30 s) before answering
 drop            closes the connection without answering
 cookie          a valid answer that sets a cookie, as a load balancer's sticky session does
@@ -402,6 +402,9 @@ class FakeLLMServer:
                 return await _respond(writer, 401, {"error": {"message": "invalid api key"}})
             data = {"object": "list", "data": [
                 {"id": MODEL_ID, "object": "model", "owned_by": "samalm-fake"}]}
+            if self.fault == "bigbody":  # a valid model list of 2 MB: the client's cap decides
+                data["data"] += [{"id": f"pad-{i:06d}", "object": "model", "owned_by": "x" * 40}
+                                 for i in range(25_000)]
             return await _respond(writer, 200, data)
         if method == "GET" and path == "/fake/stats":
             return await _respond(writer, 200, {**msgspec.to_builtins(self.stats),

@@ -152,6 +152,15 @@ async def test_parse_failures(fresh_fake, fault):
     assert err.kind == "parse" and stats.failures == {"parse": 1} and stats.ok == 0
 
 
+async def test_a_model_list_over_the_cap_is_a_parse_failure():
+    # readiness checks read /v1/models under the chat answers' cap (MAX_RESPONSE_BYTES), so a
+    # server answering it with megabytes costs a clear error, not the deadline's memory
+    with fake_llm_server(fault="bigbody") as url:
+        async with LLMClient(llm_cfg(url), name="r0") as c:
+            with pytest.raises(LLMParseError, match="response larger than 1000000 bytes"):
+                await c.list_models(Deadline.after(10))
+
+
 async def test_prose_is_extracted_and_counted(fresh_fake):
     fake_script(fresh_fake, ["prose"])
     done, stats = await _call(fresh_fake)
