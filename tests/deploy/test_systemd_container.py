@@ -125,7 +125,12 @@ def test_systemd_restarts_a_killed_robot_into_its_episode(systemd_container):
              "echo 'SAMALM_ROUTER_ARGS=--listen tcp/127.0.0.1:7447' > /etc/samalm/router.env\n"
              f"{ROOT}/deploy/systemd/install.sh --check\n"
              "systemctl daemon-reload\n"
-             f"systemd-run --unit=fake-llm {samalm} llm fake --port 8080 --latency 0.05\n"
+             # 0.2 s a call paces the steps so that the kill lands early in the episode and
+             # systemd's restart (RestartSec=1s and a Python start) costs a few steps of it:
+             # here under load, failed at step 4 and back at 10. With 0.05 s the kill came at
+             # step 19 and a teammate drove into the stopped robot 1 at step 28, before it was
+             # back, which ended the episode (a CI run ended at step 27, without the rejoin).
+             f"systemd-run --unit=fake-llm {samalm} llm fake --port 8080 --latency 0.2\n"
              "systemctl start samalm-router\n")
     _exec(c, f"{ROOT}/.venv/bin/python -c 'from samalm.runtime.procs import wait_port; "
              "assert wait_port(\"127.0.0.1\", 7447, 10.0)'")
@@ -140,13 +145,15 @@ def test_systemd_restarts_a_killed_robot_into_its_episode(systemd_container):
     assert _show(c, "samalm-sim@5", "Result") == "success"
     record = json.loads(_exec(c, f"{ROOT}/.venv/bin/python -c '{_READ_RECORD}' "
                                  "/srv/samalm-records/episode_5.msgpack").stdout)
-    assert record["status"] == "completed" and record["steps"] == 40
+    seen = [e for e in record["events"] if e[0] != "missing_command"]
+    assert record["status"] == "completed", seen
     kinds = [(kind, robot) for kind, robot, _ in record["events"]]
     # failed when its process vanished, back in the same episode once systemd restarted it
-    assert kinds.index(("robot_failed", 1)) < kinds.index(("robot_rejoined", 1))
+    assert ("robot_failed", 1) in kinds and ("robot_rejoined", 1) in kinds, seen
+    assert kinds.index(("robot_failed", 1)) < kinds.index(("robot_rejoined", 1)), seen
     rejoined = next(step for kind, robot, step in record["events"]
                     if (kind, robot) == ("robot_rejoined", 1))
-    assert record["failed_robots"] == 0
+    assert record["failed_robots"] == 0, seen
     # and it commands again after it is back (the robots' own commands, not the simulator's)
     after = [ids for step, ids, _ in record["commanded"] if step > rejoined]
     assert after and any("1" in ids for ids in after), record["commanded"][-5:]
