@@ -49,8 +49,14 @@ class HumanObs(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     radius: float
 
 
-class RobotObs(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """A teammate's state (node [p, v] of Eq. 1, plus what the critics need)."""
+class RobotObs(msgspec.Struct, frozen=True, forbid_unknown_fields=True, omit_defaults=True):
+    """A teammate's state (node [p, v] of Eq. 1, plus what the critics need).
+
+    ``arrived`` and ``failed`` teammates navigate no more and stand where they are; the sim
+    counts a robot driving into either as a collision, so the critics keep both as obstacles.
+    ``failed``: its process is gone (the simulator's ``robot_failed``). The defaults stay off
+    the wire: N - 1 teammates in each of N observations a step.
+    """
 
     id: int
     type: str
@@ -60,6 +66,7 @@ class RobotObs(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     vy: float
     radius: float
     arrived: bool = False
+    failed: bool = False
 
 
 class Observation(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

@@ -307,9 +307,10 @@ def global_critic(entries: Sequence[tuple[Observation, Velocity]], time: float,
     """Eq. 6 on the joint action; ``entries`` holds each robot's observation and action.
 
     Robots whose observation says ``arrived`` no longer navigate: they count in no clause
-    of their own, but a parked robot (an arrived entry, or an arrived teammate in any entry's
-    observation) is still an obstacle for the pair clauses, standing still. ``suggest`` adds
-    a passing velocity for each robot in a conflict (:func:`with_global_suggestions`).
+    of their own, but a parked robot (an arrived entry, or an arrived or failed teammate in
+    any entry's observation) is still an obstacle for the pair clauses, standing still.
+    ``suggest`` adds a passing velocity for each robot in a conflict
+    (:func:`with_global_suggestions`).
     """
     verdict, conflicts = global_verdict(entries, time, params)
     if suggest and conflicts is not None:
@@ -445,14 +446,16 @@ def _humans_inside_at_k(nav: Sequence[tuple[Observation, Velocity]], k: int) -> 
 
 def _parked(entries: Sequence[tuple[Observation, Velocity]], navigating: set[int]
             ) -> list[tuple[int, float, float, float]]:
-    """Arrived robots as ``(id, x, y, radius)``, from the entries and their observations."""
+    """Robots standing still, as ``(id, x, y, radius)``: arrived entries, and the arrived and
+    failed teammates in the entries' observations. A failed robot has no entry (its process
+    is gone) and stopped wherever it was, often mid-crossing: only the observations show it."""
     out: dict[int, tuple[int, float, float, float]] = {}
     for o, _ in entries:
         if o.me.arrived:
             out[o.me.id] = (o.me.id, o.me.px, o.me.py, o.me.radius)
     for o, _ in entries:
         for r in o.robots:
-            if r.arrived and r.id not in navigating and r.id not in out:
+            if (r.arrived or r.failed) and r.id not in navigating and r.id not in out:
                 out[r.id] = (r.id, r.px, r.py, r.radius)
     return [out[k] for k in sorted(out)]
 

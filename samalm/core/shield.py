@@ -45,9 +45,9 @@ def orca_shield(obs: Observation, action: Velocity, *, time_horizon: float = 2.0
     sim.set_time_step(float(obs.dt))
     me_idx = sim.add_agent([me.px, me.py], neighbor_dist, max_neighbors, time_horizon,
                            time_horizon, me.radius + margin, me.v_pref, [me.vx, me.vy])
-    others = [o for o in (*obs.humans, *obs.robots)
-              if not getattr(o, "arrived", False)]
-    for o in others:
+    # Arrived and failed teammates too, standing (v = 0): the sim counts driving into either
+    # as a collision.
+    for o in (*obs.humans, *obs.robots):
         # Others do not plan here (max_neighbors 0); only their presence and velocity count.
         idx = sim.add_agent([o.px, o.py], neighbor_dist, 0, time_horizon, time_horizon,
                             o.radius, max(math.hypot(o.vx, o.vy), 1e-3), [o.vx, o.vy])

@@ -76,6 +76,7 @@ class AgentNode(msgspec.Struct, frozen=True):
     radius: float
     type: str = ""  # robot type; "" for humans
     arrived: bool = False  # a teammate parked at its goal
+    failed: bool = False  # a teammate whose process is gone, standing where it stopped
 
 
 class SpatialEdge(msgspec.Struct, frozen=True):
@@ -176,7 +177,7 @@ def build_world_model(obs: Observation, prev: Observation | None, *, hints: bool
     humans = sorted((AgentNode("human", h.id, (h.px, h.py), (h.vx, h.vy), h.radius)
                      for h in obs.humans), key=lambda n: n.id)
     robots = sorted((AgentNode("robot", r.id, (r.px, r.py), (r.vx, r.vy), r.radius, r.type,
-                               r.arrived) for r in obs.robots), key=lambda n: n.id)
+                               r.arrived, r.failed) for r in obs.robots), key=lambda n: n.id)
     spatial: list[SpatialEdge] = []
     temporal: list[TemporalEdge] = []
     for n in (*humans, *robots):
@@ -223,7 +224,7 @@ def render_text(wm: WorldModel) -> str:
     for n in (*wm.humans, *wm.robots):
         e, t = edges[n.kind, n.id], temps[n.kind, n.id]
         name = (f"human-{n.id}" if n.kind == "human" else
-                f"robot-{n.id} {n.type}{' arrived' if n.arrived else ''}")
+                f"robot-{n.id} {n.type}{_standing(n)}")
         trend = e.trend if e.trend == "stable" else f"{e.trend} {abs(e.rate):.2f}"
         dv = "" if t.speed_change is None else f" dv{_s(t.speed_change)}"
         line = (f"{name} p({n.p[0]:.2f},{n.p[1]:.2f}) v({n.v[0]:.2f},{n.v[1]:.2f}) "
@@ -283,3 +284,9 @@ def _s(x: float) -> str:
 
 def _a(p: Vec) -> str:
     return f"[{_f(p[0])}, {_f(p[1])}]"
+
+
+def _standing(n: AgentNode) -> str:
+    # Only a team with a failed robot shows "stopped (failed)", so the legend (the static
+    # prompt, prefix-cached, the same in every run of Table I) does not spell it out.
+    return " arrived" if n.arrived else " stopped (failed)" if n.failed else ""

@@ -86,12 +86,13 @@ def leader_obs(obs: Observation) -> Observation:
 
     Every navigating robot's own state reaches the leader in its own entry, so the N - 1
     teammates in each of N observations are the chain's largest redundancy (O(N) per entry,
-    O(N^2) entries per round). Arrived teammates stay: they are not in the chain, and the
-    critic treats them as parked obstacles (``samalm.core.critics._parked``).
+    O(N^2) entries per round). Arrived and failed teammates stay: they are not in the chain,
+    and the critic treats them as parked obstacles (``samalm.core.critics._parked``).
     """
-    if all(r.arrived for r in obs.robots):
+    if all(r.arrived or r.failed for r in obs.robots):
         return obs
-    return msgspec.structs.replace(obs, robots=tuple(r for r in obs.robots if r.arrived))
+    return msgspec.structs.replace(
+        obs, robots=tuple(r for r in obs.robots if r.arrived or r.failed))
 
 
 def valid_detail(detail: Mapping[str, Any]) -> bool:

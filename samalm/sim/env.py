@@ -284,7 +284,7 @@ class CrowdEnv:
         rr = cfg.robot_radius
         team = [
             RobotObs(i, self._types[i], rp[i][0], rp[i][1], rv[i][0], rv[i][1], rr,
-                     status[i] == ARRIVED)
+                     status[i] == ARRIVED, status[i] == FAILED)
             for i in range(R)
         ]
         out: dict[int, Observation] = {}

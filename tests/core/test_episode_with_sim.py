@@ -119,3 +119,40 @@ async def test_team_with_the_options_beyond_the_paper(seed):
                                        global_floor=95.0, seed=seed)
     assert not any(k.startswith("collision") for k in kinds(events))
     assert env.metrics().success
+
+
+async def test_a_failed_teammate_in_the_way_is_driven_around():
+    # Robot 1's process is gone at the start, standing at the origin on robot 0's line from
+    # (0, -4) to (0, 4). Straight to the goal, robot 0 drives into it (a robot collision in
+    # the sim); with the critics it goes around, though robot 1 has no entry in any round:
+    # only robot 0's observation shows it, failed.
+    def env_with_a_failed_robot() -> CrowdEnv:
+        cfg = SimConfig(robots=2, humans=0, time_limit=30.0)
+        sc = Scenario(robot_starts=[(0.0, -4.0), (0.0, 0.0)],
+                      robot_goals=[(0.0, 4.0), (4.0, 0.0)], robot_types=["mobile", "mobile"],
+                      human_starts=[], human_goals=[], human_speeds=[], resample_goals=False)
+        return CrowdEnv.from_scenario(cfg, sc)
+
+    straight = env_with_a_failed_robot()
+    obs = straight.reset(0)
+    straight.mark_failed(1, "gone")
+    while not straight.done:
+        obs, _, _ = straight.step({0: goal_policy(obs[0])})
+    assert "collision_robot" in kinds(straight.events)
+
+    cfg = load_config("fov360_h5_r3")
+    params = msgspec.structs.replace(CriticParams.from_config(cfg.critic, cfg.sim),
+                                     pair_steps=4)
+    env = env_with_a_failed_robot()
+    obs = env.reset(0)
+    env.mark_failed(1, "gone")
+    obs = env.observe()
+    assert obs[0].robots[0].failed
+    penalised = 0
+    while not env.done:
+        actions, tr = await decide({0: obs[0]}, env.time, params, z_th=99.0, round_limit=3,
+                                   global_floor=95.0)
+        penalised += tr["rounds"] > 1
+        obs, _, _ = env.step(actions)
+    assert "collision_robot" not in kinds(env.events) and penalised > 0
+    assert env.metrics().robots[0].arrived

@@ -170,6 +170,23 @@ def test_a_parked_robot_is_still_an_obstacle():
     assert global_critic([(o0, Velocity(1.0, 0.0))], 0.0, P, suggest=False).score == 100.0
 
 
+def test_a_failed_robot_is_an_obstacle_where_it_stopped():
+    # robot-1's process is gone mid-crossing: it has no entry of its own, only its teammates'
+    # observations show it, standing at (1, 0). Driving into it is a collision in the sim.
+    from .scenes import robot
+
+    stopped = msgspec_replace(robot(1, 1.0, 0.0, type="mobile"), failed=True)
+    o0 = obs(me(0.0, 0.0, id=0), robots=[stopped])
+    res = global_critic([(o0, Velocity(1.6, 0.0))], 0.0, P, suggest=True)
+    assert clauses(res) == [("robot_collision_next", 10.0)]
+    assert res.penalties[0].robots == [0, 1] and set(res.suggestions) == {0}
+    # the suggestion clears it, and the same robot navigating (not failed) is not an obstacle
+    # here: without an entry of its own its action is unknown, as before
+    assert global_critic([(o0, res.suggestions[0])], 0.0, P, suggest=False).score == 100.0
+    alive = obs(o0.me, robots=[msgspec_replace(stopped, failed=False)])
+    assert global_critic([(alive, Velocity(1.6, 0.0))], 0.0, P, suggest=False).score == 100.0
+
+
 def msgspec_replace(x, **kw):
     import msgspec
 

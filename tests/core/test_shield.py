@@ -38,6 +38,16 @@ def test_teammates_count_too():
     assert moved > 0.0
 
 
+@pytest.mark.parametrize("standing", ["arrived", "failed"])
+def test_a_standing_teammate_counts_too(standing):
+    # parked at its goal or stopped by a failure, 0.8 m ahead: the sim counts driving into it
+    import msgspec
+
+    mate = msgspec.structs.replace(robot(1, 0.8, 0.0), **{standing: True})
+    v, moved = orca_shield(obs(me(vx=1.0), [], [mate]), Velocity(1.0, 0.0))
+    assert moved > 0.0 and v.vx < 1.0
+
+
 def test_over_speed_is_clipped_to_v_pref():
     v, moved = orca_shield(obs(me()), Velocity(3.0, 0.0))
     assert v.vx == pytest.approx(1.25) and moved == pytest.approx(1.75)

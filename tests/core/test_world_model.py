@@ -138,6 +138,12 @@ def test_arrived_teammates_are_marked():
     mate = msgspec.structs.replace(robot(1, 0.0, 2.0), arrived=True)
     text = render_text(build_world_model(obs(me(), robots=[mate]), None, hints=False))
     assert "robot-1 dog arrived p(0.00,2.00)" in text
+    failed = msgspec.structs.replace(robot(1, 0.0, 2.0), failed=True)
+    text = render_text(build_world_model(obs(me(), robots=[failed]), None, hints=False))
+    assert "robot-1 dog stopped (failed) p(0.00,2.00)" in text
+    plain = render_text(build_world_model(obs(me(), robots=[robot(1, 0.0, 2.0)]), None,
+                                          hints=False))
+    assert "robot-1 dog p(0.00,2.00)" in plain and "stopped" not in plain
 
 
 def test_small_negatives_read_as_zero_and_real_negatives_keep_their_sign():

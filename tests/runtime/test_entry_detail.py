@@ -120,6 +120,10 @@ def test_trimmed_observations_give_the_leader_the_same_global_critique():
         assert trim == full
     assert full.penalties  # the comparison was not vacuous
     assert [t.id for t in leader_obs(obs[0]).robots] == [4]
+    # a failed teammate stays too: it has no entry, and the critic stands it where it stopped
+    gone = msgspec.structs.replace(obs[0], robots=tuple(
+        msgspec.structs.replace(t, failed=True) if t.id == 2 else t for t in obs[0].robots))
+    assert [t.id for t in leader_obs(gone).robots] == [2, 4]
     e = Entry(robot=0, round=0, obs=obs[0], action=acts[0])
     light, detail = split_entry(e, keep_text=False, trim_obs=True)
     assert light.obs == leader_obs(obs[0]) and detail is None

@@ -130,6 +130,9 @@ def test_robot_failed_stops_it_and_fails_the_episode():
     while not done:
         obs, _, done = env.step({0: (1.25, 0.0)})
     assert obs[1].me.vx == 0.0 and obs[1].me.px == 0.25  # it stopped where it was
+    # and its teammate sees it so, standing: the critics keep it as an obstacle
+    mate = obs[0].robots[0]
+    assert mate.id == 1 and mate.failed and not mate.arrived and (mate.vx, mate.vy) == (0, 0)
     m = env.metrics()
     assert not m.success and m.failed_robots == 1 and m.robots[1].failed and m.social_score == 0
     assert m.robots[1].steps == 1  # navigated only until it failed
