@@ -169,6 +169,11 @@ class CriticConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     human_memory_s: float | msgspec.UnsetType = msgspec.UNSET  # faithful 0, enhanced 2 s
     kappa: float = 1.0
     round_limit: int = 3  # re-query rounds after the first proposal round
+    # What runs when no round committed (samalm.core.rounds.run_rounds): each robot's best
+    # local proposal (the paper's reading, every profile's default, Table I's), or the joint
+    # action the global critic scored best. A scripted team, 150 episodes with and without a
+    # failed robot (bench/failed_teammate.py): 12 collisions against 3.
+    bound_commit: Literal["best_local", "best_joint"] = "best_local"
     velocity_samples: int = 48  # for the "nearest passing velocity" hint
 
     def resolve(self, profile: str) -> None:

@@ -53,6 +53,7 @@ def test_robot_types_follow_paper() -> None:
         ("sim.robot_types=['tank']", "sim.robot_types"),
         ("critic.z_th=101", "critic.z_th"),
         ("critic.kappa=0", "critic.kappa"),
+        ("critic.bound_commit='best'", "critic.bound_commit"),
         ("runtime.decision_period=0", "runtime.decision_period"),
         ("runtime.step_deadline_s=0", "runtime.step_deadline_s"),
         ("runtime.resend_s=-1", "runtime.resend_s"),

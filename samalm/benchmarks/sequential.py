@@ -68,7 +68,8 @@ async def run_inprocess(cfg: Config, seed: int, url: str, *, steps: int,
                                         z_th=cfg.critic.z_th, round_limit=cfg.critic.round_limit,
                                         deadline=deadline, kappa=cfg.critic.kappa,
                                         global_floor=cfg.critic.global_floor,
-                                        suggest_global=suggest_global)
+                                        suggest_global=suggest_global,
+                                        bound_commit=cfg.critic.bound_commit)
             actions = {r: decision.actions.get(r) or agents[r].fallback(now[r]) for r in now}
             for r, a in actions.items():
                 agents[r].last_command = a

@@ -12,11 +12,13 @@ no robot has ``Q_i < Z`` (equal local scores give ``omega = 1`` and ``Z = Q_i``,
 rule would select nobody and loop), the robots named by the global critic's penalties are
 re-queried, else those with the lowest local score. The loop ends after ``round_limit``
 re-query rounds ("round_limit") or when the step deadline passes ("deadline"); then each robot
-executes its best-scored proposal so far (ties go to the latest). ``suggest_global`` (optional)
-is ``score_global`` with the global critic's velocity suggestions: a caller whose
-``score_global`` skips them (they cost the leader ~0.3 ms per conflicted robot, on the critical
-path of every round) gets them only for a round that re-queries, the one place they are handed
-to anyone; a committed or last round then records R̄ without them. A ``propose_round`` or
+executes its best-scored proposal so far (ties go to the latest), or with ``bound_commit =
+"best_joint"`` the joint action of the best globally scored round (see :func:`run_rounds`).
+``suggest_global`` (optional) is ``score_global`` with the global critic's velocity
+suggestions: a caller whose ``score_global`` skips them (they cost the leader ~0.3 ms per
+conflicted robot, on the critical path of every round) gets them only for a round that
+re-queries, the one place they are handed to anyone; a committed or last round then records R̄
+without them. A ``propose_round`` or
 ``score_global`` that overruns the deadline is cancelled; the robots keep what they had. Robots
 that never answered get no action (the caller applies its fallback) and are listed in
 ``RoundTrace.no_action``; if nobody ever answered, the stop reason is "no_proposals".
@@ -38,6 +40,7 @@ from samalm.deadline import Deadline
 from samalm.state import Velocity
 
 __all__ = [
+    "BoundCommit",
     "CallableRounds",
     "Decision",
     "Feedback",
@@ -51,6 +54,7 @@ __all__ = [
 ]
 
 StopReason = Literal["threshold", "round_limit", "deadline", "no_proposals"]
+BoundCommit = Literal["best_local", "best_joint"]
 
 
 class Feedback(msgspec.Struct, frozen=True):
@@ -118,13 +122,21 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
                      score_global: ScoreGlobal, *, z_th: float, round_limit: int,
                      deadline: Deadline, kappa: float = 1.0,
                      global_floor: float | None = None,
-                     suggest_global: ScoreGlobal | None = None) -> Decision:
+                     suggest_global: ScoreGlobal | None = None,
+                     bound_commit: BoundCommit = "best_local") -> Decision:
     """Run Algorithm 1 for one control step; see the module docstring for the rules.
 
     ``global_floor`` (not in the paper; None = faithful) also requires ``Q̄ >= global_floor``
     to commit, and re-queries the robots the global critic names when it fails: with near-equal
     local scores omega is ~1 and the fusion all but ignores Q̄ (a robot-robot conflict alone
     never lowers Z below the threshold).
+
+    ``bound_commit`` (not in the paper) is what runs when no round committed. "best_local" (the
+    paper's reading): each robot's best locally scored proposal; the local critic sees no
+    teammate, so this can put together, from different rounds, a joint action that the global
+    critic never scored, or scored as a collision. "best_joint": the joint action of the round
+    the global critic scored best (over ``global_floor`` first, then Q̄, then Z; the earliest
+    on ties); a robot missing from it takes its best local proposal.
     """
     t_start = time.monotonic()
     ids = sorted(set(robot_ids))
@@ -135,6 +147,8 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
     stop: StopReason = "round_limit"
     z: float | None = None
     committed = False
+    best_joint: tuple[tuple[bool, float, float], dict[int, tuple[int, ScoredProposal]]] | None
+    best_joint = None
 
     for r in range(round_limit + 1):
         if deadline.expired():
@@ -182,6 +196,9 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
         rec.z, rec.omega, rec.entropy = fusion.z, fusion.omega, fusion.entropy
         rec.duration_s = time.monotonic() - t0
         global_ok = global_floor is None or g.score >= global_floor
+        rank = (global_ok, g.score, fusion.z)
+        if best_joint is None or rank > best_joint[0]:
+            best_joint = (rank, dict(latest))
         if fusion.z >= z_th and global_ok:
             stop, committed = "threshold", True
             break
@@ -202,6 +219,8 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
                             global_low=not global_ok)
 
     chosen = latest if committed else best
+    if not committed and bound_commit == "best_joint" and best_joint is not None:
+        chosen = {**best, **best_joint[1]}
     if not chosen:
         stop = "no_proposals"
     actions = {rid: chosen[rid][1].action for rid in sorted(chosen)}

@@ -152,7 +152,8 @@ async def _samalm(node: RobotNode, st: StepState, commit_by: Deadline, note_roun
                                 z_th=cfg.critic.z_th, round_limit=cfg.critic.round_limit,
                                 deadline=commit_by, kappa=cfg.critic.kappa,
                                 global_floor=cfg.critic.global_floor,
-                                suggest_global=suggest_global)
+                                suggest_global=suggest_global,
+                                bound_commit=cfg.critic.bound_commit)
     return dict(decision.actions), msgspec.to_builtins(decision.trace)
 
 

@@ -319,3 +319,46 @@ async def test_suggest_global_is_not_asked_in_the_last_round():
                          suggest_global=with_suggestions)
     assert d.trace.stop_reason == "round_limit" and len(d.trace.rounds) == 2
     assert len(asked) == 1  # round 0 re-queried; round 1 was the last
+
+
+@pytest.mark.parametrize("bound_commit", ["best_local", "best_joint"])
+async def test_at_the_round_limit_best_joint_runs_a_joint_action_the_global_critic_passed(
+        bound_commit):
+    # Robot 1 proposes A, B, C, D in rounds 0-3 with local scores 95, 95, 100, 95; the global
+    # critic finds a robot pair too close (Q̄ 90) unless robot 1 takes B. No round commits
+    # (round 1: Z ~ 97.5 < 99; round 2: Z = 100 but Q̄ 90 < the floor). Best locally scored,
+    # robot 1 runs C, which the global critic scored as a collision; best joint, round 1's B.
+    a, b, c, d_ = (Velocity(float(k), 1.0) for k in range(4))
+    plan = [(a, 95.0), (b, 95.0), (c, 100.0), (d_, 95.0)]
+    s = Script({0: always_good, 1: lambda n, fb: plan[n]})
+
+    async def pair_check(actions):
+        ok = actions[1] == b
+        return CriticResult(score=100.0 if ok else 90.0, reason="g", penalties=[] if ok else [
+            Penalty(clause="robot_collision_next", amount=10.0, robots=[1])])
+
+    dl = Deadline.after(5.0)
+    d = await run_rounds([0, 1], rounds_from_callables(s.propose, s.score, deadline=dl),
+                         pair_check, z_th=99.0, round_limit=3, deadline=dl, global_floor=95.0,
+                         bound_commit=bound_commit)
+    t = d.trace
+    assert t.stop_reason == "round_limit" and [r.requested for r in t.rounds] == [
+        [0, 1], [1], [1], [1]]
+    assert [r.global_score for r in t.rounds] == [90.0, 100.0, 90.0, 90.0]
+    if bound_commit == "best_local":
+        assert d.actions == {0: GOOD, 1: c} and t.executed == {0: 0, 1: 2}
+    else:
+        assert d.actions == {0: GOOD, 1: b} and t.executed == {0: 0, 1: 1}
+
+
+async def test_best_joint_without_a_scored_round_falls_back_to_the_best_local():
+    # the global scorer overruns the deadline in round 0: no round has a Q̄ to rank by
+    async def hangs(actions):
+        await asyncio.sleep(10.0)
+
+    s = Script({0: always_good, 1: never_improves})
+    dl = Deadline.after(0.3)
+    d = await run_rounds([0, 1], rounds_from_callables(s.propose, s.score, deadline=dl), hangs,
+                         z_th=90.0, round_limit=3, deadline=dl, bound_commit="best_joint")
+    assert d.trace.stop_reason == "deadline"
+    assert d.actions == {0: GOOD, 1: Velocity(0.0, 0.0)} and d.trace.executed == {0: 0, 1: 0}

@@ -57,3 +57,41 @@ def test_variants_labels_and_critic_calls(tmp_path: Path,
                                         for e in rd["entries"] if e.get("actor"))
     manifest = json.loads((out / PRESET / "samalm-hybridcritic" / "manifest.json").read_text())
     assert manifest["critic"] == "hybrid" and manifest["llm_url"].startswith("http://127.0.0.1")
+
+
+def _best_joint_agreement(rec) -> tuple[int, int]:
+    """(decisions that hit the round limit, those that ran the best globally scored round's
+    joint action: every robot's latest proposal as of that round)."""
+    hit = agree = 0
+    for d in rec.decisions:
+        tr = d.get("rounds_trace")
+        if not tr or tr["stop_reason"] != "round_limit":
+            continue
+        hit += 1
+        rounds = tr["rounds"]
+        floor = rec.config["critic"]["global_floor"]
+        best = max(range(len(rounds)), key=lambda i: (
+            rounds[i]["global_score"] >= floor, rounds[i]["global_score"], rounds[i]["z"], -i))
+        joint = {str(p["robot"]): r["index"] for r in rounds[:best + 1] for p in r["proposals"]}
+        agree += {str(k): v for k, v in tr["executed"].items()} == joint
+    return hit, agree
+
+
+def test_bound_commit_reaches_the_leader(tmp_path: Path) -> None:
+    """``critic.bound_commit = "best_joint"`` through the real chain: every decision that hit
+    the round limit ran the joint action of its best globally scored round; with the default
+    ("best_local", each robot its best local proposal) some did not."""
+    out = tmp_path / "runs"
+    with fake_llm_server(latency=0.0) as url:
+        for rule in ("best_local", "best_joint"):
+            rc = main(["eval", "--preset", "fov360_h10_r5", "--method", "samalm", "--cases",
+                       "0:1", "--llm", url, "--out", str(out), "--label", rule, "--set",
+                       f"critic.bound_commit={rule}", "--render", "none", "--no-progress"])
+            assert rc == 0
+    recs = {rule: read_record(out / "fov360_h10_r5" / rule / "case-0.msgpack")
+            for rule in ("best_local", "best_joint")}
+    assert recs["best_joint"].config["critic"]["bound_commit"] == "best_joint"
+    hit, agree = _best_joint_agreement(recs["best_joint"])
+    assert hit > 0 and agree == hit
+    hit, agree = _best_joint_agreement(recs["best_local"])
+    assert hit > 0 and agree < hit
