@@ -18,10 +18,10 @@ executes its best-scored proposal so far (ties go to the latest), or with ``boun
 suggestions: a caller whose ``score_global`` skips them (they cost the leader ~0.3 ms per
 conflicted robot, on the critical path of every round) gets them only for a round that
 re-queries, the one place they are handed to anyone; a committed or last round then records R̄
-without them. A ``propose_round`` or
-``score_global`` that overruns the deadline is cancelled; the robots keep what they had. Robots
-that never answered get no action (the caller applies its fallback) and are listed in
-``RoundTrace.no_action``; if nobody ever answered, the stop reason is "no_proposals".
+without them. A ``propose_round`` or ``score_global`` that overruns the deadline is cancelled;
+the robots keep what they had. Robots that never answered get no action (the caller applies
+its fallback) and are listed in ``RoundTrace.no_action``; if nobody ever answered, the stop
+reason is "no_proposals".
 """
 
 from __future__ import annotations
