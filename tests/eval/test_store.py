@@ -244,10 +244,10 @@ def test_the_committed_table1_records_pool_with_todays_config() -> None:
     from samalm.eval.cli_table import collect_rows
 
     root = Path(__file__).resolve().parents[2] / "bench" / "results" / "table1" / "records"
-    rows = collect_rows([root / f"t1{x}" for x in "abcdefghijklmno"], merge=True, warn=False)
+    rows = collect_rows([root / f"t1{x}" for x in "abcdefghijklmnop"], merge=True, warn=False)
     assert len(rows) == 3 * 6  # 3 configurations x 6 methods
     assert {(r.preset, r.episodes) for r in rows} == {
-        ("fov90_h5_r3", 45), ("fov360_h5_r3", 45), ("fov360_h10_r5", 45)}
+        ("fov90_h5_r3", 47), ("fov360_h5_r3", 47), ("fov360_h10_r5", 47)}
 
 
 def test_store_docstring_examples() -> None:
