@@ -197,8 +197,8 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
         rec.duration_s = time.monotonic() - t0
         global_ok = global_floor is None or g.score >= global_floor
         rank = (global_ok, g.score, fusion.z)
-        if best_joint is None or rank > best_joint[0]:
-            best_joint = (rank, dict(latest))
+        if bound_commit == "best_joint" and (best_joint is None or rank > best_joint[0]):
+            best_joint = (rank, dict(latest))  # a copy per better round, on the leader's path
         if fusion.z >= z_th and global_ok:
             stop, committed = "threshold", True
             break
@@ -219,7 +219,7 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
                             global_low=not global_ok)
 
     chosen = latest if committed else best
-    if not committed and bound_commit == "best_joint" and best_joint is not None:
+    if not committed and best_joint is not None:
         chosen = {**best, **best_joint[1]}
     if not chosen:
         stop = "no_proposals"
