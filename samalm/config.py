@@ -172,7 +172,8 @@ class CriticConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     # What runs when no round committed (samalm.core.rounds.run_rounds): each robot's best
     # local proposal (the paper's reading, every profile's default, Table I's), or the joint
     # action the global critic scored best. A scripted team, 150 episodes with and without a
-    # failed robot (bench/failed_teammate.py): 12 collisions against 3.
+    # failed robot (bench/failed_teammate.py): 12 collisions against 3; SmolLM2 on 4 cases of
+    # 360° 5&3: 0 successes against 2 (README "At the round limit").
     bound_commit: Literal["best_local", "best_joint"] = "best_local"
     velocity_samples: int = 48  # for the "nearest passing velocity" hint
 
