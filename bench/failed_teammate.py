@@ -1,7 +1,7 @@
 """How often a team drives into a robot that failed mid-crossing, with the critic seeing the
 failed robot (``RobotObs.failed``) and without (the observations stripped of the mark, which
-is what the global critic saw before it existed); each with both ``critic.bound_commit``
-rules (what runs when no round committed).
+is what the global critic saw before it existed); each with every ``critic.bound_commit``
+rule (what runs when no round committed).
 
     python bench/failed_teammate.py [--seeds 50] [--fail-step 8|none] [--victim 1]
 
@@ -99,7 +99,7 @@ async def main() -> int:
     ap.add_argument("--victim", type=int, default=1)
     a = ap.parse_args()
     out = {}
-    for bound in ("best_local", "best_joint"):
+    for bound in ("best_local", "best_joint", "checked_local"):
         for marked in (False, True) if a.fail_step is not None else (True,):
             ends = Counter([await episode(s, a.fail_step, a.victim, marked, bound)
                             for s in range(a.seeds)])

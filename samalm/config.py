@@ -170,11 +170,11 @@ class CriticConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     kappa: float = 1.0
     round_limit: int = 3  # re-query rounds after the first proposal round
     # What runs when no round committed (samalm.core.rounds.run_rounds): each robot's best
-    # local proposal (the paper's reading, every profile's default, Table I's), or the joint
-    # action the global critic scored best. A scripted team, 150 episodes with and without a
-    # failed robot (bench/failed_teammate.py): 12 collisions against 3; SmolLM2 on 4 cases of
-    # 360° 5&3: 0 successes against 2 (README "At the round limit").
-    bound_commit: Literal["best_local", "best_joint"] = "best_local"
+    # local proposal (the paper's reading, every profile's default, Table I's), the joint
+    # action the global critic scored best, or the best local ones unless their joint action
+    # fails the global critic. A scripted team, 150 episodes with and without a failed robot
+    # (bench/failed_teammate.py): 12 / 3 / 2 collisions; README "At the round limit".
+    bound_commit: Literal["best_local", "best_joint", "checked_local"] = "best_local"
     velocity_samples: int = 48  # for the "nearest passing velocity" hint
 
     def resolve(self, profile: str) -> None:

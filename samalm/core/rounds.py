@@ -54,7 +54,7 @@ __all__ = [
 ]
 
 StopReason = Literal["threshold", "round_limit", "deadline", "no_proposals"]
-BoundCommit = Literal["best_local", "best_joint"]
+BoundCommit = Literal["best_local", "best_joint", "checked_local"]
 
 
 class Feedback(msgspec.Struct, frozen=True):
@@ -107,6 +107,8 @@ class RoundTrace(msgspec.Struct):
     executed: dict[int, int]  # robot -> index of the round whose proposal it executes
     no_action: list[int]  # robots that never answered
     duration_s: float
+    # bound_commit = "checked_local" at the bound: Q̄ of the best local proposals' joint action
+    bound_check: float | None = None
 
 
 class Decision(msgspec.Struct):
@@ -136,7 +138,10 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
     teammate, so this can put together, from different rounds, a joint action that the global
     critic never scored, or scored as a collision. "best_joint": the joint action of the round
     the global critic scored best (over ``global_floor`` first, then Q̄, then Z; the earliest
-    on ties); a robot missing from it takes its best local proposal.
+    on ties); a robot missing from it takes its best local proposal. "checked_local": the best
+    local proposals, their joint action scored once more (``RoundTrace.bound_check``), unless
+    that Q̄ is below the best round's and below ``global_floor`` (without a floor: below the
+    best round's), or the scoring overruns the deadline; then "best_joint".
     """
     t_start = time.monotonic()
     ids = sorted(set(robot_ids))
@@ -197,7 +202,7 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
         rec.duration_s = time.monotonic() - t0
         global_ok = global_floor is None or g.score >= global_floor
         rank = (global_ok, g.score, fusion.z)
-        if bound_commit == "best_joint" and (best_joint is None or rank > best_joint[0]):
+        if bound_commit != "best_local" and (best_joint is None or rank > best_joint[0]):
             best_joint = (rank, dict(latest))  # a copy per better round, on the leader's path
         if fusion.z >= z_th and global_ok:
             stop, committed = "threshold", True
@@ -219,15 +224,24 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
                             global_low=not global_ok)
 
     chosen = latest if committed else best
+    bound_check: float | None = None
     if not committed and best_joint is not None:
-        chosen = {**best, **best_joint[1]}
+        joint_q = best_joint[0][1]
+        if bound_commit == "checked_local":
+            g_best, _ = await _bounded(
+                score_global({rid: best[rid][1].action for rid in sorted(best)}), deadline)
+            bound_check = None if g_best is None else g_best.score
+        fails = bound_check is None or (
+            bound_check < joint_q and (global_floor is None or bound_check < global_floor))
+        if fails:
+            chosen = {**best, **best_joint[1]}
     if not chosen:
         stop = "no_proposals"
     actions = {rid: chosen[rid][1].action for rid in sorted(chosen)}
     trace = RoundTrace(rounds=rounds, stop_reason=stop, z=z,
                        executed={rid: chosen[rid][0] for rid in sorted(chosen)},
                        no_action=[rid for rid in ids if rid not in chosen],
-                       duration_s=time.monotonic() - t_start)
+                       duration_s=time.monotonic() - t_start, bound_check=bound_check)
     return Decision(actions=actions, trace=trace)
 
 

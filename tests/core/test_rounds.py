@@ -321,13 +321,14 @@ async def test_suggest_global_is_not_asked_in_the_last_round():
     assert len(asked) == 1  # round 0 re-queried; round 1 was the last
 
 
-@pytest.mark.parametrize("bound_commit", ["best_local", "best_joint"])
+@pytest.mark.parametrize("bound_commit", ["best_local", "best_joint", "checked_local"])
 async def test_at_the_round_limit_best_joint_runs_a_joint_action_the_global_critic_passed(
         bound_commit):
     # Robot 1 proposes A, B, C, D in rounds 0-3 with local scores 95, 95, 100, 95; the global
     # critic finds a robot pair too close (Q̄ 90) unless robot 1 takes B. No round commits
     # (round 1: Z ~ 97.5 < 99; round 2: Z = 100 but Q̄ 90 < the floor). Best locally scored,
-    # robot 1 runs C, which the global critic scored as a collision; best joint, round 1's B.
+    # robot 1 runs C, which the global critic scored as a collision; best joint, round 1's B;
+    # checked, C's joint action is scored once more (90, under the floor): round 1's B too.
     a, b, c, d_ = (Velocity(float(k), 1.0) for k in range(4))
     plan = [(a, 95.0), (b, 95.0), (c, 100.0), (d_, 95.0)]
     s = Script({0: always_good, 1: lambda n, fb: plan[n]})
@@ -349,6 +350,37 @@ async def test_at_the_round_limit_best_joint_runs_a_joint_action_the_global_crit
         assert d.actions == {0: GOOD, 1: c} and t.executed == {0: 0, 1: 2}
     else:
         assert d.actions == {0: GOOD, 1: b} and t.executed == {0: 0, 1: 1}
+    assert t.bound_check == (90.0 if bound_commit == "checked_local" else None)
+
+
+async def test_checked_local_keeps_the_best_local_proposals_when_their_joint_passes():
+    # Round 0: robot 0 P (100), robot 1 A (95), and the global critic fails A (90). Round 1:
+    # robot 0 Q (95), robot 1 C (100), passed (100), but Z ~ 97.5 < 99. The best local
+    # proposals, P and C, were never scored together: best joint runs round 1's Q and C;
+    # checked, P and C score 100 once more and run.
+    p_, q = Velocity(1.0, 0.0), Velocity(0.5, 0.0)
+    a, c = Velocity(0.0, 1.0), Velocity(0.0, 2.0)
+    s = Script({0: lambda n, fb: [(p_, 100.0), (q, 95.0)][n],
+                1: lambda n, fb: [(a, 95.0), (c, 100.0)][n]})
+
+    async def pair_check(actions):
+        ok = actions[1] == c
+        return CriticResult(score=100.0 if ok else 90.0, reason="g", penalties=[] if ok else [
+            Penalty(clause="robot_collision_next", amount=10.0, robots=[0, 1])])
+
+    async def decide_with(rule):
+        dl = Deadline.after(5.0)
+        return await run_rounds([0, 1], rounds_from_callables(s.propose, s.score, deadline=dl),
+                                pair_check, z_th=99.0, round_limit=1, deadline=dl,
+                                global_floor=95.0, bound_commit=rule)
+
+    d = await decide_with("checked_local")
+    assert [r.requested for r in d.trace.rounds] == [[0, 1], [0, 1]]
+    assert d.trace.stop_reason == "round_limit" and d.trace.bound_check == 100.0
+    assert d.actions == {0: p_, 1: c} and d.trace.executed == {0: 0, 1: 1}
+    s.calls.clear()
+    d = await decide_with("best_joint")
+    assert d.actions == {0: q, 1: c} and d.trace.executed == {0: 1, 1: 1}
 
 
 async def test_best_joint_without_a_scored_round_falls_back_to_the_best_local():

@@ -80,18 +80,25 @@ def _best_joint_agreement(rec) -> tuple[int, int]:
 def test_bound_commit_reaches_the_leader(tmp_path: Path) -> None:
     """``critic.bound_commit = "best_joint"`` through the real chain: every decision that hit
     the round limit ran the joint action of its best globally scored round; with the default
-    ("best_local", each robot its best local proposal) some did not."""
+    ("best_local", each robot its best local proposal) some did not; "checked_local" scored
+    the best local proposals' joint action at every bound."""
     out = tmp_path / "runs"
     with fake_llm_server(latency=0.0) as url:
-        for rule in ("best_local", "best_joint"):
+        for rule in ("best_local", "best_joint", "checked_local"):
             rc = main(["eval", "--preset", "fov360_h10_r5", "--method", "samalm", "--cases",
                        "0:1", "--llm", url, "--out", str(out), "--label", rule, "--set",
                        f"critic.bound_commit={rule}", "--render", "none", "--no-progress"])
             assert rc == 0
     recs = {rule: read_record(out / "fov360_h10_r5" / rule / "case-0.msgpack")
-            for rule in ("best_local", "best_joint")}
+            for rule in ("best_local", "best_joint", "checked_local")}
     assert recs["best_joint"].config["critic"]["bound_commit"] == "best_joint"
     hit, agree = _best_joint_agreement(recs["best_joint"])
     assert hit > 0 and agree == hit
     hit, agree = _best_joint_agreement(recs["best_local"])
     assert hit > 0 and agree < hit
+    # checked: the leader scored the best local proposals' joint action once more at the bound
+    checks = {rule: [d["rounds_trace"].get("bound_check") for d in rec.decisions
+                     if (d.get("rounds_trace") or {}).get("stop_reason") == "round_limit"]
+              for rule, rec in recs.items()}
+    assert checks["checked_local"] and all(isinstance(q, float) for q in checks["checked_local"])
+    assert set(checks["best_local"]) == set(checks["best_joint"]) == {None}
