@@ -231,9 +231,11 @@ async def run_rounds(robot_ids: Iterable[int], propose_round: ProposeRound,
             g_best, _ = await _bounded(
                 score_global({rid: best[rid][1].action for rid in sorted(best)}), deadline)
             bound_check = None if g_best is None else g_best.score
-        fails = bound_check is None or (
+        # best_joint never checks (bound_check None); checked_local falls back to the best
+        # round when the check overran or the best local proposals scored worse together
+        use_best_round = bound_check is None or (
             bound_check < joint_q and (global_floor is None or bound_check < global_floor))
-        if fails:
+        if use_best_round:
             chosen = {**best, **best_joint[1]}
     if not chosen:
         stop = "no_proposals"
