@@ -239,15 +239,15 @@ def test_the_committed_table1_records_pool_with_todays_config() -> None:
     # simulator's aborted records were mended) and t1k (cases 21-22 of 360° 10&5, 2026-12-24)
     # and t1l (cases 23-26, the same day, while `samalm table` learned to leave aborted
     # records out) and t1m (cases 27-34, after the JSON search's budget) and t1n (cases 35-40,
-    # after the model list's cap) and t1o (cases 41-44, 2026-12-25) are one row per variant, as
-    # the README's table is.
+    # after the model list's cap) and t1o (cases 41-44, 2026-12-25), t1p (45-46) and t1q
+    # (47-49) are one row per variant, as the README's table is: the paper's 50 cases.
     from samalm.eval.cli_table import collect_rows
 
     root = Path(__file__).resolve().parents[2] / "bench" / "results" / "table1" / "records"
-    rows = collect_rows([root / f"t1{x}" for x in "abcdefghijklmnop"], merge=True, warn=False)
+    rows = collect_rows([root / f"t1{x}" for x in "abcdefghijklmnopq"], merge=True, warn=False)
     assert len(rows) == 3 * 6  # 3 configurations x 6 methods
     assert {(r.preset, r.episodes) for r in rows} == {
-        ("fov90_h5_r3", 47), ("fov360_h5_r3", 47), ("fov360_h10_r5", 47)}
+        ("fov90_h5_r3", 50), ("fov360_h5_r3", 50), ("fov360_h10_r5", 50)}
 
 
 def test_store_docstring_examples() -> None:
