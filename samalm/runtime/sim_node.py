@@ -102,6 +102,10 @@ class SimNode:
         self.alive: set[int] = set()
         self.failed: set[int] = set()
         self.rejoining: set[int] = set()  # failed robots whose token is back (runtime.rejoin)
+        # When each robot's token last went, so that a grace timer speaks only for its own
+        # loss: a token that flapped (gone, back, gone) had an older timer fail the robot
+        # earlier than failed_after_s after its second loss.
+        self.lost_at: dict[int, float] = {}
         self.cmds: dict[int, CmdMsg] = {}  # this step's commands
         self.cmd_at: dict[int, float] = {}  # when each of them came (monotonic)
         self.step_obs: dict[int, ObsMsg] = {}  # this step's observations, for re-sending
@@ -212,6 +216,7 @@ class SimNode:
             return
         if alive:
             self.alive.add(rid)
+            self.lost_at.pop(rid, None)
             if rid in self.failed and self.cfg.runtime.rejoin:
                 self.rejoining.add(rid)  # from the next step on: this one's went out without it
         else:
@@ -219,19 +224,23 @@ class SimNode:
             self._note_link()  # the token may have gone with our own link, not the robot
             # Not waited for from now on; failed unless the token is back within the grace
             # (a router restart drops every token for ~0.5 s, a SIGKILL for good).
-            asyncio.get_running_loop().call_later(self.failed_after_s, self._confirm_lost, rid)
+            lost = self.lost_at[rid] = time.monotonic()
+            asyncio.get_running_loop().call_later(self.failed_after_s, self._confirm_lost,
+                                                  rid, lost)
         self.changed.set()
 
-    def _confirm_lost(self, rid: int) -> None:
+    def _confirm_lost(self, rid: int, lost: float) -> None:
         # Stopping, the robots' tokens go with the rest of the run (a launcher stops every
         # process at once): no robot failed, and failing them all would end the env as done.
         if rid in self.alive or self.env.done or self.stop.is_set():
             return
+        if self.lost_at.get(rid) != lost:
+            return  # the token came back and went again since: that loss has its own timer
         self._note_link()
         now = time.monotonic()
         back_by = self.failed_after_s + ZENOH_RETRY_MAX_S
         if self.link_down_at is not None and now - self.link_down_at < back_by:
-            asyncio.get_running_loop().call_later(0.25, self._confirm_lost, rid)
+            asyncio.get_running_loop().call_later(0.25, self._confirm_lost, rid, lost)
             return
         if self.env.mark_failed(rid, "robot process vanished (liveliness token lost)"):
             self.failed.add(rid)
