@@ -478,6 +478,22 @@ def test_zenoh_rtt_times_real_round_trips(echo):
     assert 0.0 < out["p50_ms"] <= out["p90_ms"] <= out["p99_ms"]
 
 
+def test_floor_step_runs_a_real_chain_of_bare_robots():
+    # bench/floor_step.py: a router, the fake LLM and 3 robot processes with no decision
+    # work; every step waits for its call and ends with every robot's command.
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "bench" / "floor_step.py"
+    proc = subprocess.run([sys.executable, str(script), "--robots", "3", "--steps", "6",
+                           "--latency", "0.05", "--json"], capture_output=True, text=True,
+                          timeout=180, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["bench"] == "floor_step" and out["robots"] == 3 and out["steps"] == 3
+    assert out["step_ms"] >= 50.0 and out["ratio"] >= 1.0  # the call is on every step's path
+    assert out["cpu_ms_per_step"] > 0 and out["messages_per_step"] == 9
+
+
 def test_fake_server_cpu_reads_the_servers_own_cpu():
     # bench/fake_server_cpu.py: real actors against a real fake-server process.
     from pathlib import Path
