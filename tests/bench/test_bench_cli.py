@@ -463,17 +463,21 @@ def test_llm_smoke():
     assert out["sampler"] == "grammar-last"
 
 
+BENCH_DIR = Path(__file__).resolve().parents[2] / "bench"
+
+
+def _run_bench_script(name: str, *args: str, timeout: float = 120.0) -> dict:
+    """Run ``bench/<name>`` with ``args``; its last line, a JSON object (exit 0 asserted)."""
+    proc = subprocess.run([sys.executable, str(BENCH_DIR / name), *args], capture_output=True,
+                          text=True, timeout=timeout, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 @pytest.mark.parametrize("echo", ["loop", "thread"])
 def test_zenoh_rtt_times_real_round_trips(echo):
     # bench/zenoh_rtt.py: a real router and an echo process; every ping comes back.
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[2] / "bench" / "zenoh_rtt.py"
-    proc = subprocess.run([sys.executable, str(script), "--count", "40", "--gap-ms", "1",
-                           "--echo", echo], capture_output=True, text=True, timeout=120,
-                          check=False)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = _run_bench_script("zenoh_rtt.py", "--count", "40", "--gap-ms", "1", "--echo", echo)
     assert out["bench"] == "zenoh_rtt" and out["echo"] == echo and out["n"] == 30
     assert 0.0 < out["p50_ms"] <= out["p90_ms"] <= out["p99_ms"]
 
@@ -481,14 +485,8 @@ def test_zenoh_rtt_times_real_round_trips(echo):
 def test_floor_step_runs_a_real_chain_of_bare_robots():
     # bench/floor_step.py: a router, the fake LLM and 3 robot processes with no decision
     # work; every step waits for its call and ends with every robot's command.
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[2] / "bench" / "floor_step.py"
-    proc = subprocess.run([sys.executable, str(script), "--robots", "3", "--steps", "6",
-                           "--latency", "0.05", "--json"], capture_output=True, text=True,
-                          timeout=180, check=False)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = _run_bench_script("floor_step.py", "--robots", "3", "--steps", "6", "--latency",
+                            "0.05", "--json", timeout=180)
     assert out["bench"] == "floor_step" and out["robots"] == 3 and out["steps"] == 3
     assert out["step_ms"] >= 50.0 and out["ratio"] >= 1.0  # the call is on every step's path
     assert out["cpu_ms_per_step"] > 0 and out["messages_per_step"] == 9
@@ -496,19 +494,14 @@ def test_floor_step_runs_a_real_chain_of_bare_robots():
 
 def test_fake_server_cpu_reads_the_servers_own_cpu():
     # bench/fake_server_cpu.py: real actors against a real fake-server process.
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[2] / "bench" / "fake_server_cpu.py"
-    proc = subprocess.run([sys.executable, str(script), "--robots", "3", "--rounds", "4",
-                           "--latency", "0", "0.05"], capture_output=True, text=True,
-                          timeout=120, check=False)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out = _run_bench_script("fake_server_cpu.py", "--robots", "3", "--rounds", "4",
+                            "--latency", "0", "0.05")
     assert out["bench"] == "fake_server_cpu" and out["robots"] == 3
     for key in ("latency_0", "latency_0.05"):
         assert out[key]["server_cpu_us_per_request"] > 0
     # A round waits for its answers: at 50 ms latency it cannot be shorter.
     assert out["latency_0.05"]["round_wall_ms"] >= 50.0
+    script = BENCH_DIR / "fake_server_cpu.py"
     bad = subprocess.run([sys.executable, str(script), "--rounds", "0"], capture_output=True,
                          text=True, timeout=60, check=False)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
