@@ -28,7 +28,6 @@ import argparse
 import asyncio
 import json
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -43,6 +42,7 @@ from samalm.config import LLMConfig, ZenohConfig
 from samalm.deadline import Deadline
 from samalm.llm.answers import ActorAnswer
 from samalm.llm.client import LLMClient
+from samalm.runtime.procs import free_port, samalm_argv
 from samalm.runtime.transport import Transport
 
 
@@ -76,12 +76,6 @@ MESSAGES = [{"role": "system", "content": "You steer a robot. Answer in JSON."},
             {"role": "user", "content": "Goal direction: [1.00, 0.00]. Velocity?"}]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 async def _robot(rid: int, n: int, endpoint: str, llm_url: str, run: str) -> None:
     t = await Transport.open(ZenohConfig(connect=[endpoint], listen=[]))
     client = LLMClient(LLMConfig(base_url=llm_url, dialect="json_object", retries=0),
@@ -96,8 +90,9 @@ async def _robot(rid: int, n: int, endpoint: str, llm_url: str, run: str) -> Non
             return
         entries = [mine.pop(step), *below.pop(step, [])]
         if rid == 0:  # the leader: one decision for everybody, its own command as well
-            t.publish(f"{run}/decision", ENC.encode(Bundle(step, entries)))
-            on_decision("", ENC.encode(Bundle(step, entries)))
+            decision = ENC.encode(Bundle(step, entries))
+            t.publish(f"{run}/decision", decision)
+            on_decision("", decision)
         else:
             t.publish(f"{run}/chain/{rid - 1}", ENC.encode(Bundle(step, entries)))
 
@@ -214,13 +209,12 @@ def main() -> int:
         print("floor_step: --robots >= 1, --steps >= 5, --latency >= 0", file=sys.stderr)
         return 2
     run = f"floor{os.getpid()}"
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    llm_port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    llm_port = free_port()
     quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-    samalm = [sys.executable, "-m", "samalm.cli"]
-    procs = [subprocess.Popen([*samalm, "router", "--listen", endpoint], **quiet),
-             subprocess.Popen([*samalm, "llm", "fake", "--port", str(llm_port),
-                               "--latency", str(a.latency)], **quiet)]
+    procs = [subprocess.Popen(samalm_argv("router", "--listen", endpoint), **quiet),
+             subprocess.Popen(samalm_argv("llm", "fake", "--port", str(llm_port),
+                                          "--latency", str(a.latency)), **quiet)]
     me = [sys.executable, str(Path(__file__).resolve())]
     try:
         time.sleep(1.0)
